@@ -1,0 +1,68 @@
+"""Algorithm 1 of the paper (affordance computation), batched over environments and egos.
+
+Line by line, for ego i and target j:
+  skip (alpha_j = 0) if j is visited or b_i < a_j                        (lines 6-9)
+  beta_ij = b_i / a_j; d_ij = max(||p_i - p_j||, delta); alpha_j = beta_ij / d_ij  (11-15)
+  for every teammate m != i with d_mj < rho and b_m >= a_j             (16-22)
+      alpha_j *= (d_mj / rho) * (beta_ij / beta_mj)         if beta_mj > beta_ij  (26)
+      alpha_j *= (d_mj / rho) * (1 + (beta_ij - beta_mj))   otherwise             (28)
+  alpha /= sum(alpha) when the sum is positive                         (30-32)
+Readings of the pseudo-code: d_mj is the teammate's raw distance (the delta clamp of line
+13 applies to the ego's distance only); the teammate factors multiply in index order; a
+teammate standing on the target (d_mj = 0) zeroes the ego's affordance for it.
+
+rho (the neighbour radius) is not given in the paper. The default is the diagonal of the
+continuous arena, 2 * sqrt(2): every capable teammate counts, and d_mj / rho stays in
+[0, 1] so the "reduce" branch always reduces. In a sweep (docs/affordance.md,
+`python -m policies.rho_sweep`) small radii made the heuristic worse than greedy and the
+diagonal made it 11-22% faster than greedy on 5x5, 10x10, 15x5 and 5x15 teams.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+DELTA = 0.1
+RHO = 2.0 * math.sqrt(2.0)
+
+
+def affordance(
+    positions: torch.Tensor,
+    capabilities: torch.Tensor,
+    target_positions: torch.Tensor,
+    requirements: torch.Tensor,
+    visited: torch.Tensor,
+    rho: float = RHO,
+    delta: float = DELTA,
+    distances: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Affordance vectors of every robot: [B, N, M], row i is ego i's (normalised) vector.
+
+    positions [B, N, 2], capabilities [B, N], target_positions [B, M, 2],
+    requirements [B, M] (> 0), visited [B, M] bool. `distances` [B, N, M] replaces the
+    Euclidean robot-to-target distances (the grid world passes path lengths).
+    """
+    if distances is None:
+        distances = (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
+    n = capabilities.shape[1]
+    cap = capabilities.unsqueeze(-1)  # [B, N, 1]
+    req = requirements.unsqueeze(1)  # [B, 1, M]
+    able = cap >= req  # [B, N, M]
+    beta = cap / req  # [B, N, M]
+    alpha = beta / distances.clamp(min=delta)
+
+    # Teammate m's effect on ego i for target j, as [B, i, m, M].
+    beta_i = beta.unsqueeze(2)
+    beta_m = beta.unsqueeze(1)
+    d_m = distances.unsqueeze(1)
+    near = (d_m < rho) & able.unsqueeze(1)
+    near = near & ~torch.eye(n, dtype=torch.bool, device=near.device).view(1, n, n, 1)
+    scale = d_m / rho
+    factor = torch.where(beta_m > beta_i, scale * (beta_i / beta_m), scale * (1.0 + (beta_i - beta_m)))
+    alpha = alpha * torch.where(near, factor, torch.ones_like(factor)).prod(dim=2)
+
+    alpha = torch.where(able & ~visited.unsqueeze(1), alpha, torch.zeros_like(alpha))
+    total = alpha.sum(dim=-1, keepdim=True)
+    return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha)

@@ -1,0 +1,1 @@
+"""Bringup: the afford command line, team launcher, configs, benchmarks."""

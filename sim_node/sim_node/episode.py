@@ -1,0 +1,107 @@
+"""Episode results (the JSON both `afford team` and `afford solve` write) and the
+in-process, batched rollout of a scenario under a policy (no ROS).
+
+Result fields: targets_completed, targets_total, steps (ticks played), makespan (tick of
+the last visit, 0 if none), credit (targets completed per robot name), visits as
+[tick, target, robot index] sorted by tick then target, robots (names, in index order).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import torch
+
+from .rewards import RewardConfig
+from .scenario import Scenario
+from .world import ContinuousWorld, TeamView
+
+
+@dataclass
+class EpisodeResult:
+    robots: list[str]
+    targets_total: int
+    targets_completed: int
+    steps: int
+    makespan: int
+    credit: dict[str, int]
+    visits: list[list[int]]
+    missed_deadlines: dict[str, int] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+    @classmethod
+    def from_world(cls, world: ContinuousWorld, scenario: Scenario, env: int = 0, **extra) -> "EpisodeResult":
+        names = scenario.robot_names
+        by, ticks = world.visited_by[env].tolist(), world.visit_tick[env].tolist()
+        visits = sorted([t, j, r] for j, (r, t) in enumerate(zip(by, ticks)) if r >= 0)
+        credit = world.credit[env].tolist()
+        return cls(
+            robots=names,
+            targets_total=len(scenario.targets),
+            targets_completed=len(visits),
+            steps=int(world.t[env]),
+            makespan=max((v[0] for v in visits), default=0),
+            credit={n: int(c) for n, c in zip(names, credit)},
+            visits=visits,
+            **extra,
+        )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def summarize(episodes: list[dict]) -> dict:
+    """The result JSON: one episode's fields, or totals plus the list for several."""
+    if len(episodes) == 1:
+        return dict(episodes[0])
+    total = lambda key: sum(e[key] for e in episodes)  # noqa: E731
+    credit: dict[str, int] = {}
+    for e in episodes:
+        for name, c in e["credit"].items():
+            credit[name] = credit.get(name, 0) + c
+    return {
+        "targets_completed": total("targets_completed"),
+        "targets_total": total("targets_total"),
+        "steps": total("steps"),
+        "makespan": max(e["makespan"] for e in episodes),
+        "credit": credit,
+        "wall_time_s": total("wall_time_s"),
+        "episodes": episodes,
+    }
+
+
+def rollout(
+    scenario: Scenario,
+    act: Callable[[TeamView], torch.Tensor],
+    rewards: RewardConfig | None = None,
+) -> tuple[EpisodeResult, float]:
+    """Play one episode in the batched world (batch 1); returns (result, total reward)."""
+    world = ContinuousWorld.from_scenarios([scenario], rewards)
+    total = 0.0
+    start = time.perf_counter()
+    while not bool(world.done.all()):
+        step = world.step(act(world.view()))
+        total += float(step.rewards.sum())
+    return EpisodeResult.from_world(world, scenario, wall_time_s=time.perf_counter() - start), total
+
+
+def rollout_batch(
+    scenarios: list[Scenario],
+    act: Callable[[TeamView], torch.Tensor],
+    rewards: RewardConfig | None = None,
+) -> dict:
+    """Play many same-sized scenarios at once; returns target_rate, avg_steps, avg_reward
+    (summed over robots, per episode) and the per-episode tensors."""
+    world = ContinuousWorld.from_scenarios(scenarios, rewards)
+    total = torch.zeros(world.batch)
+    while not bool(world.done.all()):
+        total += world.step(act(world.view())).rewards.sum(-1)
+    return {
+        "target_rate": float(world.visited.float().mean()),
+        "avg_steps": float(world.t.float().mean()),
+        "avg_reward": float(total.mean()),
+        "steps": world.t.clone(),
+        "completed": world.visited.sum(-1),
+    }

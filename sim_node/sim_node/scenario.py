@@ -1,0 +1,226 @@
+"""Scenarios: the paper's random instances, and the JSON file format (a contract).
+
+A scenario fixes one episode: the robots (name, start, capability b_i), the targets
+(position, requirement a_j) and the step limit. Generation follows Section 5 of the
+paper: capabilities b_i ~ U(0.3, 1.0); requirements "from a similar distribution"
+constrained so that a feasible allocation exists. We read that as U(0.3, 1.0)
+conditioned on a_j <= max_i b_i, i.e. a_j ~ U(0.3, max_i b_i), so every target is
+affordable by at least the most capable robot and nothing else is constrained.
+Positions follow MPE's simple_spread: robots U(-1, 1)^2, targets 0.95 * U(-1, 1)^2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .errors import ScenarioError
+
+ARENA = 1.0  # the continuous arena is [-ARENA, ARENA]^2
+CAPABILITY_RANGE = (0.3, 1.0)
+DEFAULT_MAX_STEPS = 200
+WORLDS = ("continuous", "grid")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_DECIMALS = 4  # generated files are for people to read and edit
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    name: str
+    x: float
+    y: float
+    capability: float
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    x: float
+    y: float
+    requirement: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    world: str
+    robots: tuple[RobotSpec, ...]
+    targets: tuple[TargetSpec, ...]
+    max_steps: int = DEFAULT_MAX_STEPS
+    seed: int | None = None
+    grid: dict[str, Any] | None = field(default=None)
+
+    @property
+    def robot_names(self) -> list[str]:
+        return [r.name for r in self.robots]
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"world": self.world}
+        if self.grid is not None:
+            out["grid"] = self.grid
+        out["robots"] = [
+            {"name": r.name, "x": r.x, "y": r.y, "capability": r.capability} for r in self.robots
+        ]
+        out["targets"] = [{"x": t.x, "y": t.y, "requirement": t.requirement} for t in self.targets]
+        out["max_steps"] = self.max_steps
+        out["seed"] = self.seed
+        return out
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+def sample_continuous(batch: int, n_robots: int, n_targets: int, generator: torch.Generator):
+    """Draw `batch` random continuous instances as tensors (the one sampling rule).
+
+    Returns positions [B, N, 2], capabilities [B, N], target positions [B, M, 2] and
+    requirements [B, M], all float32. Training samples batches with this directly.
+    """
+    if n_robots < 1 or n_targets < 1:
+        raise ScenarioError(f"need at least one robot and one target, got {n_robots} and {n_targets}")
+    lo, hi = CAPABILITY_RANGE
+    pos = (torch.rand(batch, n_robots, 2, generator=generator) * 2 - 1) * ARENA
+    cap = lo + (hi - lo) * torch.rand(batch, n_robots, generator=generator)
+    tpos = (torch.rand(batch, n_targets, 2, generator=generator) * 2 - 1) * (0.95 * ARENA)
+    top = cap.max(dim=1, keepdim=True).values
+    req = lo + (top - lo) * torch.rand(batch, n_targets, generator=generator)
+    return pos, cap, tpos, torch.minimum(req, top)
+
+
+def generate_continuous(
+    n_robots: int = 5, n_targets: int = 5, seed: int = 0, max_steps: int = DEFAULT_MAX_STEPS
+) -> Scenario:
+    """One seeded continuous scenario, values rounded for a readable file."""
+    if max_steps < 1:
+        raise ScenarioError(f"max_steps must be at least 1, got {max_steps}")
+    gen = torch.Generator().manual_seed(int(seed))
+    pos, cap, tpos, req = (t[0].tolist() for t in sample_continuous(1, n_robots, n_targets, gen))
+    q = 10**_DECIMALS
+    caps = [round(c, _DECIMALS) for c in cap]
+    top = max(caps)
+    robots = tuple(
+        RobotSpec(f"robot_{i}", round(p[0], _DECIMALS), round(p[1], _DECIMALS), caps[i])
+        for i, p in enumerate(pos)
+    )
+    # Round requirements down so rounding can never make a target unaffordable.
+    targets = tuple(
+        TargetSpec(round(p[0], _DECIMALS), round(p[1], _DECIMALS), min(math.floor(a * q) / q, top))
+        for p, a in zip(tpos, req)
+    )
+    return validate(
+        Scenario("continuous", robots, targets, max_steps=max_steps, seed=int(seed)).to_dict(),
+        source=f"generated scenario (seed {seed})",
+    )
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    return float(value)
+
+
+def _keys(obj: Any, where: str, required: set[str], optional: set[str] = frozenset()) -> dict:
+    if not isinstance(obj, dict):
+        raise ScenarioError(f"{where}: expected an object, got {type(obj).__name__}")
+    unknown = set(obj) - required - set(optional)
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown key {sorted(unknown)[0]!r} (allowed: {', '.join(sorted(required | set(optional)))})"
+        )
+    missing = required - set(obj)
+    if missing:
+        raise ScenarioError(f"{where}: missing key {sorted(missing)[0]!r}")
+    return obj
+
+
+def _in_arena(x: float, y: float, where: str) -> None:
+    if abs(x) > ARENA or abs(y) > ARENA:
+        raise ScenarioError(f"{where}: position ({x}, {y}) is outside the arena [-{ARENA}, {ARENA}]^2")
+
+
+def validate(data: Any, source: str = "scenario") -> Scenario:
+    """Check a parsed scenario object and build a Scenario; errors name the field."""
+    obj = _keys(data, source, {"world", "robots", "targets"}, {"grid", "max_steps", "seed"})
+    world = obj["world"]
+    if world not in WORLDS:
+        raise ScenarioError(f"{source}: world: expected one of {', '.join(WORLDS)}, got {world!r}")
+    if world == "grid":
+        raise ScenarioError(f"{source}: world 'grid' is not supported by this version (continuous only)")
+    if "grid" in obj:
+        raise ScenarioError(f"{source}: grid: only allowed when world is 'grid'")
+
+    robots_raw = obj["robots"]
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise ScenarioError(f"{source}: robots: expected a non-empty list")
+    robots = []
+    for i, r in enumerate(robots_raw):
+        where = f"{source}: robots[{i}]"
+        _keys(r, where, {"name", "x", "y", "capability"})
+        name = r["name"]
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise ScenarioError(f"{where}.name: expected a ROS name token like 'robot_0', got {name!r}")
+        x, y = _number(r["x"], f"{where}.x"), _number(r["y"], f"{where}.y")
+        cap = _number(r["capability"], f"{where}.capability")
+        if cap < 0:
+            raise ScenarioError(f"{where}.capability: must be >= 0, got {cap}")
+        _in_arena(x, y, where)
+        robots.append(RobotSpec(name, x, y, cap))
+    names = [r.name for r in robots]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup is not None:
+        raise ScenarioError(f"{source}: robots: name {dup!r} is used twice")
+
+    targets_raw = obj["targets"]
+    if not isinstance(targets_raw, list) or not targets_raw:
+        raise ScenarioError(f"{source}: targets: expected a non-empty list")
+    top = max(r.capability for r in robots)
+    targets = []
+    for j, t in enumerate(targets_raw):
+        where = f"{source}: targets[{j}]"
+        _keys(t, where, {"x", "y", "requirement"})
+        x, y = _number(t["x"], f"{where}.x"), _number(t["y"], f"{where}.y")
+        req = _number(t["requirement"], f"{where}.requirement")
+        if req <= 0:
+            raise ScenarioError(f"{where}.requirement: must be > 0 (capability ratios divide by it), got {req}")
+        _in_arena(x, y, where)
+        # Compare as the world does (float32), so a file that validates is feasible there.
+        if torch.tensor(req, dtype=torch.float32) > torch.tensor(top, dtype=torch.float32):
+            raise ScenarioError(
+                f"{where}.requirement: {req} exceeds every robot's capability (max {top}); "
+                "no robot can afford this target"
+            )
+        targets.append(TargetSpec(x, y, req))
+
+    max_steps = obj.get("max_steps", DEFAULT_MAX_STEPS)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ScenarioError(f"{source}: max_steps: expected a positive integer, got {max_steps!r}")
+    seed = obj.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise ScenarioError(f"{source}: seed: expected an integer or null, got {seed!r}")
+    return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed)
+
+
+def load(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    return validate(data, source=str(path))
+
+
+def save(scenario: Scenario, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
