@@ -18,7 +18,7 @@ venv: $(STAMP)
 $(STAMP): requirements.txt $(SETUPS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	$(BIN)/python -m pip install --quiet --no-deps $(addprefix -e ,$(PACKAGES))
+	$(BIN)/python -m pip install --quiet --no-deps --config-settings editable_mode=compat $(addprefix -e ,$(PACKAGES))
 	touch $@
 
 demo: $(STAMP)

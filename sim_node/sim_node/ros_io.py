@@ -11,6 +11,7 @@ import math
 import time
 
 import numpy as np
+import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -183,3 +184,18 @@ class RateLimitedWarnings:
             self._last[topic] = now
         else:
             self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
+
+
+def spin_until(nodes, done, executor=None) -> None:
+    """Spin `nodes` on one executor until done() is true or ROS shuts down."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = executor or SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        while rclpy.ok() and not done():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        for node in nodes:
+            executor.remove_node(node)

@@ -1,0 +1,77 @@
+"""What a robot believes about its teammates, built only from their pose and capability
+topics. No ROS here: the node feeds messages in, asks who to wait for and who is in the team.
+
+A teammate is *in the team* at tick t once its capability is known and its last pose is at
+most `stale_ticks` old. The robot *waits* at tick t for every teammate that is not stale
+(counting from its last pose, or from when it was discovered if no pose came yet) and whose
+pose of tick t or capability is still missing. Team order is natural name order
+(robot_2 before robot_10), the same order the in-process rollout uses for generated
+scenarios, so both compute bit-identical affordances.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+
+def natural_key(name: str):
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
+@dataclass
+class Teammate:
+    name: str
+    seen_at: int  # the ego's tick when this teammate was discovered
+    capability: float | None = None
+    pose_tick: int | None = None
+    x: float = 0.0
+    y: float = 0.0
+
+    def last_tick(self) -> int:
+        return self.pose_tick if self.pose_tick is not None else self.seen_at
+
+
+class TeamModel:
+    def __init__(self, ego: str, stale_ticks: int = 3):
+        self.ego = ego
+        self.stale_ticks = stale_ticks
+        self.mates: dict[str, Teammate] = {}
+
+    def discover(self, name: str, tick: int) -> None:
+        if name != self.ego and name not in self.mates:
+            self.mates[name] = Teammate(name, seen_at=max(tick, 0))
+
+    def forget(self, name: str) -> None:
+        self.mates.pop(name, None)
+
+    def set_capability(self, name: str, value: float) -> None:
+        if name in self.mates:
+            self.mates[name].capability = value
+
+    def set_pose(self, name: str, tick: int, x: float, y: float) -> None:
+        mate = self.mates.get(name)
+        if mate is not None and (mate.pose_tick is None or tick >= mate.pose_tick):
+            mate.pose_tick, mate.x, mate.y = tick, x, y
+
+    def new_episode(self) -> None:
+        """Ticks restart at 0: forget poses, keep who is there and what they can do."""
+        for mate in self.mates.values():
+            mate.pose_tick, mate.seen_at = None, 0
+
+    def _fresh(self, mate: Teammate, tick: int) -> bool:
+        return tick - mate.last_tick() <= self.stale_ticks
+
+    def waiting_for(self, tick: int) -> list[str]:
+        return [
+            m.name
+            for m in self.mates.values()
+            if self._fresh(m, tick) and (m.capability is None or m.pose_tick != tick)
+        ]
+
+    def members(self, tick: int) -> list[Teammate]:
+        """Teammates in the team at `tick`, in team order (without the ego)."""
+        mates = [
+            m for m in self.mates.values() if m.capability is not None and m.pose_tick is not None and self._fresh(m, tick)
+        ]
+        return sorted(mates, key=lambda m: natural_key(m.name))

@@ -1,0 +1,37 @@
+"""Talk to running robots through standard ROS interfaces (parameter services)."""
+
+from __future__ import annotations
+
+import os
+
+from sim_node.errors import ConfigError
+
+ROBOT_NODE = "robot_node"
+
+
+def set_policy(robot: str, policy: str, timeout_s: float = 10.0) -> str:
+    """Set /<robot>/robot_node's `policy` parameter; returns a line saying what happened."""
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    service = f"/{robot.strip('/')}/{ROBOT_NODE}/set_parameters"
+    rclpy.init(args=[])
+    node = rclpy.create_node("afford_policy_client")
+    try:
+        client = node.create_client(SetParameters, service)
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise ConfigError(f"no robot answers on {service} within {timeout_s:.0f} s (is {robot} running?)")
+        value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=policy)
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name="policy", value=value)]))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout_s)
+        if future.result() is None:
+            raise ConfigError(f"{service} did not reply within {timeout_s:.0f} s")
+        outcome = future.result().results[0]
+        if not outcome.successful:
+            raise ConfigError(f"{robot} refused policy {policy!r}: {outcome.reason}")
+        return f"{robot}: policy is now {policy}"
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()

@@ -1,0 +1,39 @@
+"""Short tables for people (the JSON is for machines)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def result_table(result: dict, title: str = "") -> str:
+    lines = [title] if title else []
+    episodes = result.get("episodes")
+    if episodes:
+        lines.append(f"{'episode':>7} {'targets':>9} {'steps':>6} {'makespan':>9} {'wall s':>8}")
+        for k, e in enumerate(episodes):
+            lines.append(
+                f"{k:>7} {e['targets_completed']:>4}/{e['targets_total']:<4} {e['steps']:>6} {e['makespan']:>9}"
+                f" {e.get('wall_time_s', 0.0):>8.3f}"
+            )
+    lines.append(f"targets completed  {result['targets_completed']}/{result['targets_total']}")
+    lines.append(f"steps              {result['steps']}")
+    lines.append(f"makespan           {result['makespan']}")
+    wall = result.get("run_wall_time_s", result.get("wall_time_s"))
+    if wall is not None:
+        lines.append(f"wall time          {wall:.2f} s")
+    missed = result.get("missed_deadlines") or {}
+    if not missed and episodes:
+        for e in episodes:
+            for name, c in (e.get("missed_deadlines") or {}).items():
+                missed[name] = missed.get(name, 0) + c
+    lines.append(f"{'robot':<12} {'credit':>6}" + (f" {'missed deadlines':>17}" if missed else ""))
+    for name, credit in result["credit"].items():
+        extra = f" {missed.get(name, 0):>17}" if missed else ""
+        lines.append(f"{name:<12} {credit:>6}{extra}")
+    return "\n".join(lines)
+
+
+def write_json(path: str | Path | None, data: dict) -> None:
+    if path:
+        Path(path).write_text(json.dumps(data, indent=2) + "\n")

@@ -1,0 +1,173 @@
+"""Team configs (a contract): which scenario, how to step, and each robot's policy.
+
+    scenario: demo_scenario.json            # relative to this YAML, or generated:
+    # scenario: {world: continuous, robots: 5, targets: 5, seed: 3}
+    stepping: {mode: lockstep, deadline_s: 1.0}   # or {mode: realtime, rate_hz: 10}
+    episodes: 1
+    default: {policy: affordance}
+    robots:
+      robot_3: {policy: greedy}
+
+With a scenario file every episode replays it; a generated scenario uses seed, seed + 1, ...
+for successive episodes. Every error names the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from policies.affordance import DELTA, RHO
+from policies.registry import PolicyOptions, check_policy_name
+from sim_node.errors import ConfigError, ScenarioError
+from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, load
+
+ROBOT_KEYS = {"policy": str, "checkpoint": str, "rho": float, "delta": float, "stale_ticks": int, "teammate_wait_s": float}
+_GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    policy: str = "affordance"
+    checkpoint: str = ""
+    rho: float = RHO
+    delta: float = DELTA
+    stale_ticks: int = 3
+    teammate_wait_s: float = 0.3
+
+    def options(self) -> PolicyOptions:
+        return PolicyOptions(rho=self.rho, delta=self.delta, checkpoint=self.checkpoint)
+
+
+@dataclass(frozen=True)
+class TeamConfig:
+    scenarios: tuple[Scenario, ...]  # one per episode
+    stepping: str = "lockstep"
+    deadline_s: float = 1.0
+    rate_hz: float = 10.0
+    robots: dict[str, RobotConfig] = field(default_factory=dict)  # every scenario robot
+    source: str = "team config"
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.scenarios[0]
+
+
+def _fail(where: str, message: str):
+    raise ConfigError(f"{where}: {message}")
+
+
+def _check_type(value: Any, kind: type, where: str):
+    ok = isinstance(value, kind) and not isinstance(value, bool)
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value, ok = float(value), True
+    if not ok:
+        _fail(where, f"expected {kind.__name__}, got {value!r}")
+    if kind is float and not math.isfinite(value):
+        _fail(where, f"must be finite, got {value!r}")
+    return value
+
+
+def _robot_config(raw: Any, base: RobotConfig, where: str, relative_to: Path) -> RobotConfig:
+    if not isinstance(raw, dict):
+        _fail(where, f"expected a mapping of robot settings, got {raw!r}")
+    values = {}
+    for key, value in raw.items():
+        if key not in ROBOT_KEYS:
+            _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(ROBOT_KEYS)})")
+        values[key] = _check_type(value, ROBOT_KEYS[key], f"{where}.{key}")
+    if "policy" in values:
+        try:
+            check_policy_name(values["policy"])
+        except ConfigError as exc:
+            _fail(f"{where}.policy", str(exc))
+    for key in ("rho", "delta", "teammate_wait_s"):
+        if key in values and values[key] <= 0:
+            _fail(f"{where}.{key}", f"must be positive, got {values[key]}")
+    if values.get("checkpoint"):
+        values["checkpoint"] = str((relative_to / values["checkpoint"]).resolve())
+    return replace(base, **values)
+
+
+def _scenarios(raw: Any, episodes: int, where: str, relative_to: Path) -> tuple[Scenario, ...]:
+    try:
+        if isinstance(raw, str):
+            return (load(relative_to / raw),) * episodes
+        if isinstance(raw, dict):
+            unknown = set(raw) - _GENERATED_KEYS
+            if unknown:
+                _fail(f"{where}.{sorted(unknown)[0]}", f"unknown key (allowed: {', '.join(sorted(_GENERATED_KEYS))})")
+            world = raw.get("world", "continuous")
+            if world != "continuous":
+                _fail(f"{where}.world", f"generated scenarios support 'continuous', got {world!r}")
+            n, m = raw.get("robots", 5), raw.get("targets", 5)
+            seed, max_steps = raw.get("seed", 0), raw.get("max_steps", DEFAULT_MAX_STEPS)
+            for key, value in (("robots", n), ("targets", m), ("seed", seed), ("max_steps", max_steps)):
+                _check_type(value, int, f"{where}.{key}")
+            return tuple(generate_continuous(n, m, seed=seed + k, max_steps=max_steps) for k in range(episodes))
+    except ScenarioError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    _fail(where, f"expected a scenario file name or a mapping, got {raw!r}")
+
+
+def parse(data: Any, source: str = "team config", relative_to: Path = Path(".")) -> TeamConfig:
+    if not isinstance(data, dict):
+        _fail(source, "expected a mapping at the top level")
+    allowed = {"scenario", "stepping", "episodes", "default", "robots"}
+    for key in data:
+        if key not in allowed:
+            _fail(f"{source}: {key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    if "scenario" not in data:
+        _fail(source, "missing key 'scenario'")
+    episodes = _check_type(data.get("episodes", 1), int, f"{source}: episodes")
+    if episodes < 1:
+        _fail(f"{source}: episodes", f"must be at least 1, got {episodes}")
+
+    stepping = data.get("stepping", {}) or {}
+    if not isinstance(stepping, dict):
+        _fail(f"{source}: stepping", f"expected a mapping, got {stepping!r}")
+    mode = stepping.get("mode", "lockstep")
+    allowed_step = {"lockstep": {"mode", "deadline_s"}, "realtime": {"mode", "rate_hz"}}
+    if mode not in allowed_step:
+        _fail(f"{source}: stepping.mode", f"expected lockstep or realtime, got {mode!r}")
+    for key in stepping:
+        if key not in allowed_step[mode]:
+            _fail(f"{source}: stepping.{key}", f"unknown key for {mode} (allowed: {', '.join(sorted(allowed_step[mode]))})")
+    deadline = _check_type(stepping.get("deadline_s", 1.0), float, f"{source}: stepping.deadline_s")
+    rate = _check_type(stepping.get("rate_hz", 10.0), float, f"{source}: stepping.rate_hz")
+    if deadline <= 0 or rate <= 0:
+        _fail(f"{source}: stepping", "deadline_s and rate_hz must be positive")
+
+    scenarios = _scenarios(data["scenario"], episodes, f"{source}: scenario", relative_to)
+    base = _robot_config(data.get("default", {}) or {}, RobotConfig(), f"{source}: default", relative_to)
+    overrides = data.get("robots", {}) or {}
+    if not isinstance(overrides, dict):
+        _fail(f"{source}: robots", f"expected a mapping from robot name to settings, got {overrides!r}")
+    names = scenarios[0].robot_names
+    for name in overrides:
+        if name not in names:
+            _fail(f"{source}: robots.{name}", f"no robot of that name in the scenario (robots: {', '.join(names)})")
+    robots = {
+        n: _robot_config(overrides[n], base, f"{source}: robots.{n}", relative_to) if n in overrides else base
+        for n in names
+    }
+    return TeamConfig(scenarios, mode, deadline, rate, robots, source)
+
+
+def load_team(path: str | Path) -> TeamConfig:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read team config ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML{at}") from None
+    return parse(data, source=str(path), relative_to=path.parent)
