@@ -179,7 +179,7 @@ class RobotNode(Node):
             self._warn.drop(f"/{self.robot}/pose", str(exc))
             return
         if self._pose is not None and pose[0] < self._pose[0]:
-            self._new_episode()
+            self._new_episode(pose[0])
         if self._pose is None or pose[0] > self._pose[0]:
             self._prev_pose, self._pose = self._pose, pose
         self._try_act()
@@ -192,10 +192,10 @@ class RobotNode(Node):
             return
         self._try_act()
 
-    def _new_episode(self) -> None:
+    def _new_episode(self, tick: int) -> None:
         self._pose = self._prev_pose = None
         self._acted_tick = self._wait_tick = -1
-        self.model.new_episode()
+        self.model.new_episode(tick)
         self._policy.reset()
 
     # ------------------------------------------------------------------ deciding

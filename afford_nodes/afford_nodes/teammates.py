@@ -50,14 +50,19 @@ class TeamModel:
             self.mates[name].capability = value
 
     def set_pose(self, name: str, tick: int, x: float, y: float) -> None:
+        # Messages of one publisher arrive in order, so the last one received is the latest,
+        # also across an episode boundary where ticks restart.
         mate = self.mates.get(name)
-        if mate is not None and (mate.pose_tick is None or tick >= mate.pose_tick):
+        if mate is not None:
             mate.pose_tick, mate.x, mate.y = tick, x, y
 
-    def new_episode(self) -> None:
-        """Ticks restart at 0: forget poses, keep who is there and what they can do."""
+    def new_episode(self, tick: int = 0) -> None:
+        """Ticks restarted: forget poses of the old episode (those after `tick`), keep who
+        is there and what they can do. Poses of the new episode that came first are kept."""
         for mate in self.mates.values():
-            mate.pose_tick, mate.seen_at = None, 0
+            if mate.pose_tick is not None and mate.pose_tick > tick:
+                mate.pose_tick = None
+            mate.seen_at = tick
 
     def _fresh(self, mate: Teammate, tick: int) -> bool:
         return tick - mate.last_tick() <= self.stale_ticks
@@ -72,6 +77,8 @@ class TeamModel:
     def members(self, tick: int) -> list[Teammate]:
         """Teammates in the team at `tick`, in team order (without the ego)."""
         mates = [
-            m for m in self.mates.values() if m.capability is not None and m.pose_tick is not None and self._fresh(m, tick)
+            m
+            for m in self.mates.values()
+            if m.capability is not None and m.pose_tick is not None and m.pose_tick <= tick and self._fresh(m, tick)
         ]
         return sorted(mates, key=lambda m: natural_key(m.name))
