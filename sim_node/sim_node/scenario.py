@@ -74,17 +74,24 @@ class Scenario:
 # --------------------------------------------------------------------------- sampling
 
 
-def sample_continuous(batch: int, n_robots: int, n_targets: int, generator: torch.Generator):
+def sample_continuous(
+    batch: int, n_robots: int, n_targets: int, generator: torch.Generator, capabilities: torch.Tensor | None = None
+):
     """Draw `batch` random continuous instances as tensors (the one sampling rule).
 
     Returns positions [B, N, 2], capabilities [B, N], target positions [B, M, 2] and
     requirements [B, M], all float32. Training samples batches with this directly.
+    `capabilities` [N] fixes the team (new starts and targets for the same robots).
     """
     if n_robots < 1 or n_targets < 1:
         raise ScenarioError(f"need at least one robot and one target, got {n_robots} and {n_targets}")
     lo, hi = CAPABILITY_RANGE
     pos = (torch.rand(batch, n_robots, 2, generator=generator) * 2 - 1) * ARENA
     cap = lo + (hi - lo) * torch.rand(batch, n_robots, generator=generator)
+    if capabilities is not None:
+        if capabilities.shape != (n_robots,):
+            raise ScenarioError(f"capabilities: expected {n_robots} values, got {tuple(capabilities.shape)}")
+        cap = capabilities.to(torch.float32).expand(batch, n_robots).clone()
     tpos = (torch.rand(batch, n_targets, 2, generator=generator) * 2 - 1) * (0.95 * ARENA)
     top = cap.max(dim=1, keepdim=True).values
     req = lo + (top - lo) * torch.rand(batch, n_targets, generator=generator)
@@ -92,15 +99,22 @@ def sample_continuous(batch: int, n_robots: int, n_targets: int, generator: torc
 
 
 def generate_continuous(
-    n_robots: int = 5, n_targets: int = 5, seed: int = 0, max_steps: int = DEFAULT_MAX_STEPS
+    n_robots: int = 5,
+    n_targets: int = 5,
+    seed: int = 0,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    capabilities: list[float] | None = None,
 ) -> Scenario:
-    """One seeded continuous scenario, values rounded for a readable file."""
+    """One seeded continuous scenario, values rounded for a readable file.
+
+    With `capabilities` the robots keep those (a team playing a new episode)."""
     if max_steps < 1:
         raise ScenarioError(f"max_steps must be at least 1, got {max_steps}")
     gen = torch.Generator().manual_seed(int(seed))
-    pos, cap, tpos, req = (t[0].tolist() for t in sample_continuous(1, n_robots, n_targets, gen))
+    fixed = None if capabilities is None else torch.tensor(capabilities, dtype=torch.float64)
+    pos, cap, tpos, req = (t[0].tolist() for t in sample_continuous(1, n_robots, n_targets, gen, fixed))
     q = 10**_DECIMALS
-    caps = [round(c, _DECIMALS) for c in cap]
+    caps = list(capabilities) if capabilities is not None else [round(c, _DECIMALS) for c in cap]
     top = max(caps)
     robots = tuple(
         RobotSpec(f"robot_{i}", round(p[0], _DECIMALS), round(p[1], _DECIMALS), caps[i])

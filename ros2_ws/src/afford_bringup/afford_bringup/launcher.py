@@ -151,7 +151,7 @@ def _run_processes(config: TeamConfig, run_dir: Path, params_file: Path, verbose
         clean_stale_shm()
 
 
-def _run_single_process(config: TeamConfig, params: dict, timeout_s: float) -> None:
+def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verbose: bool) -> None:
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -162,7 +162,8 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float) -> N
     def overrides(values: dict):
         return [Parameter(k, value=v) for k, v in values.items()]
 
-    rclpy.init(args=[])
+    # The nodes' INFO lines go to the terminal here; keep it to warnings unless asked.
+    rclpy.init(args=[] if verbose else ["--ros-args", "--log-level", "warn"])
     nodes = []
     try:
         sim = SimNode(parameter_overrides=overrides(params["/sim"]))
@@ -200,7 +201,7 @@ def run_team(
     started = time.perf_counter()
     if single_process:
         os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
-        _run_single_process(config, params, timeout_s)
+        _run_single_process(config, params, timeout_s, verbose)
     else:
         _run_processes(config, run_dir, params_file, verbose, timeout_s)
     result_path = run_dir / "result.json"

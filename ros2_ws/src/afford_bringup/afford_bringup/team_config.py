@@ -9,7 +9,8 @@
       robot_3: {policy: greedy}
 
 With a scenario file every episode replays it; a generated scenario uses seed, seed + 1, ...
-for successive episodes. Every error names the file and the key.
+for successive episodes, keeping the first episode's robot capabilities (the robots are the
+same nodes throughout). Several files can be listed, one per episode, if their robots agree. Every error names the file and the key.
 """
 
 from __future__ import annotations
@@ -97,6 +98,12 @@ def _scenarios(raw: Any, episodes: int, where: str, relative_to: Path) -> tuple[
     try:
         if isinstance(raw, str):
             return (load(relative_to / raw),) * episodes
+        if isinstance(raw, list) and raw and all(isinstance(r, str) for r in raw):
+            if episodes not in (1, len(raw)):
+                _fail(where, f"a list of {len(raw)} scenario files plays {len(raw)} episodes; episodes says {episodes}")
+            scenarios = tuple(load(relative_to / r) for r in raw)
+            _check_same_team(scenarios, raw, where)
+            return scenarios
         if isinstance(raw, dict):
             unknown = set(raw) - _GENERATED_KEYS
             if unknown:
@@ -108,10 +115,22 @@ def _scenarios(raw: Any, episodes: int, where: str, relative_to: Path) -> tuple[
             seed, max_steps = raw.get("seed", 0), raw.get("max_steps", DEFAULT_MAX_STEPS)
             for key, value in (("robots", n), ("targets", m), ("seed", seed), ("max_steps", max_steps)):
                 _check_type(value, int, f"{where}.{key}")
-            return tuple(generate_continuous(n, m, seed=seed + k, max_steps=max_steps) for k in range(episodes))
+            # A team keeps its robots: later episodes draw new starts and targets for the
+            # capabilities of the first (a robot node's capability is fixed when it starts).
+            first = generate_continuous(n, m, seed=seed, max_steps=max_steps)
+            caps = [r.capability for r in first.robots]
+            rest = (generate_continuous(n, m, seed=seed + k, max_steps=max_steps, capabilities=caps) for k in range(1, episodes))
+            return (first, *rest)
     except ScenarioError as exc:
         raise ConfigError(f"{where}: {exc}") from None
-    _fail(where, f"expected a scenario file name or a mapping, got {raw!r}")
+    _fail(where, f"expected a scenario file name, a list of them, or a mapping, got {raw!r}")
+
+
+def _check_same_team(scenarios: tuple[Scenario, ...], files: list[str], where: str) -> None:
+    first = [(r.name, r.capability) for r in scenarios[0].robots]
+    for scenario, name in zip(scenarios[1:], files[1:]):
+        if [(r.name, r.capability) for r in scenario.robots] != first:
+            _fail(where, f"{name} has other robots (names or capabilities) than {files[0]}; one team plays all episodes")
 
 
 def parse(data: Any, source: str = "team config", relative_to: Path = Path(".")) -> TeamConfig:
