@@ -8,6 +8,7 @@ drop the message and keep their last valid state.
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -19,6 +20,7 @@ from sensor_msgs.msg import PointField
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32
 
+from .errors import AffordError
 from .world import TICK_NS
 
 FRAME = "world"
@@ -186,11 +188,25 @@ class RateLimitedWarnings:
             self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
 
 
+def make_executor():
+    """rclpy's EventsExecutor: about twice the lockstep tick rate of SingleThreadedExecutor
+    here (`afford bench ros`), since it does not rebuild a wait set over every subscription
+    for each message. AFFORD_EXECUTOR=single selects SingleThreadedExecutor instead."""
+    choice = os.environ.get("AFFORD_EXECUTOR", "events")
+    if choice == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    if choice == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
+    raise AffordError(f"AFFORD_EXECUTOR={choice!r}: expected 'events' or 'single'")
+
+
 def spin_until(nodes, done, executor=None) -> None:
     """Spin `nodes` on one executor until done() is true or ROS shuts down."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = executor or SingleThreadedExecutor()
+    executor = executor or make_executor()
     for node in nodes:
         executor.add_node(node)
     try:
