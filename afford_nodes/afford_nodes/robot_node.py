@@ -19,7 +19,7 @@ import sys
 import rclpy
 import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -70,7 +70,7 @@ class RobotNode(Node):
         self._pub_cmd = self.create_publisher(TwistStamped, f"{me}/cmd_vel", ros_io.QOS_CMD)
         self._pub_aff = self.create_publisher(Float32MultiArray, f"{me}/affordance", ros_io.QOS_AFFORDANCE)
         self.create_subscription(PoseStamped, f"{me}/pose", self._on_own_pose, ros_io.QOS_POSE)
-        self.create_subscription(PointCloud2, "/world/targets", self._on_targets, ros_io.QOS_TARGETS)
+        self.create_subscription(PointCloud2, "/world/targets", self._on_targets, ros_io.QOS_TARGETS_READER)
         self._pub_cap.publish(Float32(data=float(self._capability)))
         self._wait_timer = self.create_timer(self._team_wait_s, self._on_wait_over, clock=steady, autostart=False)
         self.create_timer(p["graph_period_s"], self._refresh_team, clock=steady)
@@ -80,8 +80,7 @@ class RobotNode(Node):
 
     def _declare_parameters(self) -> dict:
         def declare(name, default, text, read_only=False):
-            desc = ParameterDescriptor(description=text, read_only=read_only)
-            return self.declare_parameter(name, default, desc).value
+            return ros_io.declare(self, name, default, text, read_only)
 
         return {
             "robot_name": declare("robot_name", "", "robot name when not run in a namespace", True),
@@ -143,7 +142,10 @@ class RobotNode(Node):
             self.model.discover(name, tick)
             self._mate_subs[name] = [
                 self.create_subscription(
-                    Float32, f"/{name}/capability", lambda msg, n=name: self._on_mate_capability(n, msg), ros_io.QOS_CAPABILITY
+                    Float32,
+                    f"/{name}/capability",
+                    lambda msg, n=name: self._on_mate_capability(n, msg),
+                    ros_io.QOS_CAPABILITY_READER,
                 ),
                 self.create_subscription(
                     PoseStamped, f"/{name}/pose", lambda msg, n=name: self._on_mate_pose(n, msg), ros_io.QOS_POSE
@@ -178,19 +180,34 @@ class RobotNode(Node):
         except ros_io.MessageError as exc:
             self._warn.drop(f"/{self.robot}/pose", str(exc))
             return
-        if self._pose is not None and pose[0] < self._pose[0]:
-            self._new_episode(pose[0])
+        if self._pose is not None and pose[0] == 0 < self._pose[0]:
+            self._new_episode(0)  # every episode starts at tick 0
         if self._pose is None or pose[0] > self._pose[0]:
             self._prev_pose, self._pose = self._pose, pose
         self._try_act()
 
     def _on_targets(self, msg: PointCloud2) -> None:
         try:
-            self._targets = ros_io.cloud_to_targets(msg)
+            targets = ros_io.cloud_to_targets(msg)
+            self._check_same_targets(targets)
         except ros_io.MessageError as exc:
             self._warn.drop("/world/targets", str(exc))
             return
+        self._targets = targets
         self._try_act()
+
+    def _check_same_targets(self, targets) -> None:
+        """Within an episode the targets stay where they are, and ticks do not go back
+        (a new episode starts at tick 0)."""
+        last = self._targets
+        if last is None or targets[0] == 0 < last[0]:
+            return
+        if targets[0] < last[0]:
+            raise ros_io.MessageError(f"tick {targets[0]} is older than tick {last[0]} of this episode")
+        if len(targets[2]) != len(last[2]):
+            raise ros_io.MessageError(f"{len(targets[2])} targets, but this episode has {len(last[2])}")
+        if not ((targets[1] == last[1]).all() and (targets[2] == last[2]).all()):
+            raise ros_io.MessageError("target positions or requirements changed within the episode")
 
     def _new_episode(self, tick: int) -> None:
         self._pose = self._prev_pose = None

@@ -43,6 +43,12 @@ QOS_CMD = _qos(10)
 QOS_AFFORDANCE = _qos(10)
 QOS_DIAGNOSTICS = _qos(10)
 QOS_MARKERS = _qos(1)
+# Readers keep more than the writers' depth 1: a keyless topic's reader history is shared by
+# all its writers, so with depth 1 a stray publisher's message arriving just after the
+# simulator's (or a teammate's) would overwrite it before it is taken. Late joiners still
+# get only the last latched sample, since that is all a depth-1 writer keeps.
+QOS_TARGETS_READER = _qos(10, latched=True)
+QOS_CAPABILITY_READER = _qos(10, latched=True)
 
 
 class MessageError(ValueError):
@@ -188,6 +194,27 @@ class RateLimitedWarnings:
             self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
 
 
+_TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number with a decimal point (1.0, not 1)", str: "a string"}
+
+
+def declare(node, name: str, default, text: str, read_only: bool = False):
+    """Declare a node parameter; a value of the wrong type from a params file or the
+    command line fails with one message naming the parameter, not an rclpy traceback."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import ParameterException
+
+    try:
+        return node.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=read_only)).value
+    except ParameterException:
+        kind = type(default[0]) if isinstance(default, list) and default else type(default)
+        expected = _TYPE_NAMES.get(kind, kind.__name__)
+        if isinstance(default, list):
+            expected = f"a list of {expected.split(' (')[0].removeprefix('a ').removeprefix('an ')}s"
+        given = getattr(node, "_parameter_overrides", {}).get(name)
+        got = f", got {given.value!r}" if given is not None else ""
+        raise AffordError(f"{node.get_fully_qualified_name()}: parameter {name}: expected {expected}{got}") from None
+
+
 def make_executor():
     """rclpy's EventsExecutor: about twice the lockstep tick rate of SingleThreadedExecutor
     here (`afford bench ros`), since it does not rebuild a wait set over every subscription
@@ -205,13 +232,18 @@ def make_executor():
 
 
 def spin_until(nodes, done, executor=None) -> None:
-    """Spin `nodes` on one executor until done() is true or ROS shuts down."""
+    """Spin `nodes` on one executor until done() is true or ROS shuts down (SIGINT and
+    SIGTERM shut the context down through rclpy's signal handler: a normal stop)."""
+    from rclpy.executors import ExternalShutdownException
+
     executor = executor or make_executor()
     for node in nodes:
         executor.add_node(node)
     try:
         while rclpy.ok() and not done():
             executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
     finally:
         for node in nodes:
             executor.remove_node(node)

@@ -22,7 +22,6 @@ import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -77,7 +76,7 @@ class SimNode(Node):
 
     def _declare_parameters(self) -> dict:
         def declare(name, default, text):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
+            return ros_io.declare(self, name, default, text)
 
         files = declare("scenario_files", [""], "scenario JSON files, one per episode")
         single = declare("scenario_file", "", "one scenario JSON file (played `episodes` times)")

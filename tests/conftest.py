@@ -1,0 +1,73 @@
+"""Shared fixtures. ROS tests each get their own ROS_DOMAIN_ID and check afterwards that
+no process of theirs is left and no Fast DDS segment of a dead process stays in /dev/shm."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+_domains = itertools.count()
+
+
+def _domain_id() -> int:
+    # Spread over 1..200 by pid so that two suites on one host rarely meet.
+    return 1 + (os.getpid() * 37 + next(_domains)) % 200
+
+
+def processes_in_domain(domain: str) -> list[str]:
+    """Command lines of live processes (not this one) whose environment has this domain."""
+    found = []
+    needle = f"ROS_DOMAIN_ID={domain}".encode()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            env = (proc / "environ").read_bytes().split(b"\0")
+            if needle in env:
+                status = (proc / "stat").read_text().split()
+                if status[2] != "Z":
+                    found.append((proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+        except OSError:
+            continue
+    return found
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    """Environment for ROS processes of one test; yields it (a dict) for subprocesses."""
+    from afford_bringup.shm import clean_stale_shm
+
+    domain = str(_domain_id())
+    for key, value in {
+        "ROS_DOMAIN_ID": domain,
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+        "PYTHONUNBUFFERED": "1",
+    }.items():
+        monkeypatch.setenv(key, value)
+    yield dict(os.environ)
+    deadline = time.monotonic() + 10
+    while processes_in_domain(domain) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = processes_in_domain(domain)
+    clean_stale_shm()
+    assert not left, f"processes left behind: {left}"
+
+
+def afford(*args: str, env: dict, timeout: float = 240) -> subprocess.CompletedProcess:
+    """Run the `afford` command line as a user would."""
+    return subprocess.run(
+        [sys.executable, "-m", "afford_bringup.cli", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+    )

@@ -1,0 +1,160 @@
+"""ROS integration: whole teams of nodes, run the way a user runs them (`afford team`).
+
+Each test has its own ROS_DOMAIN_ID (the ros_env fixture) and leaves no process behind."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from afford_bringup.cli import solve_policy
+from afford_bringup.team_config import load_team
+from conftest import REPO, afford
+from sim_node.episode import rollout
+
+MIXED_TEAM = {
+    # Three generated episodes: three seeds in one run, the team keeping its capabilities.
+    "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21},
+    "stepping": {"mode": "lockstep", "deadline_s": 2.0},
+    "episodes": 3,
+    "default": {"policy": "affordance"},
+    "robots": {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "greedy"}},
+}
+
+
+def write_config(tmp_path: Path, config: dict, name: str = "team.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def in_process_episodes(config_path: Path) -> list[dict]:
+    config = load_team(config_path)
+    results = []
+    for scenario in config.scenarios:
+        policy = solve_policy(scenario, None, str(config_path), None)
+        policy.reset()
+        result, _ = rollout(scenario, policy.act)
+        results.append(result.to_dict())
+    return results
+
+
+def run_team(config_path: Path, out: Path, env: dict, *extra: str) -> dict:
+    proc = afford("team", str(config_path), "--json", str(out), *extra, env=env)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("mode", ["processes", "single-process"])
+def test_lockstep_team_equals_in_process_rollout(mode, tmp_path, ros_env):
+    config = write_config(tmp_path, MIXED_TEAM)
+    extra = ("--single-process",) if mode == "single-process" else ()
+    result = run_team(config, tmp_path / "result.json", ros_env, *extra)
+    expected = in_process_episodes(config)
+    assert len(result["episodes"]) == 3
+    for ros, ref in zip(result["episodes"], expected):
+        assert ros["visits"] == ref["visits"]
+        assert (ros["steps"], ros["makespan"], ros["credit"]) == (ref["steps"], ref["makespan"], ref["credit"])
+        assert sum(ros["missed_deadlines"].values()) == 0
+    # The three episodes are genuinely different scenarios.
+    assert len({json.dumps(e["visits"]) for e in expected}) == 3
+
+
+def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
+    team = afford("team", "ros2_ws/demo.yaml", "--json", str(tmp_path / "team.json"), env=ros_env)
+    assert team.returncode == 0, team.stderr
+    for line in ("targets completed  5/5", "makespan", "robot_4", "wall time"):
+        assert line in team.stdout
+    solve = afford(
+        "solve", "ros2_ws/demo_scenario.json", "--team", "ros2_ws/demo.yaml", "--json", str(tmp_path / "solve.json"),
+        env=ros_env,
+    )
+    assert solve.returncode == 0, solve.stderr
+    ros, ref = (json.loads((tmp_path / f).read_text()) for f in ("team.json", "solve.json"))
+    for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits"):
+        assert ros[key] == ref[key], key
+
+
+def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):
+    config = write_config(tmp_path, {**MIXED_TEAM, "episodes": 1})
+    garbage = subprocess.Popen(
+        [sys.executable, str(REPO / "tests" / "garbage_publisher.py"), "robot_0", "robot_2"],
+        env=ros_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(1.0)  # let it join the graph before the first tick
+        run_dir = tmp_path / "run"
+        result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(run_dir))
+    finally:
+        garbage.terminate()
+        garbage.wait(timeout=10)
+    assert result["visits"] == in_process_episodes(config)[0]["visits"]
+    assert sum(result["missed_deadlines"].values()) == 0
+    logs = {p.stem: p.read_text() for p in run_dir.glob("*.log")}
+    robot_logs = "".join(v for k, v in logs.items() if k.startswith("robot_"))
+    for topic in ("/world/targets", "/robot_0/pose", "/robot_2/capability"):
+        assert f"dropped a message on {topic}" in robot_logs, topic
+    assert "dropped a message on /robot_0/cmd_vel" in logs["sim"]
+    assert "Traceback" not in "".join(logs.values())
+
+
+def _robot_pid(domain: str, robot: str) -> int | None:
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            env = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain}".encode() in env and f"__ns:=/{robot}".encode() in cmd:
+            return int(proc.name)
+    return None
+
+
+def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
+    """While a realtime team runs: `afford policy` swaps robot_0's policy through its
+    parameter service (and refuses an unknown name), and robot_4 is killed outright;
+    the run still ends cleanly, robot_4's silence counted as missed ticks."""
+    config = write_config(
+        tmp_path,
+        {
+            "scenario": {"robots": 5, "targets": 20, "seed": 4, "max_steps": 60},
+            "stepping": {"mode": "realtime", "rate_hz": 5},
+        },
+    )
+    run_dir = tmp_path / "run"
+    team = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--json", str(tmp_path / "r.json"),
+         "--run-dir", str(run_dir)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+    )
+    try:
+        swap = afford("policy", "robot_0", "greedy", "--timeout", "30", env=ros_env, timeout=60)
+        assert swap.returncode == 0, swap.stderr
+        assert "robot_0: policy is now greedy" in swap.stdout
+        refused = afford("policy", "robot_0", "nonsense", "--timeout", "30", env=ros_env, timeout=60)
+        assert refused.returncode == 2
+        assert "unknown policy 'nonsense'" in refused.stderr and "Traceback" not in refused.stderr
+        pid = _robot_pid(ros_env["ROS_DOMAIN_ID"], "robot_4")
+        assert pid is not None
+        subprocess.run(["kill", "-9", str(pid)], check=True)
+        out, err = team.communicate(timeout=120)
+    finally:
+        if team.poll() is None:
+            team.kill()
+            team.wait()
+    assert team.returncode == 0, err
+    assert "robot_4 exited" in err
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["missed_deadlines"]["robot_4"] > 0
+    assert "policy is now greedy" in (run_dir / "robot_0.log").read_text()
+    assert "policy is now" not in (run_dir / "robot_1.log").read_text()
