@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import signal
 import sys
 from pathlib import Path
@@ -83,12 +84,19 @@ def _policy(args) -> int:
     return 0
 
 
-def _bench(args) -> int:
+def _bench_ros(args) -> dict:
     from .bench_ros import bench_ros
 
-    if args.what != "ros":
-        raise ConfigError(f"afford bench {args.what}: unknown benchmark (available: ros)")
-    write_json(args.json, bench_ros(args.robots, episodes=args.episodes))
+    return bench_ros(args.robots, episodes=args.episodes)
+
+
+# `afford bench WHAT`: name -> function(args) returning the figures for --json. Modules in
+# VERB_MODULES may add entries (and their own options through add_bench_options).
+BENCHMARKS = {"ros": _bench_ros}
+
+
+def _bench(args) -> int:
+    write_json(args.json, BENCHMARKS[args.what](args))
     return 0
 
 
@@ -131,13 +139,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the robot")
     p.set_defaults(func=_policy)
 
+    modules = [importlib.import_module(name) for name in VERB_MODULES]
+    for module in modules:
+        module.add_verbs(verbs)
+
     p = verbs.add_parser("bench", help="benchmarks that print figures", description="Benchmarks that print figures.")
-    p.add_argument("what", choices=["ros"], help="ros: lockstep ticks per second of ROS teams")
+    p.add_argument("what", choices=sorted(BENCHMARKS), help="ros: lockstep ticks per second of ROS teams")
     p.add_argument("--robots", type=int, nargs="+", default=[5, 15], help="team sizes")
     p.add_argument("--episodes", type=int, default=3, help="episodes per measurement")
     p.add_argument("--json", metavar="PATH", help="write the figures here")
+    for module in modules:
+        getattr(module, "add_bench_options", lambda parser: None)(p)
     p.set_defaults(func=_bench)
     return ap
+
+
+# Modules that add verbs: each has add_verbs(subparsers) and may have add_bench_options(parser)
+# and register entries in BENCHMARKS. Keeps each area's command line beside its code.
+VERB_MODULES: tuple[str, ...] = ()
 
 
 def main(argv=None) -> int:
