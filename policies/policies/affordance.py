@@ -12,8 +12,8 @@ Readings of the pseudo-code: d_mj is the teammate's raw distance (the delta clam
 teammate standing on the target (d_mj = 0) zeroes the ego's affordance for it.
 
 rho (the neighbour radius) is not given in the paper. The default is the diagonal of the
-continuous arena, 2 * sqrt(2): every capable teammate counts, and d_mj / rho stays in
-[0, 1] so the "reduce" branch always reduces. In a sweep (docs/affordance.md,
+continuous arena, 2 * sqrt(2): every capable teammate in the arena counts, weighted by
+its closeness to the target. In a sweep (docs/foundation.md,
 `python -m policies.rho_sweep`) small radii made the heuristic worse than greedy and the
 diagonal made it 11-22% faster than greedy on 5x5, 10x10, 15x5 and 5x15 teams.
 """

@@ -1,0 +1,130 @@
+"""The command line as a user meets it: the verbs' outputs, and one clear error (exit 2,
+no traceback) for each kind of bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from conftest import REPO, afford
+from sim_node.scenario import generate_continuous, save
+
+ENV = dict(os.environ)
+
+
+def one_error(proc: subprocess.CompletedProcess, *fragments: str) -> str:
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines and lines[0].startswith("afford: error: "), proc.stderr
+    for fragment in fragments:
+        assert fragment in proc.stderr, (fragment, proc.stderr)
+    return proc.stderr
+
+
+def test_scenario_then_solve_round_trip(tmp_path):
+    out = tmp_path / "s.json"
+    made = afford("scenario", "--robots", "4", "--targets", "6", "--seed", "9", "--out", str(out), env=ENV)
+    assert made.returncode == 0, made.stderr
+    data = json.loads(out.read_text())
+    assert (len(data["robots"]), len(data["targets"]), data["seed"]) == (4, 6, 9)
+    assert data == generate_continuous(4, 6, seed=9).to_dict()
+    results = {}
+    for planner in ("greedy", "affordance"):
+        solved = afford("solve", str(out), "--planner", planner, "--json", str(tmp_path / f"{planner}.json"), env=ENV)
+        assert solved.returncode == 0, solved.stderr
+        results[planner] = json.loads((tmp_path / f"{planner}.json").read_text())
+    for r in results.values():
+        assert r["targets_total"] == 6 and len(r["visits"]) == r["targets_completed"]
+        assert sum(r["credit"].values()) == r["targets_completed"]
+    assert results["greedy"]["visits"] != results["affordance"]["visits"]
+
+
+def _team_file(tmp_path, config) -> str:
+    path = tmp_path / "team.yaml"
+    path.write_text(config if isinstance(config, str) else yaml.safe_dump(config))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "config, fragments",
+    [
+        ({"scenario": {"robots": 3}, "bogus": 1}, ["bogus", "unknown key"]),
+        ({"scenario": {"robots": 3}, "episodes": "three"}, ["episodes", "expected int"]),
+        ({"scenario": {"robots": 3, "colour": "red"}}, ["scenario.colour", "unknown key"]),
+        ({"scenario": {"robots": 3}, "default": {"policy": "nonsense"}}, ["default.policy", "unknown policy 'nonsense'"]),
+        ({"scenario": {"robots": 3}, "robots": {"robot_9": {"policy": "greedy"}}}, ["robots.robot_9", "no robot"]),
+        ({"scenario": {"robots": 3}, "default": {"rho": -1.0}}, ["default.rho", "positive"]),
+        ({"scenario": {"robots": 3}, "stepping": {"mode": "warp"}}, ["stepping.mode"]),
+        ({"scenario": "missing.json"}, ["missing.json", "cannot read"]),
+        ("scenario: [unclosed", ["not valid YAML"]),
+    ],
+)
+def test_bad_team_config(tmp_path, config, fragments):
+    one_error(afford("team", _team_file(tmp_path, config), env=ENV), *fragments)
+
+
+def test_infeasible_scenario_in_a_team_config(tmp_path):
+    data = generate_continuous(3, 3, seed=1).to_dict()
+    data["targets"][1]["requirement"] = 1.5  # above every capability (<= 1.0)
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    one_error(afford("team", _team_file(tmp_path, {"scenario": "bad.json"}), env=ENV), "targets[1].requirement", "no robot can afford")
+
+
+@pytest.mark.parametrize(
+    "mutate, fragments",
+    [
+        (lambda d: d.update(weather="rain"), ["weather", "unknown key"]),
+        (lambda d: d["robots"][0].update(x="left"), ["robots[0].x", "expected a number"]),
+        (lambda d: d["robots"][1].update(capability=-0.2), ["robots[1].capability"]),
+        (lambda d: d["targets"][0].update(x=3.0), ["targets[0]", "arena"]),
+        (lambda d: d.update(max_steps=0), ["max_steps"]),
+    ],
+)
+def test_bad_scenario_file(tmp_path, mutate, fragments):
+    data = generate_continuous(3, 3, seed=2).to_dict()
+    mutate(data)
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(data))
+    one_error(afford("solve", str(path), env=ENV), str(path), *fragments)
+
+
+def test_scenario_that_is_not_json(tmp_path):
+    path = tmp_path / "s.json"
+    path.write_text("{robots: oops")
+    one_error(afford("solve", str(path), env=ENV), "JSON")
+
+
+def test_unknown_planner(tmp_path):
+    path = tmp_path / "s.json"
+    save(generate_continuous(2, 2, seed=0), path)
+    one_error(afford("solve", str(path), "--planner", "telepathy", env=ENV), "unknown policy 'telepathy'")
+
+
+def test_policy_swap_with_nobody_running(ros_env):
+    one_error(afford("policy", "robot_7", "greedy", "--timeout", "1", env=ros_env), "no robot answers", "robot_7")
+
+
+@pytest.mark.parametrize(
+    "module, args, fragments",
+    [
+        ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "capability:=1"], ["parameter capability", "1.0"]),
+        ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "policy:=nonsense"], ["unknown policy"]),
+        ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "capability:=-0.5"], ["capability must be >= 0"]),
+        ("sim_node.sim_node", [], ["scenario_file"]),
+        ("sim_node.sim_node", ["-p", "scenario_file:=nowhere.json"], ["nowhere.json", "cannot read"]),
+    ],
+)
+def test_node_with_bad_parameters(module, args, fragments, ros_env):
+    proc = subprocess.run(
+        [sys.executable, "-m", module, "--ros-args", *args], env=ros_env, capture_output=True, text=True, timeout=60, cwd=REPO
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for fragment in fragments:
+        assert fragment in proc.stderr, (fragment, proc.stderr)
