@@ -1,0 +1,78 @@
+"""The robot node's teammate model: who is in the team, who to wait for, stale teammates,
+episode restarts. Pure Python, fed the way the node feeds it."""
+
+from afford_nodes.teammates import TeamModel, natural_key
+
+
+def model_with(*names, stale_ticks=3):
+    m = TeamModel("robot_0", stale_ticks=stale_ticks)
+    for n in names:
+        m.discover(n, 0)
+    return m
+
+
+def test_natural_order():
+    assert sorted(["robot_10", "robot_2", "robot_1"], key=natural_key) == ["robot_1", "robot_2", "robot_10"]
+
+
+def test_ego_is_never_a_teammate():
+    m = model_with("robot_0", "robot_1")
+    assert list(m.mates) == ["robot_1"]
+
+
+def test_member_needs_capability_and_pose():
+    m = model_with("robot_1")
+    m.set_pose("robot_1", 0, 0.1, 0.2)
+    assert m.members(0) == []  # no capability yet
+    assert m.waiting_for(0) == ["robot_1"]
+    m.set_capability("robot_1", 0.7)
+    assert [t.name for t in m.members(0)] == ["robot_1"]
+    assert m.waiting_for(0) == []
+
+
+def test_waits_for_the_current_tick_pose_only():
+    m = model_with("robot_1", "robot_2")
+    for n in ("robot_1", "robot_2"):
+        m.set_capability(n, 0.5)
+        m.set_pose(n, 4, 0.0, 0.0)
+    m.set_pose("robot_1", 5, 0.3, 0.0)
+    assert m.waiting_for(5) == ["robot_2"]
+    # robot_2's tick-4 pose still counts at tick 5 (not stale yet)
+    assert [t.name for t in m.members(5)] == ["robot_1", "robot_2"]
+
+
+def test_stale_teammate_drops_out_and_is_not_waited_for():
+    m = model_with("robot_1", stale_ticks=3)
+    m.set_capability("robot_1", 0.5)
+    m.set_pose("robot_1", 2, 0.0, 0.0)
+    assert [t.name for t in m.members(5)] == ["robot_1"]  # 3 ticks old: still in
+    assert m.members(6) == []  # 4 ticks old: dropped
+    assert m.waiting_for(6) == []
+
+
+def test_a_pose_from_the_future_is_not_used_yet():
+    m = model_with("robot_1")
+    m.set_capability("robot_1", 0.5)
+    m.set_pose("robot_1", 7, 0.0, 0.0)
+    assert m.members(6) == []
+
+
+def test_new_episode_forgets_old_poses_but_keeps_early_new_ones():
+    m = model_with("robot_1", "robot_2")
+    for n in ("robot_1", "robot_2"):
+        m.set_capability(n, 0.5)
+        m.set_pose(n, 30, 0.0, 0.0)
+    m.set_pose("robot_2", 0, 0.5, 0.5)  # the new episode's tick 0 arrived before the ego's
+    m.new_episode(0)
+    assert m.mates["robot_1"].pose_tick is None
+    assert (m.mates["robot_2"].pose_tick, m.mates["robot_2"].x) == (0, 0.5)
+    assert m.waiting_for(0) == ["robot_1"]
+    assert [t.name for t in m.members(0)] == ["robot_2"]
+    assert m.mates["robot_1"].capability == 0.5  # capabilities survive episodes
+
+
+def test_forget():
+    m = model_with("robot_1")
+    m.forget("robot_1")
+    m.set_pose("robot_1", 0, 0.0, 0.0)  # a late message from a teammate that left
+    assert m.mates == {}
