@@ -49,6 +49,7 @@ class SimNode(Node):
         self._deadline_s, self._rate_hz = p["deadline_s"], p["rate_hz"]
         self._max_missed, self._start_timeout_s = p["max_missed"], p["start_timeout_s"]
         self._result_file, self._markers_on = p["result_file"], p["markers"]
+        self._await_subscribers = set(p["await_subscribers"])
         self.finished = False
         self.results: list[dict] = []
 
@@ -90,6 +91,9 @@ class SimNode(Node):
             "result_file": declare("result_file", "", "write the result JSON here after each episode"),
             "markers": declare("markers", True, "publish /viz/markers"),
             "exit_when_done": declare("exit_when_done", True, "shut down after the last episode"),
+            "await_subscribers": [
+                n for n in declare("await_subscribers", [""], "nodes (a recorder) to subscribe to the world first") if n
+            ],
         }
         files = [f for f in files if f]
         if single:
@@ -111,6 +115,12 @@ class SimNode(Node):
                 subs = {i.node_namespace.strip("/") for i in self.get_subscriptions_info_by_topic(topic)}
                 if not (names - {n}) <= subs:
                     return False
+        # Nodes named in await_subscribers (`afford team --record`'s recorder) must see tick 0.
+        awaited = ("/clock", "/world/targets", *(f"/{n}/pose" for n in self._names)) if self._await_subscribers else ()
+        for topic in awaited:
+            subs = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
+            if not self._await_subscribers <= subs:
+                return False
         return True
 
     def _check_team_ready(self) -> None:

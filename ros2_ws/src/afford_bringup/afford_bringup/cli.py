@@ -18,7 +18,9 @@ def _team(args) -> int:
     from .team_config import load_team
 
     config = load_team(args.config)
-    result = run_team(config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose)
+    result = run_team(
+        config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record
+    )
     mode = "single process" if args.single_process else "one process per node"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
     write_json(args.json, result)
@@ -110,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the result JSON here")
     p.add_argument("--run-dir", metavar="DIR", help="keep parameters, scenarios and node logs here")
     p.add_argument("--verbose", action="store_true", help="show the nodes' own output")
+    p.add_argument("--record", metavar="BAG", help="record the run from its first message into this rosbag2 bag")
     p.set_defaults(func=_team)
 
     p = verbs.add_parser("scenario", help="write a scenario file", description="Write a seeded scenario file.")
@@ -156,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Modules that add verbs: each has add_verbs(subparsers) and may have add_bench_options(parser)
 # and register entries in BENCHMARKS. Keeps each area's command line beside its code.
-VERB_MODULES: tuple[str, ...] = ()
+VERB_MODULES: tuple[str, ...] = ("afford_bringup.bag_cli",)
 
 
 def main(argv=None) -> int:

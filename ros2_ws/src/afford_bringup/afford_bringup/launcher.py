@@ -188,26 +188,43 @@ def run_team(
     run_dir: str | Path | None = None,
     verbose: bool = False,
     start_timeout_s: float = 30.0,
+    record: str | Path | None = None,
 ) -> dict:
-    """Run every episode of `config` as ROS nodes; returns the result JSON object."""
+    """Run every episode of `config` as ROS nodes; returns the result JSON object.
+    `record`: a bag directory to record the run into from its first message (recorder.py)."""
     run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params = node_parameters(config, run_dir, start_timeout_s)
+    recording = None
+    if record:
+        from .recorder import NODE_NAME, TeamRecording
+
+        params["/sim"]["await_subscribers"] = [NODE_NAME]
+        recording = TeamRecording(record, [r.name for r in config.scenario.robots], run_dir)
     params_file = run_dir / "params.yaml"
     params_file.write_text(yaml.safe_dump({k: {"ros__parameters": v} for k, v in params.items()}, sort_keys=False))
     steps = sum(s.max_steps for s in config.scenarios)
     per_tick = config.deadline_s if config.stepping == "lockstep" else 1.0 / config.rate_hz
     timeout_s = start_timeout_s + 30.0 + steps * (per_tick + 0.05)
     started = time.perf_counter()
-    if single_process:
-        os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
-        _run_single_process(config, params, timeout_s, verbose)
-    else:
-        _run_processes(config, run_dir, params_file, verbose, timeout_s)
+    try:
+        if single_process:
+            os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
+            _run_single_process(config, params, timeout_s, verbose)
+        else:
+            _run_processes(config, run_dir, params_file, verbose, timeout_s)
+    except BaseException:
+        if recording is not None:
+            recording.stop()
+        raise
+    if recording is not None:
+        recording.finish(episodes=len(config.scenarios))
     result_path = run_dir / "result.json"
     if not result_path.exists():
         raise AffordError(f"the simulator wrote no result (logs in {run_dir})")
     result = json.loads(result_path.read_text())
     result["run_wall_time_s"] = time.perf_counter() - started
     result["run_dir"] = str(run_dir)
+    if record:
+        result["bag"] = str(record)
     return result

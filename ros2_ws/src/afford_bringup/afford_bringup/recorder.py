@@ -1,0 +1,281 @@
+"""The recorder: a ROS node that writes every topic it discovers (or the ones named) into a
+rosbag2 bag (see bag_format), with each topic's type, type hash and offered QoS.
+
+Topics are found from the ROS graph every `DISCOVERY_PERIOD_S`; each is subscribed with
+a QoS every publisher is compatible with (transient_local when all publishers are, so a
+latched message published before the recorder joined is still recorded). Messages are
+written as they arrive, as serialized CDR, stamped with their receive time. A team run
+(`afford team --record`) also passes the contract's topics up front (`team_topics`), so
+they are subscribed before the simulator publishes tick 0.
+
+Run alone: `python -m afford_bringup.recorder --out BAG [--topics ...]`; SIGINT or
+SIGTERM closes the bag (summary + metadata.yaml). A chunk is flushed at least every
+FLUSH_PERIOD_S, so a SIGKILL loses at most that much.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from fnmatch import fnmatchcase
+from pathlib import Path
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from sim_node import ros_io
+from sim_node.errors import AffordError
+
+from .bag_format import BagWriter, TopicInfo, message_class, qos_from_dicts, qos_to_dict
+
+DISCOVERY_PERIOD_S = 0.1
+FLUSH_PERIOD_S = 1.0
+READER_DEPTH = 100
+NODE_NAME = "recorder"
+# Every node publishes these; recorded only when named with --topics.
+NOISE_TOPICS = ("/rosout", "/parameter_events")
+
+
+def team_topics(robot_names: list[str]) -> dict[str, tuple[str, QoSProfile]]:
+    """The contract's topics of a team (DESIGN.md topic table): name -> (type, writer QoS)."""
+    topics = {
+        "/clock": ("rosgraph_msgs/msg/Clock", ros_io.QOS_CLOCK),
+        "/world/targets": ("sensor_msgs/msg/PointCloud2", ros_io.QOS_TARGETS),
+        "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", ros_io.QOS_DIAGNOSTICS),
+        "/viz/markers": ("visualization_msgs/msg/MarkerArray", ros_io.QOS_MARKERS),
+    }
+    for r in robot_names:
+        topics[f"/{r}/pose"] = ("geometry_msgs/msg/PoseStamped", ros_io.QOS_POSE)
+        topics[f"/{r}/capability"] = ("std_msgs/msg/Float32", ros_io.QOS_CAPABILITY)
+        topics[f"/{r}/cmd_vel"] = ("geometry_msgs/msg/TwistStamped", ros_io.QOS_CMD)
+        topics[f"/{r}/affordance"] = ("std_msgs/msg/Float32MultiArray", ros_io.QOS_AFFORDANCE)
+    return topics
+
+
+def _reader_qos(writer_qos: QoSProfile) -> QoSProfile:
+    return QoSProfile(
+        history=writer_qos.history,
+        depth=max(READER_DEPTH, writer_qos.depth),
+        reliability=writer_qos.reliability,
+        durability=writer_qos.durability,
+    )
+
+
+def _hidden(topic: str) -> bool:
+    return any(part.startswith("_") for part in topic.split("/"))
+
+
+class Recorder(Node):
+    def __init__(
+        self,
+        writer: BagWriter,
+        patterns: list[str] | None = None,
+        known: dict[str, tuple[str, QoSProfile]] | None = None,
+        status_file: str | None = None,
+        **kwargs,
+    ):
+        super().__init__(NODE_NAME, **kwargs)
+        self.writer = writer
+        self._patterns = list(patterns or [])
+        self._status_file = Path(status_file) if status_file else None
+        self._subs: dict[str, object] = {}
+        self.diagnostics = 0
+        self._warned: set[str] = set()
+        self._known_depth = {name: qos.depth for name, (_, qos) in (known or {}).items()}
+        for name, (msg_type, qos) in (known or {}).items():
+            if self._wanted(name):
+                self._subscribe(name, msg_type, _reader_qos(qos), [qos_to_dict(qos)])
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
+        self.create_timer(FLUSH_PERIOD_S, self.writer.flush_chunk, clock=steady)
+        self._write_status(ready=True)
+
+    def _wanted(self, topic: str) -> bool:
+        if self._patterns:
+            return any(topic == p or fnmatchcase(topic, p) for p in self._patterns)
+        return topic not in NOISE_TOPICS and not _hidden(topic)
+
+    def _offered(self, topic: str) -> tuple[list[dict], str]:
+        infos = self.get_publishers_info_by_topic(topic)
+        qos = [qos_to_dict(i.qos_profile) for i in infos]
+        for q in qos:  # the graph reports no history depth; the contract knows it
+            if q["depth"] == 0 and topic in self._known_depth:
+                q["depth"] = self._known_depth[topic]
+        hashes = [str(i.topic_type_hash) for i in infos if str(i.topic_type_hash).startswith("RIHS01_")]
+        return qos, hashes[0] if hashes else ""
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if not self._wanted(topic):
+                continue
+            if topic in self._subs:
+                qos, digest = self._offered(topic)
+                if qos:
+                    self.writer.update_qos(topic, qos, digest)
+                continue
+            qos, digest = self._offered(topic)
+            if not qos:
+                continue  # nobody publishes it (yet)
+            if len(types) > 1 and topic not in self._warned:
+                self._warned.add(topic)
+                self.get_logger().warning(f"{topic} has several types {types}; recording {types[0]}")
+            try:
+                message_class(types[0])
+            except AffordError as exc:
+                if topic not in self._warned:
+                    self._warned.add(topic)
+                    self.get_logger().warning(f"not recording {topic}: {exc}")
+                continue
+            self._subscribe(topic, types[0], qos_from_dicts(qos, READER_DEPTH), qos, digest)
+
+    def _subscribe(self, topic: str, msg_type: str, qos: QoSProfile, offered: list[dict], digest: str = "") -> None:
+        self.writer.add_topic(TopicInfo(topic, msg_type, offered, digest))
+        cls = message_class(msg_type)
+        self._subs[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+        )
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        # Receive time on this node's system clock, as `ros2 bag record` stamps. (rclpy's
+        # EventsExecutor cannot pass MessageInfo to a callback, hence no source time.)
+        self.writer.write(topic, data, time.time_ns())
+        if topic == "/diagnostics":
+            self.diagnostics += 1
+            self._write_status(ready=True)
+
+    def _write_status(self, ready: bool) -> None:
+        if self._status_file is None:
+            return
+        tmp = self._status_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"ready": ready, "diagnostics": self.diagnostics, "topics": sorted(self._subs)}))
+        tmp.replace(self._status_file)
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._subs)
+
+
+def record(
+    out: str | Path,
+    patterns: list[str] | None = None,
+    known: dict[str, tuple[str, QoSProfile]] | None = None,
+    duration_s: float | None = None,
+    status_file: str | None = None,
+    overwrite: bool = False,
+) -> tuple[Path, dict[str, int]]:
+    """Record until SIGINT/SIGTERM (or `duration_s` wall seconds); returns the bag path and
+    the message count per topic. Initialises and shuts down rclpy itself."""
+    writer = BagWriter(out, overwrite=overwrite)
+    rclpy.init(args=["--ros-args", "--log-level", "warn"])
+    node = None
+    try:
+        node = Recorder(writer, patterns, known, status_file)
+        end = time.monotonic() + duration_s if duration_s else None
+        try:
+            ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)
+        except KeyboardInterrupt:
+            pass  # Ctrl-C is how a recording ends
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+        writer.close()
+    return writer.path, {name: t.count for name, t in writer.topics.items()}
+
+
+class TeamRecording:
+    """The recorder of `afford team --record BAG`: its own process, started (and ready,
+    subscribed to the team's contract topics) before the simulator; the simulator waits
+    for it (parameter await_subscribers) before tick 0. finish() waits for the last
+    episode summary to be recorded, then stops it with SIGINT so it closes the bag."""
+
+    READY_TIMEOUT_S = 60.0
+
+    def __init__(self, bag: str | Path, robot_names: list[str], run_dir: Path):
+        import subprocess
+
+        from .bag_format import BagError
+        from .launcher import _die_with_parent, ros_environment
+
+        self.bag = Path(bag)
+        if self.bag.exists():
+            raise BagError(f"{self.bag} already exists; choose a new --record path")
+        self.status = run_dir / "recorder.status"
+        self.log_path = run_dir / "recorder.log"
+        self._log = open(self.log_path, "wb")
+        argv = [sys.executable, "-m", "afford_bringup.recorder", "--out", str(self.bag),
+                "--status-file", str(self.status), "--team-robots", *robot_names]  # fmt: skip
+        self.proc = subprocess.Popen(
+            argv, env=ros_environment(), stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
+        )
+        deadline = time.monotonic() + self.READY_TIMEOUT_S
+        while not self._read_status().get("ready"):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise AffordError(f"the recorder did not start:\n{self._tail()}")
+            time.sleep(0.05)
+
+    def _read_status(self) -> dict:
+        try:
+            return json.loads(self.status.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def _tail(self) -> str:
+        self._log.flush()
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-15:])
+
+    def finish(self, episodes: int, wait_s: float = 5.0) -> None:
+        deadline = time.monotonic() + wait_s
+        while self._read_status().get("diagnostics", 0) < episodes and time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        seen = self._read_status().get("diagnostics", 0)
+        if seen < episodes:
+            print(f"warning: the recorder saw {seen} of {episodes} episode summaries", file=sys.stderr)
+        code = self.stop()
+        if code != 0:
+            raise AffordError(f"the recorder exited with code {code}:\n{self._tail()}")
+
+    def stop(self) -> int:
+        import os
+        import signal
+        import subprocess
+
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGINT)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m afford_bringup.recorder")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--topics", nargs="+")
+    ap.add_argument("--team-robots", nargs="+", default=[], help="subscribe to a team's contract topics up front")
+    ap.add_argument("--status-file")
+    ap.add_argument("--duration", type=float)
+    args = ap.parse_args(argv)
+    known = team_topics(args.team_robots) if args.team_robots else None
+    try:
+        path, counts = record(args.out, args.topics, known, args.duration, args.status_file)
+    except AffordError as exc:
+        print(f"recorder: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
