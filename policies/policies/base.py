@@ -29,11 +29,16 @@ class Policy(ABC):
         """One action index (see sim_node.world.ACTIONS) per robot: [B, N] long."""
 
 
-def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA) -> torch.Tensor:
-    """Algorithm 1 for every robot of the view, computed once per view and (rho, delta)."""
+def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False) -> torch.Tensor:
+    """Algorithm 1 for every robot of the view, computed once per view and (rho, delta).
+
+    Distances are the world's (path lengths on a grid; `euclidean` forces straight-line
+    ones, the paper's literal reading). rho is in continuous-arena units; a grid world
+    scales it by its rho_scale (cells per arena unit)."""
     cache = view.__dict__.setdefault("_affordance_cache", {})
-    key = (float(rho), float(delta))
+    key = (float(rho), float(delta), bool(euclidean))
     if key not in cache:
+        rho = rho * getattr(view.dynamics, "rho_scale", 1.0)
         cache[key] = affordance(
             view.positions,
             view.capabilities,
@@ -42,6 +47,6 @@ def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA) -> t
             view.visited,
             rho=rho,
             delta=delta,
-            distances=view.distances(),
+            distances=None if euclidean else view.distances(),
         )
     return cache[key]

@@ -45,11 +45,11 @@ class Greedy(GoalPolicy):
 class AffordanceHeuristic(GoalPolicy):
     name = "affordance"
 
-    def __init__(self, rho: float = RHO, delta: float = DELTA):
-        self.rho, self.delta = float(rho), float(delta)
+    def __init__(self, rho: float = RHO, delta: float = DELTA, euclidean: bool = False):
+        self.rho, self.delta, self.euclidean = float(rho), float(delta), bool(euclidean)
 
     def goals(self, view: TeamView) -> torch.Tensor:
-        aff = team_affordance(view, self.rho, self.delta)
+        aff = team_affordance(view, self.rho, self.delta, self.euclidean)
         best = aff.argmax(dim=-1)  # first index on ties
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return torch.where(best_value > 0, best, -1)

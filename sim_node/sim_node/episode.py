@@ -16,7 +16,7 @@ import torch
 
 from .rewards import RewardConfig
 from .scenario import Scenario
-from .world import ContinuousWorld, TeamView
+from .world import ContinuousWorld, TeamView, make_world
 
 
 @dataclass
@@ -30,6 +30,7 @@ class EpisodeResult:
     visits: list[list[int]]
     missed_deadlines: dict[str, int] = field(default_factory=dict)
     wall_time_s: float = 0.0
+    travel: float = 0.0  # distance moved by all robots (grid: moves)
 
     @classmethod
     def from_world(cls, world: ContinuousWorld, scenario: Scenario, env: int = 0, **extra) -> "EpisodeResult":
@@ -45,6 +46,7 @@ class EpisodeResult:
             makespan=max((v[0] for v in visits), default=0),
             credit={n: int(c) for n, c in zip(names, credit)},
             visits=visits,
+            travel=round(float(world.travel[env].sum()), 6),
             **extra,
         )
 
@@ -78,7 +80,7 @@ def rollout(
     rewards: RewardConfig | None = None,
 ) -> tuple[EpisodeResult, float]:
     """Play one episode in the batched world (batch 1); returns (result, total reward)."""
-    world = ContinuousWorld.from_scenarios([scenario], rewards)
+    world = make_world([scenario], rewards)
     total = 0.0
     start = time.perf_counter()
     while not bool(world.done.all()):
@@ -94,7 +96,7 @@ def rollout_batch(
 ) -> dict:
     """Play many same-sized scenarios at once; returns target_rate, avg_steps, avg_reward
     (summed over robots, per episode) and the per-episode tensors."""
-    world = ContinuousWorld.from_scenarios(scenarios, rewards)
+    world = make_world(scenarios, rewards)
     total = torch.zeros(world.batch)
     while not bool(world.done.all()):
         total += world.step(act(world.view())).rewards.sum(-1)

@@ -11,3 +11,7 @@ class ScenarioError(AffordError):
 
 class ConfigError(AffordError):
     """A team config, command-line option or node parameter is invalid."""
+
+
+class MapError(ScenarioError):
+    """A grid map (a MovingAI .map file or a scenario's grid object) is malformed."""

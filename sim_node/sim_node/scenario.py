@@ -53,6 +53,7 @@ class Scenario:
     max_steps: int = DEFAULT_MAX_STEPS
     seed: int | None = None
     grid: dict[str, Any] | None = field(default=None)
+    grid_map: Any = field(default=None, compare=False, repr=False)  # grid.GridMap of a grid world
 
     @property
     def robot_names(self) -> list[str]:
@@ -62,10 +63,11 @@ class Scenario:
         out: dict[str, Any] = {"world": self.world}
         if self.grid is not None:
             out["grid"] = self.grid
+        cell = int if self.world == "grid" else float  # grid positions are integer cells
         out["robots"] = [
-            {"name": r.name, "x": r.x, "y": r.y, "capability": r.capability} for r in self.robots
+            {"name": r.name, "x": cell(r.x), "y": cell(r.y), "capability": r.capability} for r in self.robots
         ]
-        out["targets"] = [{"x": t.x, "y": t.y, "requirement": t.requirement} for t in self.targets]
+        out["targets"] = [{"x": cell(t.x), "y": cell(t.y), "requirement": t.requirement} for t in self.targets]
         out["max_steps"] = self.max_steps
         out["seed"] = self.seed
         return out
@@ -161,15 +163,17 @@ def _in_arena(x: float, y: float, where: str) -> None:
         raise ScenarioError(f"{where}: position ({x}, {y}) is outside the arena [-{ARENA}, {ARENA}]^2")
 
 
-def validate(data: Any, source: str = "scenario") -> Scenario:
-    """Check a parsed scenario object and build a Scenario; errors name the field."""
+def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = None) -> Scenario:
+    """Check a parsed scenario object and build a Scenario; errors name the field.
+
+    base_dir: where a grid's relative map_file is looked up (the scenario file's folder)."""
     obj = _keys(data, source, {"world", "robots", "targets"}, {"grid", "max_steps", "seed"})
     world = obj["world"]
     if world not in WORLDS:
         raise ScenarioError(f"{source}: world: expected one of {', '.join(WORLDS)}, got {world!r}")
-    if world == "grid":
-        raise ScenarioError(f"{source}: world 'grid' is not supported by this version (continuous only)")
-    if "grid" in obj:
+    if world == "grid" and "grid" not in obj:
+        raise ScenarioError(f"{source}: grid: missing (a grid world needs its grid object)")
+    if world != "grid" and "grid" in obj:
         raise ScenarioError(f"{source}: grid: only allowed when world is 'grid'")
 
     robots_raw = obj["robots"]
@@ -186,7 +190,8 @@ def validate(data: Any, source: str = "scenario") -> Scenario:
         cap = _number(r["capability"], f"{where}.capability")
         if cap < 0:
             raise ScenarioError(f"{where}.capability: must be >= 0, got {cap}")
-        _in_arena(x, y, where)
+        if world == "continuous":
+            _in_arena(x, y, where)
         robots.append(RobotSpec(name, x, y, cap))
     names = [r.name for r in robots]
     dup = next((n for n in names if names.count(n) > 1), None)
@@ -205,7 +210,8 @@ def validate(data: Any, source: str = "scenario") -> Scenario:
         req = _number(t["requirement"], f"{where}.requirement")
         if req <= 0:
             raise ScenarioError(f"{where}.requirement: must be > 0 (capability ratios divide by it), got {req}")
-        _in_arena(x, y, where)
+        if world == "continuous":
+            _in_arena(x, y, where)
         # Compare as the world does (float32), so a file that validates is feasible there.
         if torch.tensor(req, dtype=torch.float32) > torch.tensor(top, dtype=torch.float32):
             raise ScenarioError(
@@ -220,7 +226,12 @@ def validate(data: Any, source: str = "scenario") -> Scenario:
     seed = obj.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise ScenarioError(f"{source}: seed: expected an integer or null, got {seed!r}")
-    return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed)
+    grid = grid_map = None
+    if world == "grid":
+        from .grid_scenario import check_grid
+
+        grid, grid_map = check_grid(obj, robots, targets, source, base_dir)
+    return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed, grid=grid, grid_map=grid_map)
 
 
 def load(path: str | Path) -> Scenario:
@@ -233,7 +244,7 @@ def load(path: str | Path) -> Scenario:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    return validate(data, source=str(path))
+    return validate(data, source=str(path), base_dir=path.parent)
 
 
 def save(scenario: Scenario, path: str | Path) -> None:

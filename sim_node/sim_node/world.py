@@ -111,6 +111,7 @@ class ContinuousWorld:
         self.visited_by = torch.full((b, m), -1, dtype=torch.long)
         self.visit_tick = torch.full((b, m), -1, dtype=torch.long)
         self.credit = torch.zeros(b, n, dtype=torch.long)
+        self.travel = torch.zeros(b, n)  # distance moved per robot (grid: number of moves)
         self.t = torch.zeros(b, dtype=torch.long)  # ticks played, per environment
         self.done = torch.zeros(b, dtype=torch.bool)
         # A target within reach of a start position is visited at tick 0 (no reward).
@@ -171,6 +172,7 @@ class ContinuousWorld:
         active = ~self.done
         act = active.view(-1, 1, 1)
         pos, vel = self.dynamics.integrate(self.positions, self.velocities, commands)
+        self.travel = self.travel + torch.where(active.view(-1, 1), (pos - self.positions).norm(dim=-1), 0.0)
         self.prev_positions = torch.where(act, self.positions, self.prev_positions)
         self.positions = torch.where(act, pos, self.positions)
         self.velocities = torch.where(act, vel, self.velocities)
@@ -178,3 +180,15 @@ class ContinuousWorld:
         rewards, winner = self._visit(active)
         self.done = self.done | (self.t >= self.max_steps)
         return StepResult(rewards, winner, self.done.clone())
+
+
+def make_world(scenarios: list[Scenario], rewards: RewardConfig | None = None) -> ContinuousWorld:
+    """The batched world of these scenarios: ContinuousWorld, or grid.GridWorld for grid ones."""
+    worlds = {s.world for s in scenarios}
+    if len(worlds) != 1:
+        raise ValueError(f"a batch needs one kind of world, got {sorted(worlds)}")
+    if worlds == {"grid"}:
+        from .grid import GridWorld
+
+        return GridWorld.from_scenarios(scenarios, rewards)
+    return ContinuousWorld.from_scenarios(scenarios, rewards)
