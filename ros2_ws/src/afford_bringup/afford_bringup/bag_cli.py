@@ -87,6 +87,59 @@ def _bag_repair(args) -> int:
     return 0
 
 
+def _replay(args) -> int:
+    import sys
+
+    if args.as_robot:
+        from policies.registry import PolicyOptions
+
+        from .counterfactual import counterfactual, counterfactual_table
+
+        if not args.policy:
+            raise ConfigError("--as ROBOT needs --policy NAME (the policy to try in its place)")
+        options = PolicyOptions(checkpoint=args.checkpoint or "")
+        result = counterfactual(args.bag, args.as_robot, args.policy, options)
+        print(counterfactual_table(result))
+        write_json(args.json, result)
+        return 0
+    if args.policy or args.checkpoint:
+        raise ConfigError("--policy and --checkpoint go with --as ROBOT (counterfactual replay)")
+    from .bag_format import BagReader, episode_summaries
+    from .replayer import replay
+
+    result = replay(
+        args.bag, args.topics, rate=args.rate, loop=args.loop, wait_subscribers_s=args.wait_for_subscribers,
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
+    )  # fmt: skip
+    result["episodes"] = episode_summaries(BagReader(args.bag)) if "/diagnostics" in result["topics"] else []
+    print(
+        f"replayed {result['published']} messages on {len(result['topics'])} topics in {result['wall_time_s']:.2f} s"
+        f" (bag {result['bag_duration_s']:.2f} s at rate {args.rate:g})"
+    )
+    write_json(args.json, result)
+    return 0
+
+
+def _render(args) -> int:
+    from .render import episode_from_bag, episode_from_scenario, render
+
+    source = Path(args.source)
+    if args.team or (source.is_file() and source.suffix == ".json"):
+        if not source.is_file():
+            raise ConfigError(f"{source}: no such scenario file")
+        episode = episode_from_scenario(str(source), args.team, args.planner)
+    else:
+        episode = episode_from_bag(str(source), args.episode)
+    if args.tick is not None:
+        keep = [f for f in episode.frames if f.tick <= args.tick]
+        if not keep:
+            raise ConfigError(f"--tick {args.tick}: the episode starts at tick {episode.frames[0].tick}")
+        episode.frames = keep
+    result = render(episode, args.out, fps=args.fps)
+    print(f"wrote {result['out']}: {result['frames']} frame(s), ticks {result['ticks'][0]}..{result['ticks'][1]}")
+    return 0
+
+
 def add_verbs(verbs) -> None:
     p = verbs.add_parser(
         "record", help="record topics into a rosbag2 (MCAP) bag",
@@ -106,3 +159,33 @@ def add_verbs(verbs) -> None:
     q = sub.add_parser("repair", help="rewrite a bag whose recorder was killed (summary + metadata.yaml)")
     q.add_argument("bag", help="bag directory")
     q.set_defaults(func=_bag_repair)
+
+    p = verbs.add_parser(
+        "replay", help="republish a bag, or try another policy on one robot's recorded inputs",
+        description="Republish a bag with its original timing and /clock; with --as ROBOT --policy NAME, feed that "
+        "robot's recorded inputs to another policy and report where its decisions differ (no world, no ROS).",
+    )  # fmt: skip
+    p.add_argument("bag", help="bag directory (or its .mcap file)")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="topic names or globs to replay; default: all")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber on every replayed topic first")  # fmt: skip
+    p.add_argument("--as", dest="as_robot", metavar="ROBOT", help="counterfactual: the robot whose inputs to replay")
+    p.add_argument("--policy", metavar="NAME", help="counterfactual: the policy to try instead")
+    p.add_argument("--checkpoint", metavar="PATH", help="counterfactual: checkpoint of a learned policy")
+    p.add_argument("--json", metavar="PATH", help="write the result (per tick for --as) as JSON here")
+    p.set_defaults(func=_replay)
+
+    p = verbs.add_parser(
+        "render", help="draw an episode (PNG still, GIF/MP4 animation)",
+        description="Draw an episode like the paper's Figure 1, from a bag or from a scenario played in-process.",
+    )  # fmt: skip
+    p.add_argument("source", help="a bag directory, or a scenario JSON file")
+    p.add_argument("--out", required=True, metavar="FILE", help="FILE.png (final frame), FILE.gif or FILE.mp4")
+    p.add_argument("--team", metavar="CONFIG", help="scenario source: each robot's policy from this team config")
+    p.add_argument("--planner", default="affordance", help="scenario source without --team: one policy for all")
+    p.add_argument("--episode", type=int, default=0, help="bag source: which episode (0 = first)")
+    p.add_argument("--tick", type=int, help="end at this tick (the PNG shows it)")
+    p.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
+    p.set_defaults(func=_render)

@@ -35,6 +35,9 @@ from .bag_format import BagWriter, TopicInfo, message_class, qos_from_dicts, qos
 DISCOVERY_PERIOD_S = 0.1
 FLUSH_PERIOD_S = 1.0
 READER_DEPTH = 100
+HOLD_TIMEOUT_S = 30.0
+MATCH_SETTLE_S = 0.5
+LINGER_S = 0.3
 NODE_NAME = "recorder"
 # Every node publishes these; recorded only when named with --topics.
 NOISE_TOPICS = ("/rosout", "/parameter_events")
@@ -86,13 +89,35 @@ class Recorder(Node):
         self.diagnostics = 0
         self._warned: set[str] = set()
         self._known_depth = {name: qos.depth for name, (_, qos) in (known or {}).items()}
+        # /clock of a known team is subscribed last, once every other contract topic has a
+        # matched publisher: the simulator awaits this node on /clock before tick 0, so no
+        # robot's first answer is missed by a late match.
+        self._held = {n: v for n, v in (known or {}).items() if n == "/clock" and self._wanted(n)}
         for name, (msg_type, qos) in (known or {}).items():
-            if self._wanted(name):
+            if self._wanted(name) and name not in self._held:
                 self._subscribe(name, msg_type, _reader_qos(qos), [qos_to_dict(qos)])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._held_since = time.monotonic()
+        self._matched_at = None
+        if self._held:
+            self._match_timer = self.create_timer(0.02, self._release_held, clock=steady)
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(FLUSH_PERIOD_S, self.writer.flush_chunk, clock=steady)
         self._write_status(ready=True)
+
+    def _release_held(self) -> None:
+        # This node seeing a publisher does not mean that publisher has seen this node yet
+        # (each side matches on its own discovery data), so wait a little more after.
+        now = time.monotonic()
+        if self._matched_at is None and all(sub.get_publisher_count() > 0 for sub in self._subs.values()):
+            self._matched_at = now
+        settled = self._matched_at is not None and now - self._matched_at >= MATCH_SETTLE_S
+        if not settled and now - self._held_since < HOLD_TIMEOUT_S:
+            return
+        self._match_timer.cancel()
+        for name, (msg_type, qos) in self._held.items():
+            self._subscribe(name, msg_type, _reader_qos(qos), [qos_to_dict(qos)])
+        self._held = {}
 
     def _wanted(self, topic: str) -> bool:
         if self._patterns:
@@ -110,7 +135,7 @@ class Recorder(Node):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if not self._wanted(topic):
+            if not self._wanted(topic) or topic in self._held:
                 continue
             if topic in self._subs:
                 qos, digest = self._offered(topic)
@@ -237,6 +262,7 @@ class TeamRecording:
                 break
             time.sleep(0.05)
         seen = self._read_status().get("diagnostics", 0)
+        time.sleep(LINGER_S)  # robots answer the final tick after the summary
         if seen < episodes:
             print(f"warning: the recorder saw {seen} of {episodes} episode summaries", file=sys.stderr)
         code = self.stop()
