@@ -139,3 +139,52 @@ def counterfactual_table(result: dict) -> str:
     if err is not None:
         lines.append(f"rebuilt affordance vs recorded /{result['robot']}/affordance: max abs difference {err:.2e}")
     return "\n".join(lines)
+
+
+def rescore(bag: str) -> list[dict]:
+    """Play each recorded episode again in the world from its recorded inputs alone: start
+    poses (tick 0), capabilities and targets as recorded, each tick every robot's recorded
+    cmd_vel for that tick (none: stay), for as many ticks as were recorded. Returns the
+    result fields (targets_completed, targets_total, steps, makespan, credit, visits) per
+    episode, to hold against the recorded /diagnostics summary."""
+    from sim_node import ros_io
+    from sim_node.episode import EpisodeResult
+    from afford_nodes.teammates import natural_key
+    from sim_node.world import ContinuousWorld
+
+    reader = BagReader(bag)
+    robots = [r for r in _robots(reader) if f"/{r}/pose" in reader.topics]
+    if not robots or "/world/targets" not in reader.topics:
+        raise BagError(f"{bag}: rescoring needs /world/targets and the robots' pose and capability topics")
+    robots.sort(key=natural_key)
+    poses = {r: _episodes([(ros_io.read_pose(m)[0], ros_io.read_pose(m)) for _, m in reader.decoded(f"/{r}/pose")]) for r in robots}
+    caps = [ros_io.read_capability(reader.decoded(f"/{r}/capability")[-1][1]) for r in robots]
+    clouds = _episodes([(ros_io.cloud_to_targets(m)[0], ros_io.cloud_to_targets(m)) for _, m in reader.decoded("/world/targets")])
+    cmds = {
+        r: _episodes([(ros_io.read_command(m)[0], ros_io.read_command(m)) for _, m in reader.decoded(f"/{r}/cmd_vel")])
+        if f"/{r}/cmd_vel" in reader.topics else []
+        for r in robots
+    }  # fmt: skip
+    results = []
+    for k, episode in enumerate(clouds):
+        start = dict(episode)[0]
+        last_tick = max(t for t, _ in episode)
+        f32 = torch.float32
+        world = ContinuousWorld(
+            positions=torch.tensor([[[dict(poses[r][k])[0][1], dict(poses[r][k])[0][2]] for r in robots]], dtype=f32),
+            capabilities=torch.tensor([caps], dtype=f32),
+            target_positions=torch.from_numpy(start[1]).unsqueeze(0).to(f32),
+            requirements=torch.from_numpy(start[2]).unsqueeze(0).to(f32),
+            max_steps=torch.tensor([last_tick]),
+        )
+        answers = [dict(cmds[r][k]) if k < len(cmds[r]) else {} for r in robots]
+        while not bool(world.done[0]):
+            t = int(world.t[0])
+            command = torch.zeros(1, len(robots), 2)
+            for i, a in enumerate(answers):
+                if t in a:
+                    command[0, i, 0], command[0, i, 1] = a[t][1], a[t][2]
+            world.step(command)
+        shape = SimpleNamespace(robot_names=robots, targets=list(range(len(start[2]))))
+        results.append(EpisodeResult.from_world(world, shape).to_dict())
+    return results

@@ -1,0 +1,322 @@
+"""Recording, replay, bag repair, counterfactual replay and renders (issue 5).
+
+Bags are checked with readers other than the project's own: the `mcap` library with
+`mcap-ros2-support` for the MCAP file, `rosbags` for metadata.yaml."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Message
+from mcap_ros2.decoder import DecoderFactory
+
+from conftest import REPO, afford
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def independent_messages(mcap_file: Path) -> list[tuple[str, int, bytes, object]]:
+    """(topic, log_time, raw CDR, decoded) of every message, by the mcap library alone."""
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(c.topic, m.log_time, bytes(m.data), d) for _, c, m, d in reader.iter_decoded_messages(log_time_order=True)]
+
+
+@pytest.fixture(scope="module")
+def team_bag(tmp_path_factory):
+    """One recorded demo team run (processes), shared by the tests that only read it."""
+    from afford_bringup.shm import clean_stale_shm
+
+    from conftest import _domain_id
+
+    out = tmp_path_factory.mktemp("team_bag")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               RMW_IMPLEMENTATION="rmw_fastrtps_cpp", PYTHONUNBUFFERED="1")  # fmt: skip
+    bag = out / "demo_bag"
+    proc = afford("team", "ros2_ws/demo.yaml", "--record", str(bag), "--json", str(out / "result.json"), env=env)
+    clean_stale_shm()
+    assert proc.returncode == 0, proc.stderr
+    return bag, json.loads((out / "result.json").read_text())
+
+
+def test_team_bag_is_rosbag2_that_other_readers_open(team_bag):
+    bag, result = team_bag
+    assert result["bag"] == str(bag)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    robots = [f"robot_{k}" for k in range(5)]
+    expected = {"/clock", "/world/targets", "/diagnostics", "/viz/markers"}
+    expected |= {f"/{r}/{leaf}" for r in robots for leaf in ("pose", "capability", "cmd_vel", "affordance")}
+    assert set(topics) == expected
+    for name, entry in topics.items():
+        tm = entry["topic_metadata"]
+        assert tm["serialization_format"] == "cdr" and tm["type_description_hash"].startswith("RIHS01_")
+        durability = {q["durability"] for q in tm["offered_qos_profiles"]}
+        latched = name == "/world/targets" or name.endswith("/capability")
+        assert durability == ({"transient_local"} if latched else {"volatile"}), name
+
+    # rosbags parses metadata.yaml (its own validation of the rosbag2 format) and the MCAP.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {n: e["message_count"] for n, e in topics.items()}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        assert qos["/world/targets"][0].durability.name.lower() == "transient_local"
+
+    # The mcap library with mcap-ros2-support decodes every message from the schemas alone.
+    msgs = independent_messages(bag / meta["relative_file_paths"][0])
+    assert len(msgs) == meta["message_count"]
+    ticks = [d.clock.sec * 10 + d.clock.nanosec // 100_000_000 for t, _, _, d in msgs if t == "/clock"]
+    assert ticks == list(range(result["steps"] + 1))  # from tick 0, none missed
+    for r in robots:  # every robot's answer to every tick was recorded, tick 0 included
+        answered = [d.header.stamp.sec * 10 + d.header.stamp.nanosec // 100_000_000
+                    for t, _, _, d in msgs if t == f"/{r}/cmd_vel"]  # fmt: skip
+        assert answered[: result["steps"]] == list(range(result["steps"])), r
+    (diag,) = [d for t, _, _, d in msgs if t == "/diagnostics"]
+    values = {kv.key: kv.value for kv in diag.status[0].values}
+    assert json.loads(values["visits"]) == result["visits"]
+    assert int(values["steps"]) == result["steps"] and int(values["makespan"]) == result["makespan"]
+
+    info = afford("bag", "info", str(bag), "--json", str(bag.parent / "info.json"), env=dict(os.environ))
+    assert info.returncode == 0, info.stderr
+    assert "/world/targets" in info.stdout and "reliable, latched, depth 1" in info.stdout
+    assert f"episode 0: 5/5 targets, {result['steps']} steps, makespan {result['makespan']}" in info.stdout
+    data = json.loads((bag.parent / "info.json").read_text())
+    assert {t["name"]: t["count"] for t in data["topics"]} == {n: e["message_count"] for n, e in topics.items()}
+
+
+def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp_path, ros_env):
+    from afford_bringup.bag_format import BagReader, episode_summaries
+
+    bag, result = team_bag
+    copy = tmp_path / "replayed"
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(copy)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+    )  # fmt: skip
+    try:
+        time.sleep(2.0)
+        replay = afford("replay", str(bag), "--wait-for-subscribers", "30", env=ros_env, timeout=120)
+        assert replay.returncode == 0, replay.stderr
+        time.sleep(0.5)
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        out, err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, err
+    original = BagReader(bag)
+    assert f"replayed {len(original.messages)} messages on {len(original.topics)} topics" in replay.stdout
+    received = BagReader(copy)
+    assert set(received.topics) == set(original.topics)
+    for name, info in original.topics.items():
+        assert received.topics[name].type == info.type
+        assert [m.data for m in received.iter([name])] == [m.data for m in original.iter([name])], name
+        assert received.topics[name].qos[0]["durability"] == info.qos[0]["durability"], name
+    # Across topics the order is kept too: a message never overtakes one that was recorded
+    # more than 2 ms before it (same-instant publications of different topics may swap).
+    position = {}
+    for name in original.topics:
+        for k, m in enumerate(original.iter([name])):
+            position[(name, k)] = m.log_time_ns
+    seen, latest = {}, 0
+    for m in received.messages:
+        k = seen.get(m.topic, 0)
+        seen[m.topic] = k + 1
+        t = position[(m.topic, k)]
+        assert t >= latest - 2_000_000, f"{m.topic} #{k} came out of order"
+        latest = max(latest, t)
+    # The replayed episode summary equals the recorded one (and the team's result).
+    assert episode_summaries(received) == episode_summaries(original)
+    (summary,) = episode_summaries(received)
+    assert summary["visits"] == result["visits"] and summary["steps"] == result["steps"]
+    assert summary["credit"] == result["credit"]
+
+
+def test_recorded_inputs_replayed_through_the_world_reproduce_the_summary(team_bag):
+    from afford_bringup.bag_format import BagReader, episode_summaries
+    from afford_bringup.counterfactual import rescore
+
+    bag, _ = team_bag
+    (recorded,) = episode_summaries(BagReader(bag))
+    (replayed,) = rescore(str(bag))
+    for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits"):
+        assert replayed[key] == recorded[key], key
+
+
+def test_counterfactual_replay(team_bag, tmp_path):
+    bag, result = team_bag
+    env = dict(os.environ)
+    same = afford("replay", str(bag), "--as", "robot_0", "--policy", "affordance", "--json", str(tmp_path / "s.json"), env=env)
+    assert same.returncode == 0, same.stderr
+    data = json.loads((tmp_path / "s.json").read_text())
+    # The policy the robot ran, on the rebuilt inputs: every decision and affordance agrees.
+    assert data["decisions"] >= result["steps"] and data["differences"] == 0
+    assert data["affordance_max_abs_error"] < 1e-6
+    assert "0 of" in same.stdout
+    differing = 0
+    for k in range(5):
+        other = afford("replay", str(bag), "--as", f"robot_{k}", "--policy", "greedy", "--json", str(tmp_path / "g.json"), env=env)
+        assert other.returncode == 0, other.stderr
+        g = json.loads((tmp_path / "g.json").read_text())
+        differing += g["differences"]
+        assert all((r["recorded"] != r["counterfactual"]) == r["differs"] for r in g["ticks"])
+    assert differing > 0  # greedy chases other targets than the affordance heuristic did
+    bad = afford("replay", str(bag), "--as", "robot_9", "--policy", "greedy", env=env)
+    assert bad.returncode == 2 and "no /robot_9/pose" in bad.stderr and "robot_0" in bad.stderr
+    bad = afford("replay", str(bag), "--as", "robot_0", "--policy", "nonsense", env=env)
+    assert bad.returncode == 2 and "unknown policy 'nonsense'" in bad.stderr
+
+
+def test_render_png_and_gif(team_bag, tmp_path):
+    from PIL import Image
+
+    bag, result = team_bag
+    env = dict(os.environ)
+    for args, out in (
+        ((str(bag),), tmp_path / "bag.png"),
+        ((str(bag),), tmp_path / "bag.gif"),
+        (("ros2_ws/demo_scenario.json", "--team", "ros2_ws/demo.yaml", "--tick", "6"), tmp_path / "scenario.gif"),
+    ):
+        proc = afford("render", *args, "--out", str(out), env=env)
+        assert proc.returncode == 0, proc.stderr
+        with Image.open(out) as im:
+            assert im.size[0] > 300 and im.size[1] > 300
+            frames = getattr(im, "n_frames", 1)
+        if out.name == "bag.gif":
+            assert frames == result["steps"] + 1
+        if out.name == "scenario.gif":
+            assert frames == 7
+    mp4 = afford("render", str(bag), "--out", str(tmp_path / "x.mp4"), env=env)
+    import shutil
+
+    if shutil.which("ffmpeg") is None:
+        assert mp4.returncode == 2 and "ffmpeg" in mp4.stderr and "Traceback" not in mp4.stderr
+    bad = afford("render", str(bag), "--out", str(tmp_path / "x.jpg"), env=env)
+    assert bad.returncode == 2 and ".png, .gif or .mp4" in bad.stderr
+
+
+PUBLISHER = """
+import sys, time, rclpy
+from rclpy.qos import QoSProfile, DurabilityPolicy
+from std_msgs.msg import Float32, String
+rclpy.init()
+node = rclpy.create_node("counter")
+pub = node.create_publisher(Float32, "/count", 10)
+latched = node.create_publisher(String, "/latched", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+latched.publish(String(data="hello"))
+while node.count_subscribers("/count") == 0:
+    time.sleep(0.02)
+time.sleep(0.5)
+k = 0
+while True:
+    pub.publish(Float32(data=float(k)))
+    k += 1
+    time.sleep(0.005)
+"""
+
+
+def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_path, ros_env):
+    from afford_bringup.bag_format import BagReader
+
+    bag = tmp_path / "killed"
+    script = tmp_path / "counter.py"
+    script.write_text(PUBLISHER)
+    publisher = subprocess.Popen([sys.executable, str(script)], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(bag)],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO,
+    )  # fmt: skip
+    try:
+        mcap_file = bag / "killed_0.mcap"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not mcap_file.exists() or mcap_file.stat().st_size < 8000):
+            time.sleep(0.1)
+        time.sleep(2.6)  # two or three more once-a-second chunks, and part of the next
+        recorder.send_signal(signal.SIGKILL)
+        recorder.wait(timeout=10)
+    finally:
+        publisher.terminate()
+        publisher.wait(timeout=10)
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+    assert not (bag / "metadata.yaml").exists()
+
+    # What the mcap library finds in the complete chunks of the torn file.
+    in_chunks, chunks = [], 0
+    with open(mcap_file, "rb") as f:
+        try:
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    chunks += 1
+                    in_chunks += [r for r in breakup_chunk(record) if isinstance(r, Message)]
+        except McapError:
+            pass
+    assert chunks >= 2 and len(in_chunks) > 100
+
+    direct = BagReader(bag)  # reading directly works too
+    assert not direct.complete
+    counts = [m for m in direct.iter(["/count"])]
+    assert len(direct.messages) == len(in_chunks)
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float32
+
+    values = [deserialize_message(m.data, Float32).data for m in counts]
+    assert values == [float(v) for v in range(int(values[0]), int(values[0]) + len(values))]  # no gap
+    assert [m.data for m in direct.iter(["/latched"])]  # the latched message is in the first chunk
+
+    repaired = afford("bag", "repair", str(bag), env=ros_env)
+    assert repaired.returncode == 0, repaired.stderr
+    assert f"{len(in_chunks)} messages kept" in repaired.stdout
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == len(in_chunks)
+    msgs = independent_messages(bag / meta["relative_file_paths"][0])  # now with a summary
+    assert [d.data for t, _, _, d in msgs if t == "/count"] == values
+    with open(bag / meta["relative_file_paths"][0], "rb") as f:
+        assert make_reader(f).get_summary() is not None
+
+
+def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
+    from afford_bringup.bag_format import BagWriter, TopicInfo
+
+    env = dict(os.environ)
+    bag, _ = team_bag
+
+    def fails(*args, says):
+        proc = afford(*args, env=env)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert "Traceback" not in proc.stderr and proc.stderr.count("afford: error:") == 1, proc.stderr
+        assert says in proc.stderr, proc.stderr
+
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "notes.txt").write_text("hello")
+    fails("bag", "info", str(tmp_path / "empty"), says="is not a bag")
+    (tmp_path / "fake").mkdir()
+    (tmp_path / "fake" / "fake_0.mcap").write_text("this is not mcap at all, just some text")
+    fails("bag", "info", str(tmp_path / "fake"), says="is not an MCAP bag")
+    fails("replay", str(tmp_path / "nowhere"), says="no such file or directory")
+
+    strange = tmp_path / "strange"
+    writer = BagWriter(strange)
+    writer.add_topic(TopicInfo("/thing", "fake_msgs/msg/Thing", [], "RIHS01_" + "0" * 64, "int32 value\n"))
+    writer.write("/thing", b"\x00\x01\x00\x00\x07\x00\x00\x00", 1_000_000_000)
+    writer.close()
+    info = afford("bag", "info", str(strange), env=env)  # inspecting it is fine
+    assert info.returncode == 0 and "fake_msgs/msg/Thing" in info.stdout
+    fails("replay", str(strange), says="unknown message type fake_msgs/msg/Thing")
+    fails("replay", str(bag), "--topics", "/nothing_like_this", "/nor/*/this", says="matches no topic")
+    fails("replay", str(bag), "--rate", "0", says="--rate must be positive")
+    fails("team", "ros2_ws/demo.yaml", "--record", str(bag), says="already exists")
