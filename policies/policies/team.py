@@ -19,6 +19,9 @@ class TeamPolicy(Policy):
         self._groups: dict[int, tuple[Policy, list[int]]] = {}
         for i, p in enumerate(self.policies):
             self._groups.setdefault(id(p), (p, []))[1].append(i)
+        for p, rows in self._groups.values():
+            if hasattr(p, "members") and len(self._groups) > 1:
+                p.members = list(rows)  # planners (CBBA, SGA, exact) plan for their own robots
 
     def reset(self) -> None:
         for p, _ in self._groups.values():

@@ -13,7 +13,8 @@ replacement, no loop over cells):
 - quadrant:  in the four quadrants;
 - perimeter: in the band of the outer max(1, min(W, H) // 16) rows and columns;
 - corridor:  in a band of max(1, min(W, H) // 10) rows (or columns, by the seed) through
-             the middle of the grid.
+             the middle of the grid;
+  either band widens by a row at a time until it holds twice as many free cells as targets.
 
 The paper: "within the clustered and quadrant configurations, targets with requirements
 beyond a specific threshold could be bundled together ... or randomly placed". With
@@ -92,15 +93,21 @@ def target_cells(
         return _sample(base, m, rng, "targets")
     if pattern == "perimeter":
         band = max(1, min(w, h) // 16)
-        edge = (xs < band) | (xs >= w - band) | (ys < band) | (ys >= h - band)
-        return _sample(base * edge, m, rng, "targets on the perimeter")
+        while True:  # widen the band until it holds twice the targets (a few rounds)
+            edge = (xs < band) | (xs >= w - band) | (ys < band) | (ys >= h - band)
+            if (base * edge).sum() >= 2 * m or band >= min(w, h):
+                return _sample(base * edge, m, rng, "targets on the perimeter")
+            band += 1
     if pattern == "corridor":
         band = max(1, min(w, h) // 10)
         rows = rng.random() < 0.5
         coord, size = (ys, h) if rows else (xs, w)
-        start = (size - band) // 2
-        inside = (coord >= start) & (coord < start + band)
-        return _sample(base * inside, m, rng, "targets in the corridor")
+        while True:
+            start = (size - band) // 2
+            inside = (coord >= start) & (coord < start + band)
+            if (base * inside).sum() >= 2 * m or band >= size:
+                return _sample(base * inside, m, rng, "targets in the corridor")
+            band += 1
     if pattern in ("clustered", "quadrant"):
         if pattern == "clustered":
             k = max(2, round(math.sqrt(m) / 1.5))

@@ -1,0 +1,243 @@
+"""Consensus-Based Bundle Algorithm (Choi, Brunet and How, 2009), decentralized.
+
+Each agent i keeps a bundle b_i (tasks in the order it took them), a path p_i (the same
+tasks in the order it will visit them), winning bids y_i[j], winners z_i[j] (NONE until
+some agent bids: never a robot index by default) and timestamps s_i[k] (when it last had
+information from agent k). Synchronous rounds over a communication graph:
+
+1. bundle construction: while |b_i| < L, bid for the eligible task of highest marginal
+   score c_ij = max over insertion positions n of S(p_i (+)_n j) - S(p_i) (the score
+   depends on where j goes: plans.PathScore), if it beats the agent's current belief
+   y_ij (ties: the lower agent index wins); append it to b_i, insert it in p_i.
+2. every agent broadcasts (y_i, z_i, s_i) to its neighbours (one message per agent per
+   round, counted in `messages`);
+3. consensus: agent i applies the update / reset / leave rules of Choi et al. Table 1 to
+   each neighbour's message, comparing with the timestamps *as they were before this
+   round*; only then are the timestamps updated (s_ik = now for neighbours k, otherwise
+   s_im = max over neighbours of s_km). An agent outbid on the n-th task of its bundle
+   drops it and every task after it (those later ones also lose y = 0, z = NONE).
+
+Convergence: the run stops when no agent's bundle, bids or winners changed for D + 1
+consecutive rounds, D the diameter of the communication graph (information from any agent
+reaches every other in D rounds); a cap of 2 (M N + 1)(D + 1) rounds ends a run that
+cycles (scores without diminishing marginal gain may), reported as converged = False.
+The graph is complete by default; with comm_range, robots within that distance (the
+world's units: cells on a grid) are neighbours; components of a disconnected graph agree
+only within themselves (the world then resolves what they both claim).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+
+from .plans import NONE, Instance, PathScore, PlanPolicy
+
+EPS = 1e-12
+
+
+def beats(y1, z1, y2, z2):
+    """Bid (y1 by z1) beats (y2 by z2): higher, or equal and by a lower agent index.
+    NONE counts as no agent (any positive bid beats it). Works on arrays."""
+    z1 = np.where(np.asarray(z1) == NONE, np.iinfo(np.int64).max, z1)
+    z2 = np.where(np.asarray(z2) == NONE, np.iinfo(np.int64).max, z2)
+    y1, y2 = np.asarray(y1, dtype=float), np.asarray(y2, dtype=float)
+    return (y1 > y2 + EPS) | ((np.abs(y1 - y2) <= EPS) & (z1 < z2))
+
+
+@dataclass
+class Message:
+    sender: int
+    y: np.ndarray
+    z: np.ndarray
+    s: np.ndarray
+    changed: bool = True  # did the sender's state change in its last round (termination)
+
+
+class CBBAAgent:
+    def __init__(self, i: int, n: int, m: int):
+        self.i, self.n, self.m = i, n, m
+        self.bundle: list[int] = []
+        self.path: list[int] = []
+        self.y = np.zeros(m)
+        self.z = np.full(m, NONE, dtype=np.int64)
+        self.s = np.zeros(n)
+
+    def state(self) -> tuple:
+        return (tuple(self.bundle), tuple(self.path), self.y.tobytes(), self.z.tobytes())
+
+    def build(self, inst: Instance, score: PathScore, limit: int, warp: bool = False) -> None:
+        """Phase 1: add tasks while the agent can outbid its own belief of the winners."""
+        i = self.i
+        while len(self.bundle) < limit:
+            taken = np.zeros(self.m, dtype=bool)
+            taken[self.bundle] = True
+            cand = np.nonzero(inst.eligible[i] & ~taken)[0]
+            if len(cand) == 0:
+                break
+            c, pos = score.insertions(inst, i, self.path, cand)
+            if warp and self.bundle:  # bid warping: never bid above the last bid taken
+                c = np.minimum(c, self.y[self.bundle[-1]])
+            h = beats(c, i, self.y[cand], self.z[cand]) & (c > 0) & np.isfinite(c)
+            if not h.any():
+                break
+            k = int(np.where(h, c, -np.inf).argmax())  # first on ties
+            j = int(cand[k])
+            self.path.insert(int(pos[k]), j)
+            self.bundle.append(j)
+            self.y[j], self.z[j] = c[k], i
+
+    def message(self, now: float) -> Message:
+        self.s[self.i] = now
+        return Message(self.i, self.y.copy(), self.z.copy(), self.s.copy())
+
+    def receive(self, messages: list[Message], now: float) -> None:
+        """Phase 2: Table 1 for every neighbour's message, then timestamps, then release."""
+        i = self.i
+        s_before = self.s.copy()  # the rules compare with the timestamps before this round
+        for msg in sorted(messages, key=lambda mm: mm.sender):
+            self._table1(msg, s_before)
+        for msg in messages:
+            self.s = np.maximum(self.s, msg.s)
+        for msg in messages:
+            self.s[msg.sender] = now
+        self.s[i] = now
+        self._release()
+
+    def _table1(self, msg: Message, s_i: np.ndarray) -> None:
+        i, k = self.i, msg.sender
+        yk, zk, sk = msg.y, msg.z, msg.s
+        yi, zi = self.y, self.z
+        safe = lambda z: np.where(z == NONE, 0, z)  # noqa: E731  (masked below where NONE)
+        newer_zk = (zk != NONE) & (sk[safe(zk)] > s_i[safe(zk)])  # s_km > s_im, m = z_kj
+        newer_zi = (zi != NONE) & (sk[safe(zi)] > s_i[safe(zi)])  # s_kn > s_in, n = z_ij
+        older_zk = (zk != NONE) & (s_i[safe(zk)] > sk[safe(zk)])  # s_im > s_km
+        k_beats_i = beats(yk, zk, yi, zi)
+        i_none, k_none = zi == NONE, zk == NONE
+        i_is_i, i_is_k = zi == i, zi == k
+        i_other = ~i_none & ~i_is_i & ~i_is_k
+        update = np.zeros(self.m, dtype=bool)
+        reset = np.zeros(self.m, dtype=bool)
+
+        s_k = zk == k  # sender thinks it wins
+        update |= s_k & i_is_i & k_beats_i
+        update |= s_k & i_is_k
+        update |= s_k & i_other & (newer_zi | k_beats_i)
+        update |= s_k & i_none
+
+        s_i_ = zk == i  # sender thinks the receiver wins
+        reset |= s_i_ & i_is_k
+        reset |= s_i_ & i_other & newer_zi
+
+        s_m = ~k_none & (zk != k) & (zk != i)  # sender thinks a third agent m wins
+        update |= s_m & i_is_i & newer_zk & k_beats_i
+        update |= s_m & i_is_k & newer_zk
+        reset |= s_m & i_is_k & ~newer_zk
+        same_m = s_m & (zi == zk)
+        update |= same_m & newer_zk
+        n_other = s_m & i_other & (zi != zk)
+        upd_n = n_other & ((newer_zk & newer_zi) | (newer_zk & k_beats_i))
+        update |= upd_n
+        reset |= n_other & ~upd_n & newer_zi & older_zk
+        update |= s_m & i_none & newer_zk
+
+        update |= k_none & i_is_k
+        update |= k_none & i_other & newer_zi
+        # (k none, i none / i wins: leave)
+
+        reset &= ~update
+        self.y = np.where(update, yk, np.where(reset, 0.0, yi))
+        self.z = np.where(update, zk, np.where(reset, NONE, zi))
+
+    def _release(self) -> None:
+        i = self.i
+        lost = next((p for p, j in enumerate(self.bundle) if self.z[j] != i), None)
+        if lost is None:
+            return
+        dropped = self.bundle[lost:]
+        for j in dropped[1:]:
+            if self.z[j] == i:
+                self.y[j], self.z[j] = 0.0, NONE
+        self.bundle = self.bundle[:lost]
+        gone = set(dropped)
+        self.path = [j for j in self.path if j not in gone]
+
+
+def comm_graph(positions: np.ndarray, comm_range: float | None) -> tuple[np.ndarray, int]:
+    """Neighbour matrix [n, n] (no self loops) and the graph's diameter (largest hop
+    distance within a component; 0 for one agent)."""
+    n = len(positions)
+    if comm_range is None or comm_range <= 0:
+        adj = ~np.eye(n, dtype=bool)
+        return adj, 1 if n > 1 else 0
+    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
+    adj = (d <= comm_range) & ~np.eye(n, dtype=bool)
+    hops = shortest_path(csr_matrix(adj.astype(float)), unweighted=True, directed=False)
+    finite = hops[np.isfinite(hops)]
+    return adj, int(finite.max()) if len(finite) else 0
+
+
+@dataclass
+class CBBAResult:
+    paths: list[list[int]]
+    rounds: int
+    messages: int
+    converged: bool
+    agents: list[CBBAAgent]
+
+
+def round_cap(n: int, m: int, diameter: int) -> int:
+    return 2 * (m * n + 1) * (diameter + 1)
+
+
+def cbba(
+    inst: Instance,
+    score: PathScore,
+    bundle_limit: int | None = None,
+    comm_range: float | None = None,
+    warp: bool = False,
+) -> CBBAResult:
+    n, m = inst.n, inst.m
+    limit = m if bundle_limit is None else bundle_limit
+    adj, diameter = comm_graph(inst.positions, comm_range)
+    agents = [CBBAAgent(i, n, m) for i in range(n)]
+    quiet, rounds, messages = 0, 0, 0
+    cap = round_cap(n, m, diameter)
+    while rounds < cap:
+        rounds += 1
+        before = [a.state() for a in agents]
+        for a in agents:
+            a.build(inst, score, limit, warp)
+        outbox = [a.message(float(rounds)) for a in agents]
+        messages += n
+        for a in agents:
+            a.receive([outbox[k] for k in np.nonzero(adj[a.i])[0]], float(rounds))
+        changed = any(a.state() != b for a, b in zip(agents, before))
+        quiet = 0 if changed else quiet + 1
+        if quiet >= diameter + 1:
+            break
+    return CBBAResult([list(a.path) for a in agents], rounds, messages, quiet >= diameter + 1, agents)
+
+
+class CBBAPolicy(PlanPolicy):
+    name = "cbba"
+
+    def __init__(
+        self, score: str = "tdr", lam: float = 0.95, bundle_limit: int = 0, comm_range: float = 0.0, warp: bool = False
+    ):
+        self.score = PathScore(score, lam)
+        self.bundle_limit = bundle_limit or None
+        self.comm_range = comm_range or None
+        self.warp = warp
+        super().__init__()
+
+    def plan(self, inst: Instance) -> list[list[int]]:
+        result = cbba(inst, self.score, self.bundle_limit, self.comm_range, self.warp)
+        self.stats.rounds += result.rounds
+        self.stats.messages += result.messages
+        self.stats.extra["converged"] = self.stats.extra.get("converged", True) and result.converged
+        self.last = result
+        return result.paths

@@ -1,0 +1,113 @@
+"""The grid world and planners from the command line, as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from conftest import REPO, afford
+
+ENV = dict(os.environ)
+
+
+def write_scenario(tmp_path, *extra: str) -> str:
+    out = tmp_path / "s.json"
+    proc = afford(
+        "scenario", "--world", "grid", "--pattern", "quadrant", "--robots", "3", "--targets", "5", "--size", "10", "8",
+        "--obstacles", "0.1", "--seed", "4", "--out", str(out), *extra, env=ENV,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "10 x 8 grid" in proc.stdout and "quadrant targets" in proc.stdout
+    return str(out)
+
+
+def test_scenario_then_every_planner_solves_it(tmp_path):
+    scenario = write_scenario(tmp_path)
+    data = json.loads(open(scenario).read())
+    assert data["world"] == "grid" and data["grid"]["width"] == 10 and len(data["targets"]) == 5
+    results = {}
+    for planner in ("greedy", "affordance", "cbba", "sga", "exact"):
+        out = tmp_path / f"{planner}.json"
+        proc = afford("solve", scenario, "--planner", planner, "--time-limit", "20", "--json", str(out), env=ENV)
+        assert proc.returncode == 0, proc.stderr
+        r = json.loads(out.read_text())
+        for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits", "completed", "total", "travel", "plan_time_s"):
+            assert key in r, (planner, key)
+        assert r["completed"] == r["targets_completed"] == 5 and r["total"] == 5
+        assert r["travel"] >= r["makespan"]  # some robot moved at every tick up to the last visit
+        results[planner] = r
+    assert results["cbba"]["messages"] == 3 * results["cbba"]["rounds"] > 0
+    exact = results["exact"]
+    assert exact["optimal"] is True and exact["gap"] == 0.0 and exact["bound"] == exact["makespan"]
+    assert exact["predicted_makespan"] == exact["makespan"]
+    assert all(r["makespan"] >= exact["makespan"] for r in results.values())
+    assert "plan time" in proc.stdout
+
+
+def test_team_config_mixes_planners_in_solve(tmp_path):
+    scenario = write_scenario(tmp_path)
+    team = tmp_path / "team.yaml"
+    team.write_text(
+        f"scenario: {scenario}\ndefault: {{policy: cbba}}\nrobots:\n  robot_1: {{policy: greedy}}\n  robot_2: {{policy: affordance}}\n"
+    )
+    out = tmp_path / "r.json"
+    proc = afford("solve", scenario, "--team", str(team), "--json", str(out), env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(out.read_text())
+    assert r["completed"] == 5 and r["messages"] == r["rounds"]  # one CBBA agent: one message a round
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--map", "nowhere.map"], "nowhere.map: cannot read map file"),
+        (["--obstacles", "1.5"], "obstacles: expected a fraction in [0, 1)"),
+        (["--targets", "90", "--size", "5", "5"], "not enough free cells for 90"),
+    ],
+)
+def test_scenario_errors_are_one_line(tmp_path, args, message):
+    proc = afford("scenario", "--world", "grid", "--out", str(tmp_path / "x.json"), *args, env=ENV)
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_solve_rejects_a_bad_grid_scenario(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({
+        "world": "grid", "grid": {"width": 3, "height": 3, "obstacles": [[1, 1]]},
+        "robots": [{"name": "robot_0", "x": 1, "y": 1, "capability": 0.5}],
+        "targets": [{"x": 0, "y": 0, "requirement": 0.4}],
+    }))  # fmt: skip
+    proc = afford("solve", str(bad), "--planner", "greedy", env=ENV)
+    assert proc.returncode == 2 and "robots[0]: robot on blocked cell (1, 1)" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_scenario_on_a_map_is_relative_and_loads_elsewhere(tmp_path):
+    out = tmp_path / "sub" / "s.json"
+    out.parent.mkdir()
+    proc = afford(
+        "scenario", "--world", "grid", "--map", str(REPO / "ros2_ws" / "maps" / "room-32-32-4.map"),
+        "--robots", "2", "--targets", "3", "--out", str(out), env=ENV,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert not os.path.isabs(json.loads(out.read_text())["grid"]["map_file"])
+    proc = afford("solve", str(out), "--planner", "greedy", env=ENV)
+    assert proc.returncode == 0 and "targets completed  3/3" in proc.stdout
+
+
+def test_bench_planners_small_run_writes_table_json_and_chart(tmp_path):
+    out, png = tmp_path / "b.json", tmp_path / "b.png"
+    proc = afford(
+        "bench", "planners", "--experiments", "target_scale", "--patterns", "uniform", "corridor", "--seeds", "1",
+        "--grid", "12", "12", "--steps", "15", "--json", str(out), "--png", str(png), env=ENV,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert len(data["rows"]) == 5 * 2 * 3  # configurations x patterns x planners
+    assert {r["planner"] for r in data["rows"]} == {"greedy", "affordance", "cbba"}
+    assert all(0.0 <= r["completion"] <= 1.0 for r in data["rows"])
+    assert "target_scale" in proc.stdout and "overall" in proc.stdout and "corridor" in proc.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
