@@ -158,3 +158,20 @@ def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
     assert result["missed_deadlines"]["robot_4"] > 0
     assert "policy is now greedy" in (run_dir / "robot_0.log").read_text()
     assert "policy is now" not in (run_dir / "robot_1.log").read_text()
+
+
+def test_mappo_team_in_processes_equals_in_process_over_ten_seeds(tmp_path, ros_env):
+    """Five robot nodes running the shipped affordance MAPPO actor, ten generated episodes."""
+    checkpoint = REPO / "policies" / "checkpoints" / "affordance_mappo.pt"
+    config = write_config(
+        tmp_path,
+        {
+            "scenario": {"robots": 5, "targets": 5, "seed": 3_000_000},
+            "episodes": 10,
+            "default": {"policy": "mappo", "checkpoint": str(checkpoint)},
+        },
+    )
+    result = run_team(config, tmp_path / "result.json", ros_env)
+    expected = in_process_episodes(config)
+    assert [e["visits"] for e in result["episodes"]] == [e["visits"] for e in expected]
+    assert result["targets_completed"] / result["targets_total"] >= 0.95

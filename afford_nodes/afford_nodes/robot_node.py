@@ -271,6 +271,7 @@ class RobotNode(Node):
 
 
 def main(args=None) -> int:
+    ros_io.limit_torch_threads()
     rclpy.init(args=args)
     node = None
     try:

@@ -26,6 +26,7 @@ class PolicyOptions:
     comm_range: float = 0.0  # cbba: neighbour distance of the communication graph (0: complete)
     warp: bool = False  # cbba, sga: bid warping (bids never rise along a bundle)
     time_limit: float = 10.0  # exact: seconds per solve
+    sample: bool = False  # mappo: sample actions instead of argmax (evaluation only)
 
 
 _FACTORIES = {
@@ -34,8 +35,15 @@ _FACTORIES = {
     "sga": lambda o: _planner("sga", o),
     "cbba": lambda o: _planner("cbba", o),
     "exact": lambda o: _planner("exact", o),
+    "mappo": lambda o: _mappo(o),
 }
 POLICY_NAMES = tuple(_FACTORIES)
+
+
+def _mappo(options: PolicyOptions) -> Policy:
+    from .mappo_policy import MappoPolicy  # torch networks load only when asked for
+
+    return MappoPolicy(options.checkpoint, sample=options.sample)
 
 
 def _planner(name: str, o: PolicyOptions) -> Policy:

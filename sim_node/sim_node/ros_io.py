@@ -215,6 +215,15 @@ def declare(node, name: str, default, text: str, read_only: bool = False):
         raise AffordError(f"{node.get_fully_qualified_name()}: parameter {name}: expected {expected}{got}") from None
 
 
+def limit_torch_threads() -> None:
+    """One torch thread per node process (AFFORD_TORCH_THREADS to change): a node's tensors
+    are tiny, and a team of processes each with a full thread pool oversubscribes the CPU
+    (measured: 0.5 s per lockstep tick with 5 MAPPO robots beside a training run)."""
+    import torch
+
+    torch.set_num_threads(max(1, int(os.environ.get("AFFORD_TORCH_THREADS", "1"))))
+
+
 def make_executor():
     """rclpy's EventsExecutor: about twice the lockstep tick rate of SingleThreadedExecutor
     here (`afford bench ros`), since it does not rebuild a wait set over every subscription

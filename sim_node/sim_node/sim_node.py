@@ -283,6 +283,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
+    ros_io.limit_torch_threads()
     rclpy.init(args=args)
     node = None
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import signal
 import sys
@@ -75,7 +76,8 @@ def _solve(args) -> int:
     from .cli_grid import figures_table, planner_figures, planner_options
 
     scenario = load(args.scenario)
-    policy = solve_policy(scenario, args.planner, args.team, args.rho, planner_options(args))
+    options = dataclasses.replace(planner_options(args), checkpoint=args.checkpoint or "")
+    policy = solve_policy(scenario, args.planner, args.team, args.rho, options)
     policy.reset()
     result, reward = rollout(scenario, policy.act)
     data = result.to_dict()
@@ -142,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--team", metavar="CONFIG", help="take each robot's policy from a team config instead")
     p.add_argument("--rho", type=float, help="Algorithm 1 neighbour radius")
+    p.add_argument("--checkpoint", metavar="PATH", help="mappo: the actor's checkpoint")
     p.add_argument("--json", metavar="PATH", help="write the result JSON here")
     p.set_defaults(func=_solve)
 
@@ -170,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Modules that add verbs: each has add_verbs(subparsers) and may have add_bench_options(parser)
 # and register entries in BENCHMARKS. Keeps each area's command line beside its code.
-VERB_MODULES: tuple[str, ...] = ("afford_bringup.bag_cli", "afford_bringup.cli_grid",)
+VERB_MODULES: tuple[str, ...] = ("afford_bringup.bag_cli", "afford_bringup.cli_grid", "afford_bringup.cli_learning")
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,65 @@
+"""Actor and critic networks: entity attention over targets and teammates, then the
+paper's two-layer MLP of 64 hidden units (Section 5).
+
+The ego's embedding queries the target entities and the teammate entities (scaled
+dot-product attention, one head each, after Pu et al.'s attention-based MAPPO), and the
+MLP sees [ego, target context, teammate context]. Nothing in the shapes depends on the
+number of robots or targets, so one network serves any team; with no teammates the
+teammate context is zero.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .observations import Observation
+
+HIDDEN = 64
+
+
+class EntityAttention(nn.Module):
+    def __init__(self, entity_features: int, hidden: int):
+        super().__init__()
+        self.encode = nn.Sequential(nn.Linear(entity_features, hidden), nn.ReLU())
+        self.query = nn.Linear(hidden, hidden)
+        self.key = nn.Linear(hidden, hidden)
+        self.scale = 1.0 / math.sqrt(hidden)
+
+    def forward(self, ego: torch.Tensor, entities: torch.Tensor) -> torch.Tensor:
+        """ego [R, H], entities [R, K, F] -> context [R, H] (zeros when K = 0)."""
+        if entities.shape[1] == 0:
+            return torch.zeros_like(ego)
+        values = self.encode(entities)  # [R, K, H]
+        # q . (W_k v + b_k) = (W_k^T q) . v + q . b_k: project the one query instead of the K
+        # keys (the same bilinear attention, K times fewer 64x64 products).
+        q = self.query(ego)
+        u = q @ self.key.weight  # [R, H]
+        # Broadcast products, not einsum: its backward is ~20x slower on CPU here.
+        scores = ((values * u.unsqueeze(1)).sum(-1) + (q @ self.key.bias).unsqueeze(-1)) * self.scale
+        weights = scores.softmax(dim=-1)
+        return (weights.unsqueeze(-1) * values).sum(1)
+
+
+class EntityNet(nn.Module):
+    """ego [R, Fe], targets [R, M, Ft], mates [R, K, Fm] -> [R, out]."""
+
+    def __init__(self, ego_features: int, target_features: int, mate_features: int, out: int, hidden: int = HIDDEN):
+        super().__init__()
+        self.ego = nn.Sequential(nn.Linear(ego_features, hidden), nn.ReLU())
+        self.targets = EntityAttention(target_features, hidden)
+        self.mates = EntityAttention(mate_features, hidden)
+        self.mlp = nn.Sequential(
+            nn.Linear(3 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
+        )
+
+    def forward(self, obs: Observation) -> torch.Tensor:
+        e = self.ego(obs.ego)
+        return self.mlp(torch.cat([e, self.targets(e, obs.targets), self.mates(e, obs.mates)], dim=-1))
+
+
+def init_output(layer: nn.Linear, gain: float) -> None:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)

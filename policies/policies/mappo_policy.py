@@ -1,0 +1,40 @@
+"""The trained MAPPO actor as a Policy: observation (the one builder) -> actor -> action.
+
+Actions are the actor's most likely ones by default ("argmax"): deterministic, so a
+lockstep ROS team equals the in-process rollout. `sample=True` draws from the actor's
+distribution with a seeded generator instead (evaluation only).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sim_node.world import TeamView
+
+from .base import Policy
+from .mappo_checkpoint import CheckpointError, load_actor
+from .observations import observe
+
+
+class MappoPolicy(Policy):
+    name = "mappo"
+
+    def __init__(self, checkpoint: str, sample: bool = False, seed: int = 0):
+        if not checkpoint:
+            raise CheckpointError("policy mappo needs a checkpoint (set `checkpoint:` or --checkpoint)")
+        self.actor, self.config = load_actor(checkpoint)
+        self.checkpoint = checkpoint
+        self.sample = sample
+        self._generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def act(self, view: TeamView) -> torch.Tensor:
+        b, n = view.capabilities.shape
+        obs = observe(view, self.config.layout, self.config.rho, self.config.delta).flat()
+        logits = self.actor(obs)
+        if self.sample:
+            actions = torch.multinomial(logits.softmax(-1), 1, generator=self._generator).squeeze(-1)
+        else:
+            actions = logits.argmax(-1)
+        return actions.view(b, n)
+

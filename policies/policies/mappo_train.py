@@ -1,0 +1,331 @@
+"""MAPPO training on the batched continuous world (no ROS, no per-environment loop).
+
+Centralised training, decentralised execution: one actor shared by all robots (parameter
+sharing) sees each robot's own observation; one critic, also shared, sees the global
+state from that robot's seat (MAPPO's agent-specific global state). PPO's clipped
+objective with an entropy bonus (Eq. 5), the clipped value loss (Eq. 6) on normalised
+returns (running mean/std, MAPPO's ValueNorm), GAE, per-batch advantage normalisation.
+
+Environments that finish are replaced at once by new ones drawn from the training
+generator (seeded by the run's seed); evaluation uses separate seeded scenarios
+(generate_continuous with seeds from EVAL_SEED_BASE), never a training draw.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from sim_node.errors import ConfigError
+from sim_node.episode import rollout_batch
+from sim_node.scenario import generate_continuous, sample_continuous
+from sim_node.world import ContinuousWorld
+
+from . import mappo_checkpoint as ckpt
+from .mappo_config import TrainConfig
+from .mappo_net import EntityNet, init_output
+from .mappo_policy import MappoPolicy
+from .observations import CRITIC_EGO_EXTRA, CRITIC_TARGET_EXTRA, Observation, critic_state, observe
+
+TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
+
+
+class ValueNorm(nn.Module):
+    """Running mean and variance of the returns (debiased EMA, as in MAPPO)."""
+
+    def __init__(self, beta: float = 0.99999):
+        super().__init__()
+        self.beta = beta
+        self.register_buffer("mean", torch.zeros(()))
+        self.register_buffer("mean_sq", torch.zeros(()))
+        self.register_buffer("debias", torch.zeros(()))
+
+    def stats(self):
+        d = self.debias.clamp(min=1e-5)
+        mean = self.mean / d
+        var = (self.mean_sq / d - mean**2).clamp(min=1e-2)
+        return mean, var.sqrt()
+
+    def update(self, x: torch.Tensor) -> None:
+        w = self.beta
+        self.mean.mul_(w).add_(x.mean() * (1 - w))
+        self.mean_sq.mul_(w).add_((x**2).mean() * (1 - w))
+        self.debias.mul_(w).add_(1 - w)
+
+    def normalize(self, x):
+        mean, std = self.stats()
+        return (x - mean) / std
+
+    def denormalize(self, x):
+        mean, std = self.stats()
+        return x * std + mean
+
+
+def make_critic(config: TrainConfig) -> EntityNet:
+    f = ckpt.features(config.layout)
+    return EntityNet(f["ego"] + CRITIC_EGO_EXTRA, f["target"] + CRITIC_TARGET_EXTRA, f["mate"], 1, config.hidden)
+
+
+class TrainingWorlds:
+    """A batch of continuous worlds that refills finished environments in place."""
+
+    def __init__(self, config: TrainConfig, generator: torch.Generator):
+        self.config, self.gen = config, generator
+        self.world = self._fresh(config.envs)
+
+    def _fresh(self, count: int) -> ContinuousWorld:
+        c = self.config
+        pos, cap, tpos, req = sample_continuous(count, c.robots, c.targets, self.gen)
+        return ContinuousWorld(pos, cap, tpos, req, max_steps=c.max_steps, rewards=c.rewards())
+
+    def refill(self, done: torch.Tensor) -> None:
+        rows = done.nonzero().squeeze(-1)
+        if rows.numel() == 0:
+            return
+        fresh = self._fresh(rows.numel())
+        w, b = self.world, self.world.batch
+        for name, value in vars(fresh).items():
+            if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape[0] == rows.numel():
+                current = getattr(w, name)
+                if isinstance(current, torch.Tensor) and current.dim() > 0 and current.shape[0] == b:
+                    current[rows] = value
+
+
+@dataclass
+class Rollout:
+    obs: Observation  # flattened [T*E*N, ...] after finish()
+    state: Observation
+    actions: torch.Tensor
+    logp: torch.Tensor
+    values: torch.Tensor  # normalised-space predictions
+    returns: torch.Tensor  # normalised-space targets
+    advantages: torch.Tensor
+
+
+class Trainer:
+    def __init__(self, config: TrainConfig, resume: dict | None = None):
+        self.config = config.validate()
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        torch.manual_seed(config.seed)
+        self.gen = torch.Generator().manual_seed(config.seed)
+        self.actor = ckpt.make_actor(config.layout, config.hidden)
+        self.critic = make_critic(config)
+        init_output(self.actor.mlp[-1], 0.01)
+        init_output(self.critic.mlp[-1], 1.0)
+        self.value_norm = ValueNorm()
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
+        self.env_steps, self.wall_s, self.history = 0, 0.0, []
+        if resume is not None:
+            self.actor.load_state_dict(resume["actor"])
+            self.critic.load_state_dict(resume["critic"])
+            self.optimizer.load_state_dict(resume["optimizer"])
+            self.value_norm.load_state_dict(resume["value_norm"])
+            self.env_steps, self.wall_s = resume["env_steps"], resume["wall_s"]
+            self.history = list(resume.get("history", []))
+            if "generator" in resume:
+                self.gen.set_state(resume["generator"])
+        self.worlds = TrainingWorlds(config, self.gen)
+        self.eval_scenarios = [
+            generate_continuous(config.robots, config.targets, seed=TRAIN_EVAL_SEED_BASE + k, max_steps=config.max_steps)
+            for k in range(config.eval_episodes)
+        ]
+
+    # ------------------------------------------------------------------ rollout
+
+    def _observe(self, world: ContinuousWorld):
+        view = world.view()
+        obs = observe(view, self.config.layout, self.config.rho, self.config.delta)
+        state = critic_state(view, obs, world.t.float() / self.config.max_steps)
+        return obs.flat(), state.flat()
+
+    @torch.no_grad()
+    def collect(self) -> Rollout:
+        c = self.config
+        e, n, t_len = c.envs, c.robots, c.rollout
+        obs_list, state_list = [], []
+        actions = torch.zeros(t_len, e * n, dtype=torch.long)
+        logp = torch.zeros(t_len, e * n)
+        values = torch.zeros(t_len + 1, e * n)
+        rewards = torch.zeros(t_len, e * n)
+        dones = torch.zeros(t_len, e * n)
+        for t in range(t_len):
+            world = self.worlds.world
+            obs, state = self._observe(world)
+            dist = torch.distributions.Categorical(logits=self.actor(obs))
+            a = dist.sample()
+            obs_list.append(obs)
+            state_list.append(state)
+            actions[t], logp[t] = a, dist.log_prob(a)
+            values[t] = self.critic(state).squeeze(-1)
+            step = world.step(a.view(e, n))
+            rewards[t] = step.rewards.reshape(-1)
+            dones[t] = step.done.repeat_interleave(n).float()
+            self.worlds.refill(step.done)
+        _, state = self._observe(self.worlds.world)
+        values[t_len] = self.critic(state).squeeze(-1)
+        self.env_steps += t_len * e
+
+        # GAE in return space: denormalise the critic's predictions first.
+        v = self.value_norm.denormalize(values)
+        adv = torch.zeros(t_len, e * n)
+        last = torch.zeros(e * n)
+        for t in reversed(range(t_len)):
+            live = 1.0 - dones[t]
+            delta = rewards[t] + c.gamma * v[t + 1] * live - v[t]
+            last = delta + c.gamma * c.gae_lambda * live * last
+            adv[t] = last
+        returns = adv + v[:-1]
+        self.value_norm.update(returns)
+        cat = lambda items: Observation(*(torch.cat([getattr(o, f) for o in items]) for f in ("ego", "targets", "mates")))  # noqa: E731
+        return Rollout(
+            obs=cat(obs_list),
+            state=cat(state_list),
+            actions=actions.reshape(-1),
+            logp=logp.reshape(-1),
+            values=values[:-1].reshape(-1),
+            returns=self.value_norm.normalize(returns).reshape(-1),
+            advantages=adv.reshape(-1),
+        )
+
+    # ------------------------------------------------------------------ update
+
+    def update(self, batch: Rollout) -> dict:
+        c = self.config
+        total = batch.actions.numel()
+        adv = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)
+        size = total // c.minibatches
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
+        count = 0
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        for _ in range(c.epochs):
+            order = torch.randperm(total, generator=self.gen)
+            for k in range(c.minibatches):
+                rows = order[k * size : (k + 1) * size]
+                dist = torch.distributions.Categorical(logits=self.actor(batch.obs.index(rows)))
+                logp = dist.log_prob(batch.actions[rows])
+                ratio = (logp - batch.logp[rows]).exp()
+                a = adv[rows]
+                policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
+                entropy = dist.entropy().mean()
+                value = self.critic(batch.state.index(rows)).squeeze(-1)
+                old, ret = batch.values[rows], batch.returns[rows]
+                clipped = old + (value - old).clamp(-c.clip, c.clip)
+                value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
+                loss = policy_loss - c.entropy * entropy + c.value_coef * value_loss
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, c.max_grad_norm)
+                self.optimizer.step()
+                stats["policy_loss"] += policy_loss.item()
+                stats["value_loss"] += value_loss.item()
+                stats["entropy"] += entropy.item()
+                count += 1
+        return {k: v / count for k, v in stats.items()}
+
+    # ------------------------------------------------------------------ evaluation, saving
+
+    @torch.no_grad()
+    def evaluate(self) -> dict:
+        row = {"env_steps": self.env_steps, "wall_s": round(self.wall_s, 2)}
+        for mode in ("sample", "argmax"):
+            policy = _LivePolicy(self.actor, self.config, sample=mode == "sample")
+            stats = rollout_batch(self.eval_scenarios, policy.act, self.config.rewards())
+            row[f"{mode}_targets"] = round(float(stats["completed"].float().mean()), 4)
+            row[f"{mode}_target_rate"] = round(stats["target_rate"], 4)
+            row[f"{mode}_steps"] = round(stats["avg_steps"], 2)
+            row[f"{mode}_reward"] = round(stats["avg_reward"], 3)
+        return row
+
+    def payload(self) -> dict:
+        c = self.config
+        return {
+            "format": ckpt.FORMAT,
+            "version": ckpt.VERSION,
+            "config": c.to_dict(),
+            "variant": c.variant,
+            "layout": c.layout,
+            "features": ckpt.features(c.layout),
+            "trained_for": {"robots": c.robots, "targets": c.targets},
+            "revision": ckpt.revision(),
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "value_norm": self.value_norm.state_dict(),
+            "generator": self.gen.get_state(),
+            "history": self.history,
+        }
+
+
+class _LivePolicy(MappoPolicy):
+    """The actor being trained, as a Policy, without a file."""
+
+    def __init__(self, actor, config, sample):
+        self.actor, self.config, self.sample = actor, config, sample
+        self._generator = torch.Generator().manual_seed(0)
+
+
+def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, resume: str | None = None, progress=True):
+    """Train until config.total_steps env steps; saves `out` after each evaluation.
+
+    Returns the evaluation history (a list of dicts, also in the CSV/JSON log)."""
+    resume_data = None
+    if resume:
+        resume_data = ckpt.load(resume)
+        old = TrainConfig.from_dict(resume_data["config"])
+        if (old.variant, old.robots, old.targets, old.hidden) != (config.variant, config.robots, config.targets, config.hidden):
+            raise ConfigError(
+                f"{resume}: trained as {old.variant} {old.robots}x{old.targets} hidden {old.hidden};"
+                f" cannot resume it as {config.variant} {config.robots}x{config.targets} hidden {config.hidden}"
+            )
+    trainer = Trainer(config, resume_data)
+    out = Path(out)
+    log = Path(log) if log else out.with_suffix(".csv")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.total_steps, initial=min(trainer.env_steps, config.total_steps), unit="step", dynamic_ncols=True)
+    next_eval = (trainer.env_steps // config.eval_every + 1) * config.eval_every
+    if not trainer.history:
+        trainer.history.append(trainer.evaluate())
+    while trainer.env_steps < config.total_steps:
+        start = time.perf_counter()
+        before = trainer.env_steps
+        batch = trainer.collect()
+        losses = trainer.update(batch)
+        trainer.wall_s += time.perf_counter() - start
+        if bar is not None:
+            bar.update(trainer.env_steps - before)
+        if trainer.env_steps >= next_eval or trainer.env_steps >= config.total_steps:
+            row = {**trainer.evaluate(), **{k: round(v, 5) for k, v in losses.items()}}
+            trainer.history.append(row)
+            next_eval += config.eval_every
+            if bar is not None:
+                bar.set_postfix(targets=row["sample_targets"], steps=row["sample_steps"], argmax=row["argmax_steps"])
+            ckpt.save(out, trainer.payload())
+            _write_log(log, trainer.history)
+    if bar is not None:
+        bar.close()
+    ckpt.save(out, trainer.payload())
+    _write_log(log, trainer.history)
+    return trainer.history
+
+
+def _write_log(path: Path, history: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = sorted({k for row in history for k in row}, key=lambda k: (k not in ("env_steps", "wall_s"), k))
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(history)
+    path.with_suffix(".json").write_text(json.dumps(history, indent=1) + "\n")

@@ -1,0 +1,110 @@
+"""Observations for the MAPPO actor and critic: one builder for training, evaluation and
+the robot node, all from a TeamView.
+
+Appendix D's baseline observation holds agent positions, target positions, agent
+capabilities, target requirements, ego attributes and target visited status; the
+affordance-augmented one adds the ego's affordance vector (Algorithm 1). We lay them out
+as entities so that one attention network takes any number of robots and targets:
+
+- ego     [B, N, 5]:          x, y, vx, vy (last displacement / dt), b_i
+- targets [B, N, M, 6 (+1)]:  dx, dy, distance (from the ego), a_j, b_i, visited
+                              (+ alpha_ij, the ego's affordance, in the affordance layout)
+- mates   [B, N, N-1, 4]:     dx, dy, distance, b_m of every teammate, in team order
+
+Positions are relative to the ego except the ego's own. The ego capability is repeated
+on each target so the entity encoder can compare b_i with a_j; nothing else is derived.
+The critic (training only) sees the global state: the same entities plus the episode's
+elapsed fraction (ego) and, per target, the distance of the nearest *other* robot able to
+complete it and the fraction of robots able to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from sim_node.world import DT, TeamView
+
+from .affordance import DELTA, RHO
+from .base import team_affordance
+
+LAYOUTS = ("baseline", "affordance")
+EGO_FEATURES = 5
+MATE_FEATURES = 4
+CRITIC_EGO_EXTRA = 1
+CRITIC_TARGET_EXTRA = 2
+
+
+def target_features(layout: str) -> int:
+    return 6 + (layout == "affordance")
+
+
+@dataclass
+class Observation:
+    ego: torch.Tensor  # [B, N, Fe]
+    targets: torch.Tensor  # [B, N, M, Ft]
+    mates: torch.Tensor  # [B, N, N-1, Fm]
+
+    def flat(self) -> "Observation":
+        """Robots as batch rows: [B*N, ...], for the networks."""
+        b, n = self.ego.shape[:2]
+        return Observation(
+            self.ego.reshape(b * n, -1),
+            self.targets.reshape(b * n, *self.targets.shape[2:]),
+            self.mates.reshape(b * n, *self.mates.shape[2:]),
+        )
+
+    def index(self, rows) -> "Observation":
+        return Observation(self.ego[rows], self.targets[rows], self.mates[rows])
+
+
+def _others(n: int) -> torch.Tensor:
+    """[N, N-1]: for each ego, its teammates' indices in team order."""
+    idx = torch.arange(n).expand(n, n)
+    keep = ~torch.eye(n, dtype=torch.bool)
+    return idx[keep].view(n, n - 1)
+
+
+def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA) -> Observation:
+    """The actor's observation of every robot of the view."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
+    pos, cap = view.positions, view.capabilities
+    b, n, _ = pos.shape
+    m = view.target_positions.shape[1]
+    vel = (pos - view.prev_positions) / DT
+    ego = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
+
+    rel = view.target_positions.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, M, 2]
+    dist = view.distances().unsqueeze(-1)
+    req = view.requirements.view(b, 1, m, 1).expand(b, n, m, 1)
+    capm = cap.view(b, n, 1, 1).expand(b, n, m, 1)
+    vis = view.visited.view(b, 1, m, 1).expand(b, n, m, 1).to(pos.dtype)
+    parts = [rel, dist, req, capm, vis]
+    if layout == "affordance":
+        parts.append(team_affordance(view, rho, delta).unsqueeze(-1))
+    targets = torch.cat(parts, dim=-1)
+
+    others = _others(n)
+    mrel = pos[:, others] - pos.unsqueeze(2)  # [B, N, N-1, 2]
+    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), cap[:, others].unsqueeze(-1)], dim=-1)
+    return Observation(ego, targets, mates)
+
+
+def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Observation:
+    """The critic's global state: the actor's entities plus global extras.
+
+    elapsed [B]: fraction of max_steps played (the value depends on the time left)."""
+    b, n = view.capabilities.shape
+    able = view.capabilities.unsqueeze(-1) >= view.requirements.unsqueeze(1)  # [B, N, M]
+    dist = torch.where(able, view.distances(), torch.full_like(view.distances(), 4.0))
+    others = _others(n)
+    if n > 1:
+        nearest_other = dist[:, others].min(dim=2).values  # [B, N, M]
+    else:
+        nearest_other = torch.full_like(dist, 4.0)
+    frac_able = able.float().mean(1, keepdim=True).expand_as(dist)
+    targets = torch.cat([obs.targets, nearest_other.unsqueeze(-1), frac_able.unsqueeze(-1)], dim=-1)
+    ego = torch.cat([obs.ego, elapsed.view(b, 1, 1).expand(b, n, 1).to(obs.ego.dtype)], dim=-1)
+    return Observation(ego, targets, obs.mates)

@@ -1,0 +1,178 @@
+"""`afford train` and `afford eval`: MAPPO training and evaluation on unseen scenarios."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import fields
+from pathlib import Path
+
+from sim_node.errors import ConfigError
+
+from .report import write_json
+
+EVAL_SEED_BASE = 1_000_000  # `afford eval` scenarios: seeds from here, never drawn in training
+
+
+def _train(args) -> int:
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import train
+
+    values = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if getattr(args, f.name, None) is not None}
+    config = TrainConfig(**values).validate()
+    out = Path(args.out or f"runs/{config.variant}_seed{config.seed}.pt")
+    history = train(config, out, log=args.log, resume=args.resume, progress=not args.no_progress)
+    last = history[-1]
+    print(
+        f"{config.variant}: {last['env_steps']} env steps, {last['wall_s']:.0f} s; sampled actions"
+        f" {last['sample_targets']:.2f}/{config.targets} targets in {last['sample_steps']:.1f} steps,"
+        f" argmax {last['argmax_targets']:.2f} in {last['argmax_steps']:.1f}"
+    )
+    print(f"checkpoint {out}, log {Path(args.log) if args.log else out.with_suffix('.csv')}")
+    return 0
+
+
+def scenarios_for_eval(args, robots: int, targets: int):
+    from sim_node.scenario import generate_continuous, load
+
+    if args.scenarios:
+        files = sorted(Path(args.scenarios).glob("*.json"))
+        if not files:
+            raise ConfigError(f"{args.scenarios}: no scenario JSON files there")
+        return [load(f) for f in files]
+    return [generate_continuous(robots, targets, seed=args.seed + k) for k in range(args.episodes)]
+
+
+def evaluate(policy_factory, scenarios, rewards, timing_episodes: int = 50) -> dict:
+    """Target rate, steps and reward on `scenarios` (batched by team size), and the wall
+    time of playing an episode alone (mean over the first `timing_episodes`)."""
+    from sim_node.episode import rollout, rollout_batch
+
+    groups: dict[tuple, list] = {}
+    for s in scenarios:
+        groups.setdefault((len(s.robots), len(s.targets)), []).append(s)
+    done = steps = reward = visited = total = 0.0
+    for group in groups.values():
+        policy = policy_factory()
+        policy.reset()
+        stats = rollout_batch(group, policy.act, rewards)
+        visited += float(stats["completed"].sum())
+        total += sum(len(s.targets) for s in group)
+        steps += float(stats["steps"].float().sum())
+        reward += stats["avg_reward"] * len(group)
+        done += len(group)
+    times = []
+    for s in scenarios[:timing_episodes]:
+        policy = policy_factory()
+        policy.reset()
+        start = time.perf_counter()
+        rollout(s, policy.act, rewards)
+        times.append(time.perf_counter() - start)
+    mean_t = sum(times) / len(times)
+    std_t = (sum((t - mean_t) ** 2 for t in times) / len(times)) ** 0.5
+    return {
+        "episodes": int(done),
+        "target_rate": visited / total,
+        "avg_steps": steps / done,
+        "avg_reward": reward / done,
+        "exec_time_s": mean_t,
+        "exec_time_std_s": std_t,
+    }
+
+
+def _eval(args) -> int:
+    from policies.registry import PolicyOptions, make_policy
+    from sim_node.rewards import RewardConfig
+
+    if not args.checkpoint and not args.policy:
+        raise ConfigError("give --checkpoint PATH (a MAPPO actor) or --policy NAME")
+    if args.checkpoint and args.policy not in (None, "mappo"):
+        raise ConfigError(f"--checkpoint is for --policy mappo, not {args.policy!r}")
+    name = args.policy or "mappo"
+    robots, targets, rewards, label = args.robots, args.targets, RewardConfig(), name
+    if args.checkpoint:
+        from policies.mappo_checkpoint import load_actor
+
+        _, config = load_actor(args.checkpoint)
+        robots, targets = robots or config.robots, targets or config.targets
+        rewards = config.rewards()
+        label = f"mappo ({config.variant}, {Path(args.checkpoint).name})"
+    robots, targets = robots or 5, targets or 5
+    options = PolicyOptions(checkpoint=args.checkpoint or "", sample=args.sample)
+    make_policy(name, options)  # fail on a bad name or checkpoint before any work
+    scenarios = scenarios_for_eval(args, robots, targets)
+    result = evaluate(lambda: make_policy(name, options), scenarios, rewards)
+    result["policy"] = label
+    result["actions"] = "sampled" if args.sample else "argmax"
+    result["seed"] = None if args.scenarios else args.seed
+    print(f"{'policy':<40} {'target rate':>11} {'avg steps':>9} {'avg reward':>10} {'exec time (s)':>13}")
+    print(
+        f"{label:<40} {100 * result['target_rate']:>10.1f}% {result['avg_steps']:>9.1f} {result['avg_reward']:>10.2f}"
+        f" {result['exec_time_s']:>7.3f} +- {result['exec_time_std_s']:.3f}"
+    )
+    print(f"{result['episodes']} episodes, {result['actions']} actions")
+    write_json(args.json, result)
+    return 0
+
+
+def _bench_env(args) -> dict:
+    from .bench_env import bench_env
+
+    return bench_env(seconds=args.seconds)
+
+
+def add_bench_options(parser) -> None:
+    parser.add_argument("--seconds", type=float, default=2.0, help="env: seconds timed per system and batch size")
+
+
+def add_verbs(verbs) -> None:
+    from .cli import BENCHMARKS
+
+    BENCHMARKS["env"] = _bench_env
+    from policies.mappo_config import VARIANTS, TrainConfig
+
+    d = TrainConfig()
+    p = verbs.add_parser(
+        "train",
+        help="train MAPPO on the batched continuous world",
+        description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters.",
+    )
+    p.add_argument("--variant", choices=sorted(VARIANTS), default=d.variant)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--robots", type=int, default=d.robots)
+    p.add_argument("--targets", type=int, default=d.targets)
+    p.add_argument("--steps", dest="total_steps", type=int, default=d.total_steps, help="environment steps to train")
+    p.add_argument("--envs", type=int, default=d.envs, help="environments stepped together (the paper's batch 128)")
+    p.add_argument("--rollout", type=int, default=d.rollout, help="steps per environment per update")
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--minibatches", type=int, default=d.minibatches)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--entropy", type=float, default=d.entropy)
+    p.add_argument("--gamma", type=float, default=d.gamma)
+    p.add_argument("--gae-lambda", dest="gae_lambda", type=float, default=d.gae_lambda)
+    p.add_argument("--clip", type=float, default=d.clip)
+    p.add_argument("--max-steps", dest="max_steps", type=int, default=d.max_steps)
+    p.add_argument("--step-bonus", dest="step_bonus", action="store_true", help="Appendix D.1.1's step bonus")
+    p.add_argument("--eval-every", dest="eval_every", type=int, default=d.eval_every, help="env steps")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
+    p.add_argument("--out", metavar="PATH", help="checkpoint file (default runs/VARIANT_seedS.pt)")
+    p.add_argument("--log", metavar="PATH", help="evaluation log CSV (a JSON copy beside it)")
+    p.add_argument("--resume", metavar="PATH", help="continue training from this checkpoint")
+    p.add_argument("--no-progress", dest="no_progress", action="store_true")
+    p.set_defaults(func=_train)
+
+    p = verbs.add_parser(
+        "eval",
+        help="evaluate a checkpoint or a policy on unseen scenarios",
+        description="Evaluate on scenarios never used in training (seeds from 1000000, or a folder of files).",
+    )
+    p.add_argument("--checkpoint", metavar="PATH", help="a MAPPO checkpoint")
+    p.add_argument("--policy", help="a policy name instead (greedy, affordance, ...)")
+    p.add_argument("--episodes", type=int, default=500)
+    p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help="first scenario seed")
+    p.add_argument("--scenarios", metavar="DIR", help="evaluate on these scenario JSON files instead")
+    p.add_argument("--robots", type=int, help="team size (default: the checkpoint's, else 5)")
+    p.add_argument("--targets", type=int, help="targets (default: the checkpoint's, else 5)")
+    p.add_argument("--sample", action="store_true", help="sample the actor's actions instead of argmax")
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=_eval)

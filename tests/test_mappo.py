@@ -1,0 +1,248 @@
+"""MAPPO pieces: observations, networks, checkpoints (and their errors), the trainer's
+maths, the PettingZoo env, and the shipped checkpoints' behaviour."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from policies import mappo_checkpoint as ckpt
+from policies.affordance import affordance
+from policies.mappo_config import TrainConfig
+from policies.mappo_policy import MappoPolicy
+from policies.mappo_train import Trainer, ValueNorm
+from policies.observations import critic_state, observe, target_features
+from sim_node.errors import AffordError, ConfigError
+from sim_node.scenario import generate_continuous
+from sim_node.world import ContinuousWorld
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "policies" / "checkpoints"
+
+
+def world_of(n=3, m=4, seed=5):
+    return ContinuousWorld.from_scenarios([generate_continuous(n, m, seed=seed)])
+
+
+def test_observation_layout_and_values():
+    w = world_of()
+    v = w.view()
+    base, aff = observe(v, "baseline"), observe(v, "affordance")
+    assert base.ego.shape == (1, 3, 5) and base.targets.shape == (1, 3, 4, 6) and base.mates.shape == (1, 3, 2, 4)
+    assert aff.targets.shape == (1, 3, 4, target_features("affordance"))
+    # ego 1, target 2: relative position, distance, requirement, own capability, visited
+    p, t = v.positions[0, 1], v.target_positions[0, 2]
+    assert torch.allclose(base.targets[0, 1, 2, :2], t - p)
+    assert math.isclose(float(base.targets[0, 1, 2, 2]), float((t - p).norm()), rel_tol=1e-6)
+    assert float(base.targets[0, 1, 2, 3]) == float(v.requirements[0, 2])
+    assert float(base.targets[0, 1, 2, 4]) == float(v.capabilities[0, 1])
+    # teammates of ego 1 are robots 0 and 2, in that order
+    assert torch.allclose(base.mates[0, 1, 1, :2], v.positions[0, 2] - p)
+    assert float(base.mates[0, 1, 0, 3]) == float(v.capabilities[0, 0])
+    # the affordance column is Algorithm 1's row for the ego
+    alpha = affordance(v.positions, v.capabilities, v.target_positions, v.requirements, v.visited)
+    assert torch.allclose(aff.targets[0, :, :, -1], alpha[0])
+    assert torch.equal(aff.targets[..., :6], base.targets)
+
+
+def test_velocity_is_last_displacement_over_dt():
+    w = world_of()
+    w.step(torch.tensor([[1, 3, 0]]))
+    v = w.view()
+    ego = observe(v, "baseline").ego
+    assert torch.allclose(ego[0, :, 2:4], (v.positions[0] - v.prev_positions[0]) / 0.1)
+    assert float(ego[0, 2, 2:4].abs().sum()) == 0.0  # robot 2 stayed
+
+
+def test_critic_state_adds_time_and_competition():
+    w = world_of()
+    v = w.view()
+    obs = observe(v, "baseline")
+    st = critic_state(v, obs, torch.tensor([0.25]))
+    assert st.ego.shape[-1] == obs.ego.shape[-1] + 1 and float(st.ego[0, 0, -1]) == 0.25
+    assert st.targets.shape[-1] == obs.targets.shape[-1] + 2
+
+
+def test_one_network_for_any_team_size(tmp_path):
+    trainer = Trainer(TrainConfig(robots=3, targets=3, envs=4, rollout=4, eval_episodes=2, total_steps=16))
+    path = tmp_path / "a.pt"
+    ckpt.save(path, trainer.payload())
+    policy = MappoPolicy(str(path))
+    for n, m in ((1, 1), (3, 3), (7, 9)):
+        w = world_of(n, m, seed=n)
+        actions = policy.act(w.view())
+        assert actions.shape == (1, n) and actions.dtype == torch.long and int(actions.max()) < 5
+
+
+def test_value_norm_tracks_mean_and_std():
+    vn = ValueNorm(beta=0.9)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(400):
+        vn.update(3.0 + 2.0 * torch.randn(1000, generator=g))
+    mean, std = vn.stats()
+    assert abs(float(mean) - 3.0) < 0.1 and abs(float(std) - 2.0) < 0.1
+    x = torch.tensor([1.0, 5.0])
+    assert torch.allclose(vn.denormalize(vn.normalize(x)), x, atol=1e-5)
+
+
+def test_gae_on_a_hand_worked_rollout():
+    """Two steps, one env, one robot, the episode ending after step 2."""
+    config = TrainConfig(robots=1, targets=1, envs=1, rollout=2, minibatches=1, gamma=0.9, gae_lambda=0.5, eval_episodes=1)
+    trainer = Trainer(config)
+    trainer.critic = _Constant([1.0, 2.0, 4.0])
+    trainer.value_norm = _Identity()
+    rewards = iter([torch.tensor([[0.5]]), torch.tensor([[10.0]])])
+    dones = iter([False, True])
+
+    class FakeWorld:
+        t = torch.zeros(1)
+        batch = 1
+
+        def view(self):
+            return world_of(1, 1).view()
+
+        def step(self, actions):
+            from types import SimpleNamespace
+
+            return SimpleNamespace(rewards=next(rewards), done=torch.tensor([next(dones)]))
+
+    trainer.worlds.world = FakeWorld()
+    trainer.worlds.refill = lambda done: None
+    batch = trainer.collect()
+    # delta_1 = 10 - 2 = 8 (terminal), A_1 = 8; delta_0 = 0.5 + 0.9 * 2 - 1 = 1.3, A_0 = 1.3 + 0.45 * 8
+    assert torch.allclose(batch.advantages, torch.tensor([1.3 + 0.45 * 8, 8.0]))
+    assert torch.allclose(batch.returns, torch.tensor([1.3 + 0.45 * 8 + 1.0, 10.0]))
+
+
+class _Constant(torch.nn.Module):
+    def __init__(self, values):
+        super().__init__()
+        self.values = list(values)
+
+    def forward(self, obs):
+        return torch.full((obs.ego.shape[0], 1), self.values.pop(0))
+
+
+class _Identity:
+    def normalize(self, x):
+        return x
+
+    def denormalize(self, x):
+        return x
+
+    def update(self, x):
+        pass
+
+
+def test_training_improves_a_tiny_team(tmp_path):
+    """Two robots, two targets: 24 updates take the actor from ~0.5 to nearly 2 targets
+    (measured: 1.96 targets in 24 steps, from 0.5 in 59)."""
+    steps = 64 * 25 * 24
+    config = TrainConfig(
+        variant="affordance", robots=2, targets=2, envs=64, rollout=25, epochs=4, lr=1e-3,
+        total_steps=steps, eval_every=steps, eval_episodes=50, max_steps=60, seed=1,
+    )
+    from policies.mappo_train import train
+
+    history = train(config, tmp_path / "t.pt", progress=False)
+    first, last = history[0], history[-1]
+    assert first["sample_targets"] < 1.0
+    assert last["sample_targets"] > 1.6 and last["sample_steps"] < 40
+    assert last["sample_reward"] > first["sample_reward"] + 10.0
+    assert (tmp_path / "t.csv").exists() and (tmp_path / "t.json").exists()
+    data = ckpt.load(tmp_path / "t.pt")
+    assert data["config"]["variant"] == "affordance" and data["trained_for"] == {"robots": 2, "targets": 2}
+    assert data["env_steps"] == config.total_steps
+
+
+def test_resume_continues_the_step_count(tmp_path):
+    from policies.mappo_train import train
+
+    config = TrainConfig(robots=2, targets=2, envs=8, rollout=5, epochs=1, total_steps=80, eval_every=80, eval_episodes=2)
+    train(config, tmp_path / "r.pt", progress=False)
+    more = TrainConfig(**{**config.to_dict(), "total_steps": 160})
+    history = train(more, tmp_path / "r.pt", resume=str(tmp_path / "r.pt"), progress=False)
+    assert history[-1]["env_steps"] == 160 and ckpt.load(tmp_path / "r.pt")["env_steps"] == 160
+    with pytest.raises(ConfigError, match="cannot resume"):
+        train(TrainConfig(**{**more.to_dict(), "variant": "baseline"}), tmp_path / "x.pt", resume=str(tmp_path / "r.pt"))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"robots": 0}, "robots must be at least 1"),
+        ({"total_steps": -5}, "total steps must be positive"),
+        ({"variant": "quantum"}, "unknown variant 'quantum'"),
+        ({"lr": 0.0}, "lr must be positive"),
+        ({"gamma": 1.5}, "gamma must be in"),
+    ],
+)
+def test_impossible_train_config(change, message):
+    with pytest.raises(ConfigError, match=message):
+        TrainConfig(**change).validate()
+
+
+def _payload(tmp_path, **changes):
+    trainer = Trainer(TrainConfig(robots=2, targets=2, envs=2, rollout=2, eval_episodes=1))
+    data = trainer.payload()
+    data.update(changes)
+    path = tmp_path / "c.pt"
+    torch.save(data, path)
+    return path
+
+
+def test_checkpoint_errors(tmp_path):
+    with pytest.raises(AffordError, match="no such checkpoint"):
+        MappoPolicy(str(tmp_path / "missing.pt"))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(AffordError, match="not a readable checkpoint"):
+        MappoPolicy(str(junk))
+    good = _payload(tmp_path)
+    truncated = tmp_path / "half.pt"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(AffordError, match="not a readable checkpoint"):
+        MappoPolicy(str(truncated))
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(AffordError, match="not an afford MAPPO checkpoint"):
+        MappoPolicy(str(tmp_path / "other.pt"))
+    with pytest.raises(AffordError, match="observation layout 'baseline'"):
+        MappoPolicy(str(_payload(tmp_path, layout="baseline")))  # an affordance-variant file
+    with pytest.raises(AffordError, match="entity features"):
+        MappoPolicy(str(_payload(tmp_path, features={"ego": 5, "target": 9, "mate": 4})))
+    with pytest.raises(AffordError, match="expected 'baseline'"):
+        ckpt.load_actor(_payload(tmp_path), expect_layout="baseline")
+    with pytest.raises(AffordError, match="needs a checkpoint"):
+        MappoPolicy("")
+
+
+def test_pettingzoo_parallel_api():
+    from pettingzoo.test import parallel_api_test
+
+    from policies.pettingzoo_env import parallel_env
+
+    parallel_api_test(parallel_env(robots=3, targets=4), num_cycles=250)
+    env = parallel_env(robots=2, targets=2, layout="baseline", scenario=generate_continuous(2, 2, seed=4))
+    obs, _ = env.reset(seed=1)
+    assert set(obs) == {"robot_0", "robot_1"} and obs["robot_0"].shape == (5 + 2 * 6 + 4,)
+    total = 0.0
+    while env.agents:
+        obs, rewards, term, trunc, infos = env.step({a: 0 for a in env.agents})
+        total += sum(rewards.values())
+    assert any(trunc.values()) and not any(term.values())  # standing still never finishes
+
+
+@pytest.mark.skipif(not (SHIPPED / "affordance_mappo.pt").exists(), reason="checkpoint not shipped yet")
+@pytest.mark.parametrize("name", ["affordance_mappo.pt", "baseline_mappo.pt"])
+def test_shipped_checkpoints_complete_unseen_scenarios(name):
+    """50 unseen scenarios (the full 500-episode figures are in docs/mappo.md)."""
+    from sim_node.episode import rollout_batch
+
+    policy = MappoPolicy(str(SHIPPED / name))
+    assert policy.config.robots == 5 and policy.config.targets == 5
+    scenarios = [generate_continuous(5, 5, seed=2_000_000 + k) for k in range(50)]
+    stats = rollout_batch(scenarios, policy.act)
+    assert stats["target_rate"] >= 0.96 and stats["avg_steps"] <= 45
