@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -42,13 +43,23 @@ def team_bag(tmp_path_factory):
     from conftest import _domain_id
 
     out = tmp_path_factory.mktemp("team_bag")
+    shutil.copy(REPO / "ros2_ws" / "demo_scenario.json", out / "scenario.json")
+    (out / "team.yaml").write_text(yaml.safe_dump(TEAM))
     env = dict(os.environ, ROS_DOMAIN_ID=str(_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                RMW_IMPLEMENTATION="rmw_fastrtps_cpp", PYTHONUNBUFFERED="1")  # fmt: skip
     bag = out / "demo_bag"
-    proc = afford("team", "ros2_ws/demo.yaml", "--record", str(bag), "--json", str(out / "result.json"), env=env)
+    proc = afford("team", str(out / "team.yaml"), "--record", str(bag), "--json", str(out / "result.json"), env=env)
     clean_stale_shm()
     assert proc.returncode == 0, proc.stderr
     return bag, json.loads((out / "result.json").read_text())
+
+
+TEAM = {
+    "scenario": "scenario.json",  # the demo's scenario, the affordance heuristic and one greedy robot
+    "stepping": {"mode": "lockstep", "deadline_s": 2.0},
+    "default": {"policy": "affordance"},
+    "robots": {"robot_1": {"policy": "greedy"}},
+}
 
 
 def test_team_bag_is_rosbag2_that_other_readers_open(team_bag):
@@ -94,7 +105,8 @@ def test_team_bag_is_rosbag2_that_other_readers_open(team_bag):
     info = afford("bag", "info", str(bag), "--json", str(bag.parent / "info.json"), env=dict(os.environ))
     assert info.returncode == 0, info.stderr
     assert "/world/targets" in info.stdout and "reliable, latched, depth 1" in info.stdout
-    assert f"episode 0: 5/5 targets, {result['steps']} steps, makespan {result['makespan']}" in info.stdout
+    done = f"{result['targets_completed']}/{result['targets_total']} targets"
+    assert f"episode 0: {done}, {result['steps']} steps, makespan {result['makespan']}" in info.stdout
     data = json.loads((bag.parent / "info.json").read_text())
     assert {t["name"]: t["count"] for t in data["topics"]} == {n: e["message_count"] for n, e in topics.items()}
 
@@ -166,6 +178,8 @@ def test_counterfactual_replay(team_bag, tmp_path):
     assert data["decisions"] >= result["steps"] and data["differences"] == 0
     assert data["affordance_max_abs_error"] < 1e-6
     assert "0 of" in same.stdout
+    greedy = afford("replay", str(bag), "--as", "robot_1", "--policy", "greedy", "--json", str(tmp_path / "s.json"), env=env)
+    assert greedy.returncode == 0 and json.loads((tmp_path / "s.json").read_text())["differences"] == 0
     differing = 0
     for k in range(5):
         other = afford("replay", str(bag), "--as", f"robot_{k}", "--policy", "greedy", "--json", str(tmp_path / "g.json"), env=env)
@@ -188,7 +202,7 @@ def test_render_png_and_gif(team_bag, tmp_path):
     for args, out in (
         ((str(bag),), tmp_path / "bag.png"),
         ((str(bag),), tmp_path / "bag.gif"),
-        (("ros2_ws/demo_scenario.json", "--team", "ros2_ws/demo.yaml", "--tick", "6"), tmp_path / "scenario.gif"),
+        ((str(bag.parent / "scenario.json"), "--team", str(bag.parent / "team.yaml"), "--tick", "6"), tmp_path / "scenario.gif"),
     ):
         proc = afford("render", *args, "--out", str(out), env=env)
         assert proc.returncode == 0, proc.stderr
@@ -200,8 +214,6 @@ def test_render_png_and_gif(team_bag, tmp_path):
         if out.name == "scenario.gif":
             assert frames == 7
     mp4 = afford("render", str(bag), "--out", str(tmp_path / "x.mp4"), env=env)
-    import shutil
-
     if shutil.which("ffmpeg") is None:
         assert mp4.returncode == 2 and "ffmpeg" in mp4.stderr and "Traceback" not in mp4.stderr
     bad = afford("render", str(bag), "--out", str(tmp_path / "x.jpg"), env=env)
@@ -319,4 +331,4 @@ def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
     fails("replay", str(strange), says="unknown message type fake_msgs/msg/Thing")
     fails("replay", str(bag), "--topics", "/nothing_like_this", "/nor/*/this", says="matches no topic")
     fails("replay", str(bag), "--rate", "0", says="--rate must be positive")
-    fails("team", "ros2_ws/demo.yaml", "--record", str(bag), says="already exists")
+    fails("team", str(bag.parent / "team.yaml"), "--record", str(bag), says="already exists")

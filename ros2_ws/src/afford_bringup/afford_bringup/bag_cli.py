@@ -140,7 +140,33 @@ def _render(args) -> int:
     return 0
 
 
+def bench_record(args) -> dict:
+    """`afford bench record`: lockstep ticks/s of the same teams without and with
+    `--record` (one process per node), and the bag each recording left."""
+    import tempfile
+
+    from .launcher import run_team
+    from .team_config import parse
+
+    rows = []
+    print(f"{'robots':>6} {'recording':>9} {'ticks':>6} {'ticks/s':>8} {'bag MiB':>8}")
+    for n in args.robots:
+        config = parse({"scenario": {"robots": n, "targets": 20, "seed": 1000}, "episodes": args.episodes}, source="bench")
+        for recording in (False, True):
+            bag = Path(tempfile.mkdtemp(prefix="afford_bench_")) / "bag" if recording else None
+            result = run_team(config, record=bag)
+            eps = result.get("episodes", [result])
+            ticks, seconds = sum(e["steps"] for e in eps), sum(e["wall_time_s"] for e in eps)
+            size = sum(f.stat().st_size for f in bag.iterdir()) / 2**20 if bag else 0.0
+            rows.append({"robots": n, "record": recording, "ticks": ticks, "ticks_per_s": ticks / seconds, "bag_mib": size})
+            print(f"{n:>6} {'yes' if recording else 'no':>9} {ticks:>6} {ticks / seconds:>8.1f} {size:>8.2f}", flush=True)
+    return {"record_overhead": rows}
+
+
 def add_verbs(verbs) -> None:
+    from .cli import BENCHMARKS
+
+    BENCHMARKS["record"] = bench_record
     p = verbs.add_parser(
         "record", help="record topics into a rosbag2 (MCAP) bag",
         description="Record every topic discovered (or the ones named) into a rosbag2 bag; Ctrl-C finishes it.",
