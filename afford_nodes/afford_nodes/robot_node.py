@@ -1,8 +1,9 @@
 """The robot node: one decentralized robot.
 
 Subscribes to its own /<r>/pose, to /world/targets, and to the pose and capability of
-every teammate it finds in the ROS graph (any namespace publishing `capability`); nothing
-else. Each tick it builds a TeamView from those topics, computes its affordance vector
+every teammate it finds in the ROS graph (any namespace publishing `capability`); in a grid
+world also to /world/map (path lengths; it waits for the map when the simulator publishes
+one), and a robot running CBBA to /cbba/bids (cbba_link); nothing else. Each tick it builds a TeamView from those topics, computes its affordance vector
 (Algorithm 1), asks its policy for an action, and publishes /<r>/affordance and
 /<r>/cmd_vel stamped with the tick it answers. It publishes its own capability, latched.
 
@@ -77,6 +78,14 @@ class RobotNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._refresh_team()
+        from sim_node.grid_ros import MAP_TOPIC, QOS_MAP_READER
+        from nav_msgs.msg import OccupancyGrid
+
+        self._dynamics = ContinuousDynamics  # GridDynamics once /world/map arrives
+        self._map_topic = MAP_TOPIC
+        self.create_subscription(OccupancyGrid, MAP_TOPIC, self._on_map, QOS_MAP_READER)
+        self._cbba = None
+        self._ensure_cbba_link()
 
     def _declare_parameters(self) -> dict:
         def declare(name, default, text, read_only=False):
@@ -125,6 +134,7 @@ class RobotNode(Node):
         pending = getattr(self, "_pending", None)
         if pending is not None:
             self._policy_name, self._policy, self._options = pending
+            self._ensure_cbba_link()
             self._pending = None
             self.get_logger().info(f"policy is now {self._policy_name}")
 
@@ -209,7 +219,29 @@ class RobotNode(Node):
         if not ((targets[1] == last[1]).all() and (targets[2] == last[2]).all()):
             raise ros_io.MessageError("target positions or requirements changed within the episode")
 
+    def _on_map(self, msg) -> None:
+        from sim_node.grid import GridDynamics
+        from sim_node.grid_ros import msg_to_map
+
+        try:
+            grid = msg_to_map(msg)
+        except ros_io.MessageError as exc:
+            self._warn.drop(self._map_topic, str(exc))
+            return
+        if not (isinstance(self._dynamics, GridDynamics) and self._dynamics.grid.same_as(grid)):
+            self._dynamics = GridDynamics(grid)
+        self._try_act()
+
+    def _ensure_cbba_link(self) -> None:
+        """A robot running CBBA talks on /cbba/bids; the link is made when it first does."""
+        if self._policy_name == "cbba" and self._cbba is None:
+            from .cbba_link import CBBALink
+
+            self._cbba = CBBALink(self, self.robot, self._finish_act)
+
     def _new_episode(self, tick: int) -> None:
+        if self._cbba is not None:
+            self._cbba.reset()
         self._pose = self._prev_pose = None
         self._acted_tick = self._wait_tick = -1
         self.model.new_episode(tick)
@@ -229,6 +261,8 @@ class RobotNode(Node):
         tick = self._pose[0]
         if tick == self._acted_tick or self._targets[0] != tick:
             return
+        if self._dynamics is ContinuousDynamics and self.count_publishers(self._map_topic) > 0:
+            return  # a grid world: wait for its map (latched, it comes)
         if self.model.waiting_for(tick) and self._wait_tick != tick:
             if self._wait_timer.is_canceled():
                 self._wait_timer.reset()
@@ -244,6 +278,7 @@ class RobotNode(Node):
         rows = [(m.name, m.x, m.y, m.capability) for m in mates] + [(self.robot, self._pose[1], self._pose[2], self._capability)]
         rows.sort(key=lambda r: natural_key(r[0]))
         ego = next(i for i, r in enumerate(rows) if r[0] == self.robot)
+        self._view_names = [r[0] for r in rows]
         f32 = torch.float32
         positions = torch.tensor([[[r[1], r[2]] for r in rows]], dtype=f32)
         prev = positions.clone()
@@ -256,12 +291,23 @@ class RobotNode(Node):
             target_positions=torch.from_numpy(tpos).unsqueeze(0),
             requirements=torch.from_numpy(req).unsqueeze(0),
             visited=torch.from_numpy(visited).unsqueeze(0),
-            dynamics=ContinuousDynamics,
+            dynamics=self._dynamics,
         )
         return view, ego
 
     def _act(self, tick: int) -> None:
         view, ego = self.team_view(tick)
+        if self._policy_name == "cbba":
+            self._pending_view = (view, ego)
+            if self._cbba.start(tick, view, self._view_names, self._policy):
+                return  # consensus runs over /cbba/bids; _finish_act answers this tick
+        self._command(tick, view, ego)
+
+    def _finish_act(self, tick: int) -> None:
+        view, ego = self._pending_view
+        self._command(tick, view, ego)
+
+    def _command(self, tick: int, view: TeamView, ego: int) -> None:
         action = int(self._policy.act(view)[0, ego])
         aff = team_affordance(view, self._options.rho, self._options.delta)[0, ego]
         self._pub_aff.publish(Float32MultiArray(data=aff.tolist()))

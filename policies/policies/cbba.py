@@ -241,3 +241,58 @@ class CBBAPolicy(PlanPolicy):
         self.stats.extra["converged"] = self.stats.extra.get("converged", True) and result.converged
         self.last = result
         return result.paths
+
+
+class CBBASession:
+    """One agent's side of the synchronous rounds of cbba(), driven by messages (how a
+    robot node runs CBBA over /cbba/bids). next_message() starts a round (bundle
+    construction) and gives the message to send; finish_round(messages of that round from
+    every other participant) runs consensus and says whether the run is over.
+
+    Each message carries whether its sender's state changed in the round before, so the
+    termination rule of cbba() (no agent changed for D + 1 rounds) is decided one round
+    late; the agent then returns to its state after the last counted round, which is
+    exactly where cbba() stops (its extra bundle construction is undone)."""
+
+    def __init__(
+        self, inst: Instance, ego: int, score: PathScore, bundle_limit: int | None = None,
+        comm_range: float | None = None, warp: bool = False,
+    ):  # fmt: skip
+        import copy
+
+        self._copy = copy.deepcopy
+        self.inst, self.score, self.warp = inst, score, warp
+        self.limit = inst.m if bundle_limit is None else bundle_limit
+        self.adj, self.diameter = comm_graph(inst.positions, comm_range)
+        self.agent = CBBAAgent(ego, inst.n, inst.m)
+        self.cap = round_cap(inst.n, inst.m, self.diameter)
+        self.round = self.quiet = self.rounds = 0
+        self.changed = True
+        self.done = self.converged = False
+        self._snapshot = self._copy(self.agent)
+
+    def next_message(self) -> Message:
+        self.round += 1
+        self._before = self.agent.state()
+        self.agent.build(self.inst, self.score, self.limit, self.warp)
+        msg = self.agent.message(float(self.round))
+        msg.changed = self.changed
+        return msg
+
+    def finish_round(self, messages: dict[int, Message]) -> bool:
+        """messages: sender index -> its message of this round (every other participant)."""
+        if self.round > 1:
+            someone = self.changed or any(m.changed for m in messages.values())
+            self.quiet = 0 if someone else self.quiet + 1
+            if self.quiet >= self.diameter + 1 or self.round - 1 >= self.cap:
+                self.agent = self._snapshot
+                self.done, self.converged, self.rounds = True, self.quiet >= self.diameter + 1, self.round - 1
+                return True
+        neighbours = [messages[k] for k in np.nonzero(self.adj[self.agent.i])[0]]
+        self.agent.receive(neighbours, float(self.round))
+        self.changed = self.agent.state() != self._before
+        self._snapshot = self._copy(self.agent)
+        return False
+
+    def winners(self) -> np.ndarray:
+        return self.agent.z.copy()

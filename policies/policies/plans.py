@@ -179,6 +179,27 @@ class PlanPolicy(GoalPolicy):
                 return True
         return False
 
+    def needs_plan(self, view: TeamView, env: int = 0) -> bool:
+        """Whether the next act() re-plans environment `env` (without changing anything)."""
+        state = self._plans.get(env)
+        saved = None if state is None else state["visited"]
+        try:
+            return self._needs_plan(env, view, view.capabilities.shape[1])
+        finally:
+            if state is not None:
+                state["visited"] = saved
+
+    def adopt(self, view: TeamView, env: int, routes: dict[int, list[int]], owner: dict[int, int]) -> None:
+        """Take a plan made elsewhere (a robot node's CBBA consensus): robot row -> target
+        indices, and the planned robot of every assigned target."""
+        self._plans[env] = {
+            "n": view.capabilities.shape[1],
+            "routes": routes,
+            "owner": owner,
+            "visited": view.visited[env].numpy().copy(),
+        }
+        self.stats.plans += 1
+
     def goals(self, view: TeamView) -> torch.Tensor:
         b, n_all = view.capabilities.shape
         goal = torch.full((b, n_all), -1, dtype=torch.long)

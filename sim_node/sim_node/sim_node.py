@@ -7,7 +7,8 @@ command counts as "stay" and a missed deadline), step, repeat. A robot that miss
 so a robot that dies costs a few deadlines, not one per tick. Realtime: step at
 `rate_hz` with whatever command arrived since the last tick.
 
-The world is the batched ContinuousWorld with batch 1, scored with the scenario's own
+The world is the batched ContinuousWorld (or GridWorld for grid scenarios, whose map is
+published latched on /world/map before the first tick) with batch 1, scored with the scenario's own
 capabilities (never what robots claim). Each episode ends with a summary on /diagnostics
 and, when `result_file` is set, the result JSON of all episodes so far.
 """
@@ -33,7 +34,7 @@ from .episode import EpisodeResult, summarize
 from .errors import AffordError
 from .markers import world_markers
 from .scenario import load
-from .world import ContinuousWorld
+from .world import make_world
 
 STEPPING_MODES = ("lockstep", "realtime")
 
@@ -64,6 +65,7 @@ class SimNode(Node):
         if any(s.robot_names != names for s in self._scenarios):
             raise AffordError("every scenario of a run must have the same robot names")
         self._names = names
+        self._publish_map()
         self._pub_pose = [self.create_publisher(PoseStamped, f"/{n}/pose", ros_io.QOS_POSE) for n in names]
         for i, n in enumerate(names):
             self.create_subscription(
@@ -103,6 +105,22 @@ class SimNode(Node):
         values["scenario_files"] = files
         return values
 
+    def _publish_map(self) -> None:
+        """Grid runs: one map for every episode, on /world/map (latched) from the start."""
+        worlds = {s.world for s in self._scenarios}
+        if len(worlds) > 1:
+            raise AffordError("every scenario of a run must be of one world (continuous or grid)")
+        if worlds != {"grid"}:
+            return
+        from .grid_ros import MAP_TOPIC, QOS_MAP, map_to_msg
+        from nav_msgs.msg import OccupancyGrid
+
+        grid = self._scenarios[0].grid_map
+        if any(not grid.same_as(s.grid_map) for s in self._scenarios[1:]):
+            raise AffordError("every grid scenario of a run must have the same map")
+        self._pub_map = self.create_publisher(OccupancyGrid, MAP_TOPIC, QOS_MAP)
+        self._pub_map.publish(map_to_msg(grid))
+
     # ------------------------------------------------------------------ start
 
     def _team_ready(self) -> bool:
@@ -135,7 +153,7 @@ class SimNode(Node):
     def _start_episode(self) -> None:
         self._episode += 1
         self._scenario = self._scenarios[self._episode]
-        self._world = ContinuousWorld.from_scenarios([self._scenario])
+        self._world = make_world([self._scenario])
         n = len(self._names)
         self._commands = torch.zeros(1, n, 2)
         self._answered = [False] * n

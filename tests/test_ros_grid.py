@@ -1,0 +1,101 @@
+"""ROS grid teams: the simulator runs grid scenarios (map latched on /world/map), robot
+nodes plan on path lengths, CBBA robots agree over /cbba/bids, and a lockstep episode gives
+exactly the visits of the in-process rollout of the same team."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO, afford
+from policies.cbba import CBBASession, cbba
+from policies.plans import PathScore, instance_of
+from sim_node.grid_patterns import generate_grid, save_grid
+from sim_node.world import make_world
+
+
+def write_team(tmp_path: Path, scenario_name: str, robots: dict, **extra) -> Path:
+    config = {
+        "scenario": scenario_name,
+        "stepping": {"mode": "lockstep", "deadline_s": 3.0},
+        "default": {"policy": "cbba"},
+        "robots": robots,
+        **extra,
+    }
+    path = tmp_path / "team.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def solve_team(tmp_path: Path, scenario: Path, team: Path, env) -> dict:
+    out = tmp_path / "solve.json"
+    proc = afford("solve", str(scenario), "--team", str(team), "--json", str(out), env=env)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("mode", ["processes", "single-process"])
+def test_lockstep_grid_team_with_mixed_planners_equals_in_process(mode, tmp_path, ros_env):
+    scenario = generate_grid("clustered", 5, 8, 14, 12, obstacles=0.12, seed=11, max_steps=60)
+    save_grid(scenario, tmp_path / "grid.json")
+    team = write_team(tmp_path, "grid.json", {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "affordance"}})
+    run_dir = tmp_path / "run"
+    extra = ["--single-process"] if mode == "single-process" else []
+    proc = afford("team", str(team), "--json", str(tmp_path / "team.json"), "--run-dir", str(run_dir), *extra, env=ros_env)
+    assert proc.returncode == 0, proc.stderr
+    ros = json.loads((tmp_path / "team.json").read_text())
+    ref = solve_team(tmp_path, tmp_path / "grid.json", team, ros_env)
+    assert ref["targets_completed"] == 8 and ref["messages"] > 0  # three CBBA robots did talk
+    for key in ("visits", "steps", "makespan", "credit", "travel"):
+        assert ros[key] == ref[key], key
+    assert sum(ros["missed_deadlines"].values()) == 0
+    if mode == "processes":
+        logs = "".join(p.read_text() for p in run_dir.glob("*.log"))
+        assert "Traceback" not in logs and "no bids from every teammate" not in logs
+
+
+def test_cbba_sessions_reproduce_the_batched_consensus():
+    """What each robot node runs (one CBBASession per robot, messages between them) ends
+    in the same paths, rounds and convergence as cbba() simulating all agents at once."""
+    for seed in range(6):
+        s = generate_grid("quadrant", 5, 9, 14, 14, obstacles=0.1, seed=seed)
+        inst = instance_of(make_world([s]).view(), 0)
+        for kind, comm in (("tdr", None), ("time", None), ("tdr", 5.0)):
+            ref = cbba(inst, PathScore(kind), comm_range=comm)
+            sessions = [CBBASession(inst, i, PathScore(kind), comm_range=comm) for i in range(inst.n)]
+            while not all(x.done for x in sessions):
+                sent = {x.agent.i: x.next_message() for x in sessions}
+                for x in sessions:
+                    x.finish_round({k: m for k, m in sent.items() if k != x.agent.i})
+            assert [x.agent.path for x in sessions] == ref.paths
+            assert {x.rounds for x in sessions} == {ref.rounds}
+            assert {x.converged for x in sessions} == {ref.converged}
+            if comm is None and ref.converged:  # one component: everyone holds the same winners
+                assert all((x.winners() == sessions[0].winners()).all() for x in sessions)
+
+
+def test_map_and_bids_topics_round_trip():
+    from sim_node.grid import from_obstacles
+    from sim_node.grid_ros import bids_to_msg, map_to_msg, msg_to_bids, msg_to_map
+    from sim_node.ros_io import MessageError
+
+    grid = from_obstacles(4, 3, [(1, 0), (3, 2)])
+    msg = map_to_msg(grid)
+    assert msg.data[1] == 100 and msg.data[2 * 4 + 3] == 100 and sum(msg.data) == 200
+    assert msg_to_map(msg).same_as(grid)
+    msg.data[0] = 50
+    with pytest.raises(MessageError, match="0 \\(free\\) or 100"):
+        msg_to_map(msg)
+    bids = bids_to_msg("robot_2", 7, 3, ["robot_0", "robot_2"], [1, 4], [0.5, 0.0], [1, -1], [3.0, 3.0], True)
+    back = msg_to_bids(bids)
+    assert back["sender"] == 1 and back["z"].tolist() == [1, -1] and back["y"].tolist() == [0.5, 0.0]
+    bids.data = bids.data.replace('"robot_2"]', '"robot_9"]')
+    with pytest.raises(MessageError, match="winner that is not an agent|sender among them"):
+        msg_to_bids(bids)
