@@ -61,9 +61,8 @@ class Observation:
 
 def _others(n: int) -> torch.Tensor:
     """[N, N-1]: for each ego, its teammates' indices in team order."""
-    idx = torch.arange(n).expand(n, n)
-    keep = ~torch.eye(n, dtype=torch.bool)
-    return idx[keep].view(n, n - 1)
+    k = torch.arange(n - 1).unsqueeze(0)
+    return k + (k >= torch.arange(n).unsqueeze(1)).long()  # skip the ego (no masking: compiles)
 
 
 def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA) -> Observation:

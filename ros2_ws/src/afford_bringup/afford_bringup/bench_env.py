@@ -4,7 +4,8 @@ PettingZoo mpe2 simple_spread_v3 (N=5), measured in the same run.
 
 An environment step is one step of one environment (all its robots acting). Each system
 gets random discrete actions; batched systems are timed over a range of batch sizes and
-report their best. The peers are benchmark-only dependencies (`make bench-env` installs
+report their best. `afford` is the compiled world (torch.compile), `afford_eager` the
+same code without compilation. The peers are benchmark-only dependencies (`make bench-env` installs
 requirements-bench.txt); a peer that is not installed is reported as missing.
 """
 
@@ -26,22 +27,35 @@ def _timed(step, count_per_call: int, seconds: float) -> float:
     return calls * count_per_call / (time.perf_counter() - start)
 
 
-def bench_afford(envs: int, seconds: float) -> float:
+def _observe_and_step(world, actions):
+    from policies.observations import observe
+
+    obs = observe(world.view(), "affordance")
+    return obs, world.step(actions).done
+
+
+def bench_afford(envs: int, seconds: float, compiled: bool = True) -> float:
+    """The world's own step and observation builder; `compiled` runs them through
+    torch.compile (inductor fuses the [B, N, N, M] affordance arithmetic into a few C++
+    loops; the first call compiles, which the warm-up absorbs)."""
     from policies.mappo_config import TrainConfig
     from policies.mappo_train import TrainingWorlds
-    from policies.observations import observe
 
     config = TrainConfig(envs=envs, robots=5, targets=5)
     gen = torch.Generator().manual_seed(0)
     worlds = TrainingWorlds(config, gen)
+    fn = torch.compile(_observe_and_step, dynamic=False) if compiled else _observe_and_step
 
     def step():
-        observe(worlds.world.view(), "affordance")
         actions = torch.randint(0, 5, (envs, 5), generator=gen)
-        result = worlds.world.step(actions)
-        worlds.refill(result.done)
+        _, done = fn(worlds.world, actions)
+        worlds.refill(done)
 
     return _timed(step, envs, seconds)
+
+
+def bench_afford_eager(envs: int, seconds: float) -> float:
+    return bench_afford(envs, seconds, compiled=False)
 
 
 def bench_vmas(envs: int, seconds: float) -> float:
@@ -75,7 +89,7 @@ def bench_env(seconds: float = 2.0, batches: tuple[int, ...] = BATCHES) -> dict:
     results: dict[str, float | None] = {}
     detail: dict[str, dict] = {}
     print(f"{'system':>8} {'batch':>6} {'env steps/s':>12}")
-    for name, fn in (("afford", bench_afford), ("vmas", bench_vmas)):
+    for name, fn in (("afford", bench_afford), ("afford_eager", bench_afford_eager), ("vmas", bench_vmas)):
         detail[name] = {}
         try:
             for b in batches:

@@ -93,7 +93,7 @@ def _solve(args) -> int:
 def _policy(args) -> int:
     from .live import set_policy
 
-    print(set_policy(args.robot, args.name, timeout_s=args.timeout))
+    print(set_policy(args.robot, args.name, timeout_s=args.timeout, checkpoint=args.checkpoint))
     return 0
 
 
@@ -153,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("robot", help="robot name (its namespace), e.g. robot_0")
     p.add_argument("name", help="new policy name")
+    p.add_argument("--checkpoint", metavar="PATH", help="also set the robot's checkpoint (for mappo)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the robot")
     p.set_defaults(func=_policy)
 

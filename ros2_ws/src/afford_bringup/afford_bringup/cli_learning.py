@@ -61,6 +61,9 @@ def evaluate(policy_factory, scenarios, rewards, timing_episodes: int = 50) -> d
         reward += stats["avg_reward"] * len(group)
         done += len(group)
     times = []
+    warm = policy_factory()
+    warm.reset()
+    rollout(scenarios[0], warm.act, rewards)  # first-call costs (allocator, lazy init) are not an episode's
     for s in scenarios[:timing_episodes]:
         policy = policy_factory()
         policy.reset()
@@ -111,6 +114,24 @@ def _eval(args) -> int:
     )
     print(f"{result['episodes']} episodes, {result['actions']} actions")
     write_json(args.json, result)
+    return 0
+
+
+def _curves(args) -> int:
+    from .training_plots import plot_curves, read_log, thresholds_table
+
+    labels = args.label or [Path(p).stem for p in args.logs]
+    if len(labels) != len(args.logs):
+        raise ConfigError(f"--label: {len(labels)} labels for {len(args.logs)} logs")
+    logs = {label: read_log(path) for label, path in zip(labels, args.logs)}
+    plot_curves(logs, args.out, x=args.x, mode=args.mode)
+    table = thresholds_table(logs, args.mode)
+    print(f"{'run':<24} {'4.75 targets':>20} {'100 steps':>20} {'reward 20':>20}   (env steps / wall s)")
+    for label, row in table.items():
+        cells = [f"{s:.0f} / {w:.0f}" if s is not None else "not reached" for s, w in row.values()]
+        print(f"{label:<24} " + " ".join(f"{c:>20}" for c in cells))
+    print(f"wrote {args.out}")
+    write_json(args.json, {k: {m: {"env_steps": s, "wall_s": w} for m, (s, w) in v.items()} for k, v in table.items()})
     return 0
 
 
@@ -176,3 +197,16 @@ def add_verbs(verbs) -> None:
     p.add_argument("--sample", action="store_true", help="sample the actor's actions instead of argmax")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=_eval)
+
+    p = verbs.add_parser(
+        "curves",
+        help="plot training logs like the paper's Figure 2",
+        description="Plot targets visited, episode length and reward of training logs; print when each run reached the paper's thresholds.",
+    )
+    p.add_argument("logs", nargs="+", help="training log CSV files (afford train writes them)")
+    p.add_argument("--label", nargs="+", help="one label per log (default: file names)")
+    p.add_argument("--x", choices=["env_steps", "wall_s"], default="env_steps")
+    p.add_argument("--mode", choices=["sample", "argmax"], default="sample", help="which evaluation to plot")
+    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=_curves)
