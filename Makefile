@@ -11,7 +11,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test bench-ros clean
+.PHONY: venv demo test bench bench-ros bench-env clean
 
 venv: $(STAMP)
 
@@ -29,6 +29,13 @@ test: $(STAMP)
 
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
+
+# The peers of `afford bench env` (VMAS, mpe2) are benchmark-only: requirements-bench.txt.
+bench-env: $(STAMP)
+	$(BIN)/python -m pip install --quiet -r requirements-bench.txt
+	$(BIN)/afford bench env
+
+bench: bench-ros bench-env
 
 clean:
 	rm -rf $(VENV) .pytest_cache
