@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -332,3 +333,59 @@ def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
     fails("replay", str(bag), "--topics", "/nothing_like_this", "/nor/*/this", says="matches no topic")
     fails("replay", str(bag), "--rate", "0", says="--rate must be positive")
     fails("team", str(bag.parent / "team.yaml"), "--record", str(bag), says="already exists")
+
+
+def test_foxglove_live_view(tmp_path, ros_env):
+    import socket
+
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from foxglove_client import FoxgloveClient
+
+    config = tmp_path / "live.yaml"
+    config.write_text(yaml.safe_dump({
+        "scenario": {"robots": 3, "targets": 6, "seed": 2, "max_steps": 40},
+        "stepping": {"mode": "realtime", "rate_hz": 10},
+    }))  # fmt: skip
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    team = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--foxglove", str(port)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+    )  # fmt: skip
+    client = None
+    try:
+        client = FoxgloveClient(port, timeout_s=60)
+        assert " 101 " in client.status_line
+        channels = {}
+        while "/clock" not in channels:
+            opcode, payload = client.frame()
+            if opcode == 1:
+                op = json.loads(payload)
+                if op["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in op["channels"]})
+        for topic in ("/world/targets", "/robot_0/pose", "/viz/markers"):
+            assert topic in channels, topic
+        assert channels["/clock"]["encoding"] == "cdr" and channels["/clock"]["schemaEncoding"] == "ros2msg"
+        assert channels["/clock"]["schemaName"] == "rosgraph_msgs/msg/Clock"
+        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/clock"]["id"]}]})
+        ticks = []
+        while len(ticks) < 3:
+            opcode, payload = client.frame()
+            if opcode == 2 and payload[0] == 0x01:
+                sub_id, _log_time = struct.unpack_from("<IQ", payload, 1)
+                assert sub_id == 7
+                msg = deserialize_message(payload[13:], Clock)
+                ticks.append(msg.clock.sec * 10 + msg.clock.nanosec // 100_000_000)
+        assert ticks == sorted(ticks) and len(set(ticks)) == 3
+        out, err = team.communicate(timeout=120)
+    finally:
+        if client is not None:
+            client.close()
+        if team.poll() is None:
+            team.kill()
+            team.wait()
+    assert team.returncode == 0, err
+    assert f"ws://127.0.0.1:{port}" in out

@@ -240,6 +240,15 @@ def make_executor():
     raise AffordError(f"AFFORD_EXECUTOR={choice!r}: expected 'events' or 'single'")
 
 
+def wait_acked(node, timeout_s: float = 2.0) -> None:
+    """Before a node goes away: wait until its subscribers (a recorder) have acknowledged
+    what it published, so the last messages (the episode summary) are not lost with it."""
+    from rclpy.duration import Duration
+
+    for pub in node.publishers:
+        pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+
 def spin_until(nodes, done, executor=None) -> None:
     """Spin `nodes` on one executor until done() is true or ROS shuts down (SIGINT and
     SIGTERM shut the context down through rclpy's signal handler: a normal stop)."""

@@ -308,6 +308,8 @@ def main(args=None) -> int:
         node = SimNode()
         exit_when_done = node.get_parameter("exit_when_done").value
         ros_io.spin_until([node], lambda: exit_when_done and node.finished)
+        if node.finished:
+            ros_io.wait_acked(node)
     except AffordError as exc:
         print(f"sim_node: error: {exc}", file=sys.stderr)
         return 2

@@ -140,6 +140,13 @@ def _render(args) -> int:
     return 0
 
 
+def _metadata_topics(bag: Path) -> list[dict]:
+    import yaml
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return meta["topics_with_message_count"]
+
+
 def bench_record(args) -> dict:
     """`afford bench record`: lockstep ticks/s of the same teams without and with
     `--record` (one process per node), and the bag each recording left."""
@@ -149,18 +156,29 @@ def bench_record(args) -> dict:
     from .team_config import parse
 
     rows = []
-    print(f"{'robots':>6} {'recording':>9} {'ticks':>6} {'ticks/s':>8} {'bag MiB':>8}")
+    print(f"{'robots':>6} {'recording':>9} {'ticks':>6} {'ticks/s':>8} {'bag MiB':>8} {'messages':>8} {'rec cpu s':>7}")
     for n in args.robots:
         config = parse({"scenario": {"robots": n, "targets": 20, "seed": 1000}, "episodes": args.episodes}, source="bench")
-        for recording in (False, True):
+        for recording in (False, True, True, False):  # ABBA, so that drifting load hits both alike
             bag = Path(tempfile.mkdtemp(prefix="afford_bench_")) / "bag" if recording else None
             result = run_team(config, record=bag)
             eps = result.get("episodes", [result])
             ticks, seconds = sum(e["steps"] for e in eps), sum(e["wall_time_s"] for e in eps)
             size = sum(f.stat().st_size for f in bag.iterdir()) / 2**20 if bag else 0.0
-            rows.append({"robots": n, "record": recording, "ticks": ticks, "ticks_per_s": ticks / seconds, "bag_mib": size})
-            print(f"{n:>6} {'yes' if recording else 'no':>9} {ticks:>6} {ticks / seconds:>8.1f} {size:>8.2f}", flush=True)
-    return {"record_overhead": rows}
+            cpu = result.get("recorder_cpu_s")
+            messages = sum(t["message_count"] for t in _metadata_topics(bag)) if bag else 0
+            rows.append({"robots": n, "record": recording, "ticks": ticks, "ticks_per_s": ticks / seconds,
+                         "bag_mib": size, "messages": messages, "recorder_cpu_s": cpu})  # fmt: skip
+            extra = f" {messages:>8} {cpu:>7.2f}" if bag and cpu is not None else ""
+            print(f"{n:>6} {'yes' if recording else 'no':>9} {ticks:>6} {ticks / seconds:>8.1f} {size:>8.2f}{extra}", flush=True)
+    summary = []
+    for n in args.robots:
+        rate = {r: sorted(x["ticks_per_s"] for x in rows if x["robots"] == n and x["record"] == r) for r in (False, True)}
+        mean = {r: sum(v) / len(v) for r, v in rate.items()}
+        summary.append({"robots": n, "ticks_per_s": mean[False], "ticks_per_s_recording": mean[True]})
+        print(f"{n} robots: {mean[False]:.1f} ticks/s without, {mean[True]:.1f} with the recorder"
+              f" ({100 * (mean[True] / mean[False] - 1):+.0f}%)")  # fmt: skip
+    return {"record_overhead": summary, "runs": rows}
 
 
 def add_verbs(verbs) -> None:

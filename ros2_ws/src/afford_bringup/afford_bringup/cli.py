@@ -19,8 +19,11 @@ def _team(args) -> int:
     from .team_config import load_team
 
     config = load_team(args.config)
+    if args.foxglove is not None:
+        print(f"serving the run to Foxglove: connect the app to ws://127.0.0.1:{args.foxglove}", flush=True)
     result = run_team(
-        config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record
+        config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record,
+        foxglove=args.foxglove,
     )
     mode = "single process" if args.single_process else "one process per node"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
@@ -124,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", metavar="DIR", help="keep parameters, scenarios and node logs here")
     p.add_argument("--verbose", action="store_true", help="show the nodes' own output")
     p.add_argument("--record", metavar="BAG", help="record the run from its first message into this rosbag2 bag")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                   help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765)")
     p.set_defaults(func=_team)
 
     p = verbs.add_parser("scenario", help="write a scenario file", description="Write a seeded scenario file.")

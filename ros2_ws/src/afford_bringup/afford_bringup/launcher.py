@@ -156,7 +156,7 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
     from rclpy.parameter import Parameter
 
     from afford_nodes.robot_node import RobotNode
-    from sim_node.ros_io import spin_until
+    from sim_node.ros_io import spin_until, wait_acked
     from sim_node.sim_node import SimNode
 
     def overrides(values: dict):
@@ -175,6 +175,8 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
         spin_until(nodes, lambda: sim.finished or time.monotonic() > deadline)
         if not sim.finished:
             raise AffordError(f"the team did not finish within {timeout_s:.0f} s")
+        for node in nodes:
+            wait_acked(node)
     finally:
         for node in nodes:
             node.destroy_node()
@@ -189,18 +191,32 @@ def run_team(
     verbose: bool = False,
     start_timeout_s: float = 30.0,
     record: str | Path | None = None,
+    foxglove: int | None = None,
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
-    `record`: a bag directory to record the run into from its first message (recorder.py)."""
+    `record`: a bag directory to record the run into from its first message (recorder.py).
+    `foxglove`: a port on localhost to serve the run to the Foxglove app (foxglove_view.py)."""
     run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params = node_parameters(config, run_dir, start_timeout_s)
-    recording = None
+    recording = live = None
+    names = [r.name for r in config.scenario.robots]
+    if foxglove is not None:
+        from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
+        from .recorder import TeamRecording
+
+        params["/sim"]["await_subscribers"] = [FOXGLOVE_NODE]
+        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove)
     if record:
         from .recorder import NODE_NAME, TeamRecording
 
-        params["/sim"]["await_subscribers"] = [NODE_NAME]
-        recording = TeamRecording(record, [r.name for r in config.scenario.robots], run_dir)
+        params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [NODE_NAME]
+        try:
+            recording = TeamRecording(record, names, run_dir)
+        except BaseException:
+            if live is not None:
+                live.stop()
+            raise
     params_file = run_dir / "params.yaml"
     params_file.write_text(yaml.safe_dump({k: {"ros__parameters": v} for k, v in params.items()}, sort_keys=False))
     steps = sum(s.max_steps for s in config.scenarios)
@@ -214,11 +230,14 @@ def run_team(
         else:
             _run_processes(config, run_dir, params_file, verbose, timeout_s)
     except BaseException:
-        if recording is not None:
-            recording.stop()
+        for helper in (recording, live):
+            if helper is not None:
+                helper.stop()
         raise
     if recording is not None:
         recording.finish(episodes=len(config.scenarios))
+    if live is not None:
+        live.finish(episodes=len(config.scenarios))
     result_path = run_dir / "result.json"
     if not result_path.exists():
         raise AffordError(f"the simulator wrote no result (logs in {run_dir})")
@@ -227,4 +246,5 @@ def run_team(
     result["run_dir"] = str(run_dir)
     if record:
         result["bag"] = str(record)
+        result["recorder_cpu_s"] = recording.cpu_s
     return result

@@ -73,15 +73,19 @@ def _hidden(topic: str) -> bool:
 
 
 class Recorder(Node):
+    """`writer`: a BagWriter, or another sink with the same add_topic, update_qos, write
+    and flush_chunk (foxglove_view.FoxgloveSink serves the messages live instead)."""
+
     def __init__(
         self,
         writer: BagWriter,
         patterns: list[str] | None = None,
         known: dict[str, tuple[str, QoSProfile]] | None = None,
         status_file: str | None = None,
+        node_name: str = NODE_NAME,
         **kwargs,
     ):
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(node_name, **kwargs)
         self.writer = writer
         self._patterns = list(patterns or [])
         self._status_file = Path(status_file) if status_file else None
@@ -185,20 +189,28 @@ class Recorder(Node):
 
 
 def record(
-    out: str | Path,
+    out: str | Path | None,
     patterns: list[str] | None = None,
     known: dict[str, tuple[str, QoSProfile]] | None = None,
     duration_s: float | None = None,
     status_file: str | None = None,
     overwrite: bool = False,
-) -> tuple[Path, dict[str, int]]:
+    foxglove_port: int | None = None,
+) -> tuple[Path | None, dict[str, int]]:
     """Record until SIGINT/SIGTERM (or `duration_s` wall seconds); returns the bag path and
-    the message count per topic. Initialises and shuts down rclpy itself."""
-    writer = BagWriter(out, overwrite=overwrite)
+    the message count per topic. Initialises and shuts down rclpy itself. With
+    `foxglove_port` (and no `out`) the messages are served to Foxglove instead."""
+    if foxglove_port is not None:
+        from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
+        from .foxglove_view import FoxgloveSink
+
+        writer, node_name = FoxgloveSink(foxglove_port), FOXGLOVE_NODE
+    else:
+        writer, node_name = BagWriter(out, overwrite=overwrite), NODE_NAME
     rclpy.init(args=["--ros-args", "--log-level", "warn"])
     node = None
     try:
-        node = Recorder(writer, patterns, known, status_file)
+        node = Recorder(writer, patterns, known, status_file, node_name=node_name)
         end = time.monotonic() + duration_s if duration_s else None
         try:
             ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)
@@ -210,7 +222,7 @@ def record(
         if rclpy.ok():
             rclpy.shutdown()
         writer.close()
-    return writer.path, {name: t.count for name, t in writer.topics.items()}
+    return getattr(writer, "path", None), {name: t.count for name, t in writer.topics.items()}
 
 
 class TeamRecording:
@@ -221,19 +233,22 @@ class TeamRecording:
 
     READY_TIMEOUT_S = 60.0
 
-    def __init__(self, bag: str | Path, robot_names: list[str], run_dir: Path):
+    def __init__(self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None):
         import subprocess
 
         from .bag_format import BagError
         from .launcher import _die_with_parent, ros_environment
 
-        self.bag = Path(bag)
-        if self.bag.exists():
+        self.bag = Path(bag) if bag else None
+        self.cpu_s: float | None = None
+        if self.bag is not None and self.bag.exists():
             raise BagError(f"{self.bag} already exists; choose a new --record path")
-        self.status = run_dir / "recorder.status"
-        self.log_path = run_dir / "recorder.log"
+        what = "recorder" if self.bag is not None else "foxglove"
+        self.status = run_dir / f"{what}.status"
+        self.log_path = run_dir / f"{what}.log"
         self._log = open(self.log_path, "wb")
-        argv = [sys.executable, "-m", "afford_bringup.recorder", "--out", str(self.bag),
+        sink = ["--out", str(self.bag)] if self.bag is not None else ["--foxglove-port", str(foxglove_port)]
+        argv = [sys.executable, "-m", "afford_bringup.recorder", *sink,
                 "--status-file", str(self.status), "--team-robots", *robot_names]  # fmt: skip
         self.proc = subprocess.Popen(
             argv, env=ros_environment(), stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
@@ -263,11 +278,22 @@ class TeamRecording:
             time.sleep(0.05)
         seen = self._read_status().get("diagnostics", 0)
         time.sleep(LINGER_S)  # robots answer the final tick after the summary
+        self.cpu_s = self._cpu_seconds()
         if seen < episodes:
             print(f"warning: the recorder saw {seen} of {episodes} episode summaries", file=sys.stderr)
         code = self.stop()
         if code != 0:
             raise AffordError(f"the recorder exited with code {code}:\n{self._tail()}")
+
+    def _cpu_seconds(self) -> float | None:
+        """User + system CPU seconds the recorder process has used so far (Linux /proc)."""
+        import os
+
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return None
 
     def stop(self) -> int:
         import os
@@ -287,7 +313,9 @@ class TeamRecording:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m afford_bringup.recorder")
-    ap.add_argument("--out", required=True)
+    where = ap.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out")
+    where.add_argument("--foxglove-port", type=int)
     ap.add_argument("--topics", nargs="+")
     ap.add_argument("--team-robots", nargs="+", default=[], help="subscribe to a team's contract topics up front")
     ap.add_argument("--status-file")
@@ -295,11 +323,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     known = team_topics(args.team_robots) if args.team_robots else None
     try:
-        path, counts = record(args.out, args.topics, known, args.duration, args.status_file)
+        path, counts = record(args.out, args.topics, known, args.duration, args.status_file, foxglove_port=args.foxglove_port)
     except AffordError as exc:
         print(f"recorder: error: {exc}", file=sys.stderr)
         return 2
-    print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {path}")
+    where = path if path is not None else f"Foxglove (port {args.foxglove_port})"
+    print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {where}")
     return 0
 
 
