@@ -246,3 +246,51 @@ def test_shipped_checkpoints_complete_unseen_scenarios(name):
     scenarios = [generate_continuous(5, 5, seed=2_000_000 + k) for k in range(50)]
     stats = rollout_batch(scenarios, policy.act)
     assert stats["target_rate"] >= 0.96 and stats["avg_steps"] <= 45
+
+
+def _afford(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", "afford_bringup.cli", *args], capture_output=True, text=True, timeout=300, cwd=REPO
+    )
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--robots", "0"], "robots must be at least 1"),
+        (["--steps", "-5"], "total steps must be positive"),
+        (["--lr", "0"], "lr must be positive"),
+    ],
+)
+def test_train_refuses_an_impossible_config_before_any_work(tmp_path, args, message):
+    proc = _afford("train", *args, "--out", str(tmp_path / "x.pt"))
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_eval_json_matches_the_batched_rollout(tmp_path):
+    from sim_node.episode import rollout_batch
+
+    from policies.heuristics import Greedy
+
+    proc = _afford("eval", "--policy", "greedy", "--episodes", "30", "--seed", "5000", "--json", str(tmp_path / "e.json"))
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    result = json.loads((tmp_path / "e.json").read_text())
+    for key in ("target_rate", "avg_steps", "avg_reward", "exec_time_s", "episodes"):
+        assert key in result
+    stats = rollout_batch([generate_continuous(5, 5, seed=5000 + k) for k in range(30)], Greedy().act)
+    assert result["episodes"] == 30
+    assert math.isclose(result["target_rate"], stats["target_rate"]) and math.isclose(result["avg_steps"], stats["avg_steps"], rel_tol=1e-6)
+    assert "target rate" in proc.stdout and "greedy" in proc.stdout
+
+
+def test_eval_with_a_bad_checkpoint(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_text("hello")
+    proc = _afford("eval", "--checkpoint", str(junk))
+    assert proc.returncode == 2 and "not a readable checkpoint" in proc.stderr and "Traceback" not in proc.stderr
