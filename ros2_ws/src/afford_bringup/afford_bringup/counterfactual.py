@@ -39,6 +39,26 @@ def _episodes(stamped: list[tuple[int, object]]) -> list[list[tuple[int, object]
     return out
 
 
+def map_topic() -> str:
+    from afford_nodes import robot_node
+
+    return getattr(robot_node, "MAP_TOPIC", "/world/map")
+
+
+def _dynamics(reader: BagReader):
+    """The world's motion model as the robot node sets it: grid moves once a map was
+    published (the last recorded /world/map), the continuous world otherwise."""
+    from sim_node.world import ContinuousDynamics
+
+    topic = map_topic()
+    if topic not in reader.topics or not reader.topics[topic].count:
+        return ContinuousDynamics
+    from sim_node.grid import GridDynamics
+    from sim_node.grid_ros import msg_to_map
+
+    return GridDynamics(msg_to_map(reader.decoded(topic)[-1][1]))
+
+
 def _robots(reader: BagReader) -> list[str]:
     return sorted(t.split("/")[1] for t in reader.topics if t.count("/") == 2 and t.endswith("/capability"))
 
@@ -57,6 +77,7 @@ def counterfactual(bag: str, robot: str, policy_name: str, options) -> dict:
         if topic not in reader.topics:
             raise BagError(f"{bag} has no {topic}; robots recorded in it: {', '.join(robots) or 'none'}")
     policy = make_policy(policy_name, options)
+    dynamics = _dynamics(reader)
 
     def by_tick(topic, read):
         return _episodes([(read(msg)[0], msg) for _, msg in reader.decoded(topic)])
@@ -90,7 +111,7 @@ def counterfactual(bag: str, robot: str, policy_name: str, options) -> dict:
                     model.set_pose(mate, max(past), x, y)
             shim = SimpleNamespace(
                 robot=robot, model=model, _targets=targets_at[tick], _pose=own[tick],
-                _prev_pose=own.get(tick - 1), _capability=caps[robot],
+                _prev_pose=own.get(tick - 1), _capability=caps[robot], _dynamics=dynamics,
             )  # fmt: skip
             view, ego = RobotNode.team_view(shim, tick)
             chosen = int(policy.act(view)[0, ego])
@@ -153,6 +174,8 @@ def rescore(bag: str) -> list[dict]:
     from sim_node.world import ContinuousWorld
 
     reader = BagReader(bag)
+    if map_topic() in reader.topics:
+        raise BagError(f"{bag} is a grid-world run; rescoring replays continuous-world episodes only")
     robots = [r for r in _robots(reader) if f"/{r}/pose" in reader.topics]
     if not robots or "/world/targets" not in reader.topics:
         raise BagError(f"{bag}: rescoring needs /world/targets and the robots' pose and capability topics")

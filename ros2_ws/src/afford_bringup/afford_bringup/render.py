@@ -59,7 +59,11 @@ def _split_ticks(items):
 def episode_from_bag(bag: str, episode: int = 0) -> Episode:
     from sim_node import ros_io
 
+    from .counterfactual import map_topic
+
     reader = BagReader(bag)
+    if map_topic() in reader.topics:
+        raise ConfigError(f"{bag} is a grid-world run; render draws continuous-world episodes only")
     if "/world/targets" not in reader.topics:
         raise BagError(f"{bag} has no /world/targets; nothing to draw")
     robots = (t.split("/")[1] for t in reader.topics if t.count("/") == 2 and t.endswith("/pose"))
