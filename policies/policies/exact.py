@@ -1,32 +1,31 @@
 """The exact minimum-makespan plan: which robot visits which targets, in which order.
 
-A mixed-integer program solved by HiGHS (scipy.optimize.milp). Nodes are the robots'
-start cells s_i and the tasks j; every task has one incoming arc (from a start or from
-another task) and at most one outgoing arc, every start at most one outgoing arc (paths
-are open: a robot stops at its last target). Variables:
+A mixed-integer program solved by HiGHS (scipy.optimize.milp), robot-indexed (a
+three-index vehicle-routing form). Nodes are the robots' start cells s_i and the tasks;
+paths are open (a robot stops at its last target). Variables, only where b_i >= a_j and
+the task is reachable:
 
-  x[i, j]  start s_i -> task j (only where b_i >= a_j and j is reachable from s_i)
-  w[j, k]  task j -> task k
-  y[i, j]  robot i serves task j (only where eligible)
-  t[j]     arrival time at task j;  T the makespan
+  a[i, j]     robot i goes from its start to task j first
+  x[i, j, k]  robot i goes from task j to task k (i eligible for both)
+  u[j]        the position of task j along its robot's path (1..M), against subtours
+  T           the makespan
 
-  sum_i x[i, j] + sum_k w[k, j] = 1          one way into each task
-  sum_k w[j, k] <= 1,  sum_j x[i, j] <= 1     at most one way out
-  sum_i y[i, j] = 1;  x[i, j] <= y[i, j]      a start's arc gives its robot the task
-  y[i, k] >= y[i, j] + w[j, k] - 1            an arc j -> k keeps the robot (and back)
-  w[j, k] = 0 unless some robot may serve both
-  t[j] >= d(s_i, j) x[i, j]
-  t[k] >= t[j] + d(j, k) - M (1 - w[j, k])    times rise along arcs (no subtours: d >= 1)
-  T >= t[j]
-  Lower-bound cuts (valid for every plan): T >= max_j min_i d(s_i, j) over eligible i,
-  and N T >= sum of all arc lengths (the N paths' total length is at most N times the
-  longest). An incumbent from SGA bounds T <= UB and gives M = UB + max d.
+  sum_i a[i, j] + sum_{i,k} x[i, k, j] = 1        one way into each task
+  sum_k x[i, j, k] <= a[i, j] + sum_k x[i, k, j]  robot i leaves j only if it came there
+  sum_j a[i, j] <= 1                              one first task per robot
+  u[k] >= u[j] + 1 - M (1 - sum_i x[i, j, k])      no cycles (Miller-Tucker-Zemlin)
+  T >= sum_j d(s_i, j) a[i, j] + sum_{j,k} d(j, k) x[i, j, k]   every robot's path length
+  Lower-bound cut (valid for every plan): T >= max_j min_i d(s_i, j) over eligible i.
+  An incumbent from SGA (marginal path time) bounds T <= UB.
 
-It returns the optimum when HiGHS proves it within the time limit, else the incumbent
-with HiGHS's dual bound and the gap (or SGA's plan and the cut bound if HiGHS has no
-incumbent yet). Executed in the grid world the plan takes exactly its makespan: a robot
-follows shortest paths leg by leg, and a target that another robot passes over first
-only shortens someone's path, which an optimal plan cannot allow.
+The makespan constraint is exact per robot (no big-M on times), which keeps the LP bound
+tight: 6 robots x 12 targets solve to optimality in about a second, where a two-index
+big-M formulation (arrival times, arc robot-propagation) took the full 30 s limit
+(docs/grid.md). It returns the optimum when HiGHS proves it within the time limit, else
+the incumbent with HiGHS's dual bound and the gap (or SGA's plan and the cut bound if
+HiGHS has no incumbent yet). Executed in the grid world the plan takes exactly its
+makespan: a robot follows shortest paths leg by leg, and a target that another robot
+passes over first only shortens someone's path, which an optimal plan cannot allow.
 """
 
 from __future__ import annotations
@@ -107,73 +106,70 @@ def solve_exact(inst: Instance, time_limit: float = 10.0) -> ExactResult:
     if ub <= lb + 1e-9:
         return ExactResult(incumbent, ub, lb, True, 0.0, "incumbent meets the lower bound", time.perf_counter() - start)
 
-    # variable layout
-    xi, xj = np.nonzero(el)  # start arcs = served pairs
+    ai, aj = np.nonzero(el)  # start arcs
+    na = len(ai)
+    finite = np.isfinite(inst.d_tt)
+    parts = []
+    for i in range(n):  # robots, not cells
+        js = np.nonzero(el[i])[0]
+        j, k = np.meshgrid(js, js, indexing="ij")
+        keep = (j != k) & finite[j, k]
+        parts.append((np.full(int(keep.sum()), i), j[keep], k[keep]))
+    xi, xj, xk = (np.concatenate([p[q] for p in parts]).astype(np.int64) for q in range(3))
     nx = len(xi)
-    share = (el.astype(int).T @ el.astype(int)) > 0  # [m, m] some robot may serve both
-    np.fill_diagonal(share, False)
-    share &= np.isfinite(inst.d_tt)
-    wj, wk = np.nonzero(share)
-    nw = len(wj)
-    ny = nx  # y over the same eligible pairs
-    ox, ow, oy, ot, oT = 0, nx, nx + nw, nx + nw + ny, nx + nw + ny + m
+    oa, ox, ou, oT = 0, na, na + nx, na + nx + m
     nv = oT + 1
-    d_max = float(np.max(np.concatenate([inst.d_rt[el], inst.d_tt[share] if nw else [0.0]])))
-    big = ub + d_max
 
     b = _Builder(nv)
-    ones = lambda k: np.ones(k)  # noqa: E731
+    ones = np.ones
     # one way into each task
     b.add(
-        [np.concatenate([ox + np.nonzero(xj == j)[0], ow + np.nonzero(wk == j)[0]]) for j in range(m)],
-        [ones(int((xj == j).sum() + (wk == j).sum())) for j in range(m)],
+        [np.concatenate([oa + np.nonzero(aj == j)[0], ox + np.nonzero(xk == j)[0]]) for j in range(m)],
+        [ones(int((aj == j).sum() + (xk == j).sum())) for j in range(m)],
         1,
         1,
     )
-    # at most one way out of each task and each start
-    b.add([ow + np.nonzero(wj == j)[0] for j in range(m)], [ones(int((wj == j).sum())) for j in range(m)], 0, 1)
-    b.add([ox + np.nonzero(xi == i)[0] for i in range(n)], [ones(int((xi == i).sum())) for i in range(n)], 0, 1)
-    # each task served by one robot; a start arc gives its robot the task
-    b.add([oy + np.nonzero(xj == j)[0] for j in range(m)], [ones(int((xj == j).sum())) for j in range(m)], 1, 1)
-    b.add([np.array([ox + p, oy + p]) for p in range(nx)], [np.array([1.0, -1.0])] * nx, -np.inf, 0)
-    # arcs keep the robot: y[i,k] - y[i,j] - w[j,k] >= -1 (both directions); a missing
-    # y (ineligible pair) is 0, which forbids the arc for that robot's side
-    pair = {(int(i), int(j)): p for p, (i, j) in enumerate(zip(xi, xj))}
-    cols, vals = [], []
-    for a, (j, k) in enumerate(zip(wj, wk)):
-        for i in range(n):
-            pj, pk = pair.get((i, int(j))), pair.get((i, int(k)))
-            if pj is None and pk is None:
-                continue
-            for src, dst in ((pj, pk), (pk, pj)):
-                c, v = [ow + a], [-1.0]
-                if dst is not None:
-                    c.append(oy + dst), v.append(1.0)
-                if src is not None:
-                    c.append(oy + src), v.append(-1.0)
-                cols.append(np.array(c)), vals.append(np.array(v))
-    b.add(cols, vals, -1, np.inf)
-    # times: t[j] - d(s_i, j) x[i, j] >= 0
-    b.add([np.array([ot + j, ox + p]) for p, j in enumerate(xj)], [np.array([1.0, -inst.d_rt[i, j]]) for i, j in zip(xi, xj)], 0, np.inf)
-    # t[k] - t[j] - M w[j, k] >= d(j, k) - M
+    # robot i leaves task j at most as often as it arrives there
+    out_of = {(int(i), int(j)): [] for i, j in zip(ai, aj)}
+    into = {(int(i), int(j)): [] for i, j in zip(ai, aj)}
+    for q, (i, j, k) in enumerate(zip(xi.tolist(), xj.tolist(), xk.tolist())):
+        out_of[(i, j)].append(ox + q)
+        into[(i, k)].append(ox + q)
+    keys = list(zip(ai.tolist(), aj.tolist()))
     b.add(
-        [np.array([ot + k, ot + j, ow + a]) for a, (j, k) in enumerate(zip(wj, wk))],
-        [np.array([1.0, -1.0, -big])] * nw,
-        np.array([inst.d_tt[j, k] - big for j, k in zip(wj, wk)]) if nw else np.zeros(0),
+        [np.array(out_of[key] + [oa + p] + into[key]) for p, key in enumerate(keys)],
+        [np.concatenate([ones(len(out_of[key])), [-1.0], -ones(len(into[key]))]) for key in keys],
+        -np.inf,
+        0,
+    )
+    # one first task per robot
+    b.add([oa + np.nonzero(ai == i)[0] for i in range(n)], [ones(int((ai == i).sum())) for i in range(n)], 0, 1)
+    # Miller-Tucker-Zemlin: u[k] - u[j] - M sum_i x[i, j, k] >= 1 - M
+    pairs: dict[tuple[int, int], list[int]] = {}
+    for q, (j, k) in enumerate(zip(xj.tolist(), xk.tolist())):
+        pairs.setdefault((j, k), []).append(ox + q)
+    b.add(
+        [np.array([ou + k, ou + j] + qs) for (j, k), qs in pairs.items()],
+        [np.concatenate([[1.0, -1.0], -float(m) * ones(len(qs))]) for qs in pairs.values()],
+        1 - m,
         np.inf,
     )
-    # T >= t[j]
-    b.add([np.array([oT, ot + j]) for j in range(m)], [np.array([1.0, -1.0])] * m, 0, np.inf)
-    # N T >= total arc length
-    lengths = np.concatenate([inst.d_rt[xi, xj], inst.d_tt[wj, wk]])
-    b.add([np.concatenate([[oT], np.arange(ox, ox + nx + nw)])], [np.concatenate([[float(n)], -lengths])], 0, np.inf)
+    # T >= each robot's path length
+    b.add(
+        [np.concatenate([[oT], oa + np.nonzero(ai == i)[0], ox + np.nonzero(xi == i)[0]]) for i in range(n)],
+        [
+            np.concatenate([[1.0], -inst.d_rt[i, aj[ai == i]], -inst.d_tt[xj[xi == i], xk[xi == i]]])
+            for i in range(n)
+        ],
+        0,
+        np.inf,
+    )
 
-    lower = np.zeros(nv)
-    upper = np.ones(nv)
+    lower, upper = np.zeros(nv), np.ones(nv)
+    lower[ou : ou + m], upper[ou : ou + m] = 1.0, float(m)
     lower[oT], upper[oT] = lb, ub
-    upper[ot : ot + m] = ub
     integrality = np.zeros(nv)
-    integrality[: ot] = 1
+    integrality[:ou] = 1
     cost = np.zeros(nv)
     cost[oT] = 1.0
     left = max(0.05, time_limit - (time.perf_counter() - start))
@@ -190,17 +186,17 @@ def solve_exact(inst: Instance, time_limit: float = 10.0) -> ExactResult:
         paths, value = incumbent, ub
         status = f"HiGHS gave no plan ({res.message}); SGA's plan"
     else:
-        x = res.x
-        nxt = {int(wj[a]): int(wk[a]) for a in np.nonzero(x[ow : ow + nw] > 0.5)[0]}
+        used = np.nonzero(res.x[ox : ox + nx] > 0.5)[0]
         paths = [[] for _ in range(n)]
-        for p in np.nonzero(x[ox : ox + nx] > 0.5)[0]:
-            j = int(xj[p])
-            seq = [j]
+        for p in np.nonzero(res.x[oa : oa + na] > 0.5)[0]:
+            i = int(ai[p])
+            nxt = {int(xj[q]): int(xk[q]) for q in used if xi[q] == i}
+            seq = [int(aj[p])]
             while seq[-1] in nxt:
                 seq.append(nxt[seq[-1]])
-            paths[int(xi[p])] = seq
+            paths[i] = seq
         value = makespan_of(inst, paths)
-        if value > ub:  # HiGHS's incumbent is worse than SGA's (cannot be with T <= ub)
+        if value > ub:  # cannot happen with T <= ub; keep the better plan regardless
             paths, value = incumbent, ub
         status = res.message
     optimal = res.status == 0 and res.x is not None

@@ -192,7 +192,7 @@ def chart(data: dict, path: str | Path) -> None:
         ax.set_ylabel("completion gap (points)")
         ax.legend(fontsize=8)
     ax.set_title("affordance heuristic vs baselines")
-    axes[0].legend(fontsize=8)
+    axes[4].legend(fontsize=8, loc="lower right")
     w, h = s["grid"]
     fig.suptitle(f"afford bench planners: {w}x{h} grid, {s['obstacles']:.0%} obstacles, {s['seeds']} seeds, {s['steps']} steps")
     fig.tight_layout()

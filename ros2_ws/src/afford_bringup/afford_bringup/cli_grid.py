@@ -28,6 +28,7 @@ def add_verbs(verbs) -> None:
     g.add_argument("--map", metavar="FILE.map", help="a MovingAI map instead of --size/--obstacles")
     g.add_argument("--no-bundle", action="store_true", help="clustered/quadrant: do not bundle high requirements")
     g.add_argument("--exclusive-cells", action="store_true", help="robots may not share a cell")
+    g.add_argument("--png", metavar="FILE.png", help="also draw the scenario (Figure 6 style)")
 
     p = verbs.choices["solve"]
     g = p.add_argument_group("planners (cbba, sga, exact) and the affordance heuristic")
@@ -69,6 +70,10 @@ def grid_scenario(args):
         exclusive_cells=args.exclusive_cells,
     )
     save_grid(scenario, args.out)
+    if args.png:
+        from .grid_pictures import draw_scenario
+
+        draw_scenario(scenario, args.png, f"{args.pattern}: {args.robots} robots, {args.targets} targets, seed {args.seed}")
     g = scenario.grid_map
     print(
         f"wrote {args.out}: {g.width} x {g.height} grid ({int(g.blocked.sum())} blocked), {args.pattern} targets,"
