@@ -389,3 +389,61 @@ def test_foxglove_live_view(tmp_path, ros_env):
             team.wait()
     assert team.returncode == 0, err
     assert f"ws://127.0.0.1:{port}" in out
+
+
+def test_single_process_team_records_from_tick_0(tmp_path, ros_env, team_bag):
+    from afford_bringup.bag_format import BagReader
+    from sim_node import ros_io
+
+    _, recorded = team_bag
+    bag = tmp_path / "single"
+    result = afford("team", str(team_bag[0].parent / "team.yaml"), "--single-process", "--record", str(bag),
+                    "--json", str(tmp_path / "r.json"), env=ros_env)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    reader = BagReader(bag)
+    steps = recorded["steps"]
+    assert [ros_io.stamp_tick(m.clock) for _, m in reader.decoded("/clock")] == list(range(steps + 1))
+    for k in range(5):
+        ticks = [ros_io.read_command(m)[0] for _, m in reader.decoded(f"/robot_{k}/cmd_vel")]
+        assert ticks[:steps] == list(range(steps)), k
+
+
+def test_replay_rate_loop_and_topic_filter(team_bag, tmp_path, ros_env):
+    from afford_bringup.bag_format import BagReader
+    from sim_node import ros_io
+
+    bag, result = team_bag
+    copy = tmp_path / "looped"
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(copy), "--topics", "/clock", "/world/*"],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=REPO,
+    )  # fmt: skip
+    replay = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "replay", str(bag), "--topics", "/clock", "--rate", "4", "--loop",
+         "--wait-for-subscribers", "30"],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90
+        rounds = 0
+        while rounds < 3 and time.monotonic() < deadline:
+            line = replay.stderr.readline()
+            rounds += line.startswith("round ")
+        assert rounds >= 3
+    finally:
+        replay.send_signal(signal.SIGINT)
+        replay.communicate(timeout=30)
+        time.sleep(0.5)
+        recorder.send_signal(signal.SIGINT)
+        recorder.communicate(timeout=30)
+    assert replay.returncode == 0 and recorder.returncode == 0
+    got = BagReader(copy)
+    assert set(got.topics) == {"/clock"}  # only what was replayed
+    ticks = [ros_io.stamp_tick(m.clock) for _, m in got.decoded("/clock")]
+    one = list(range(result["steps"] + 1))
+    assert ticks[: 2 * len(one)] == one + one  # whole rounds, in order
+    # --rate 4: a round takes a quarter of the recorded span of /clock
+    times = [m.log_time_ns for m in got.iter(["/clock"])]
+    span = (times[len(one) - 1] - times[0]) / 1e9
+    original = [m.log_time_ns for m in BagReader(bag).iter(["/clock"])]
+    assert span < (original[-1] - original[0]) / 1e9 / 2
