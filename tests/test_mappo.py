@@ -235,7 +235,6 @@ def test_pettingzoo_parallel_api():
     assert any(trunc.values()) and not any(term.values())  # standing still never finishes
 
 
-@pytest.mark.skipif(not (SHIPPED / "affordance_mappo.pt").exists(), reason="checkpoint not shipped yet")
 @pytest.mark.parametrize("name", ["affordance_mappo.pt", "baseline_mappo.pt"])
 def test_shipped_checkpoints_complete_unseen_scenarios(name):
     """50 unseen scenarios (the full 500-episode figures are in docs/mappo.md)."""
