@@ -245,8 +245,11 @@ def wait_acked(node, timeout_s: float = 2.0) -> None:
     what it published, so the last messages (the episode summary) are not lost with it."""
     from rclpy.duration import Duration
 
+    deadline = time.monotonic() + timeout_s  # one budget for all: a dead subscriber never acks
     for pub in node.publishers:
-        pub.wait_for_all_acked(Duration(seconds=timeout_s))
+        left = deadline - time.monotonic()
+        if left <= 0 or not pub.wait_for_all_acked(Duration(seconds=left)):
+            return
 
 
 def spin_until(nodes, done, executor=None) -> None:
