@@ -293,3 +293,24 @@ def test_eval_with_a_bad_checkpoint(tmp_path):
     junk.write_text("hello")
     proc = _afford("eval", "--checkpoint", str(junk))
     assert proc.returncode == 2 and "not a readable checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_curves_thresholds_and_plot(tmp_path):
+    log = tmp_path / "run.csv"
+    log.write_text(
+        "env_steps,wall_s,sample_targets,sample_steps,sample_reward\n"
+        "0,0,1.0,200,-20\n10000,5,4.8,120,10\n20000,11,4.9,90,25\n"
+    )
+    proc = _afford("curves", str(log), "--label", "mine", "--out", str(tmp_path / "c.png"), "--json", str(tmp_path / "t.json"))
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    table = json.loads((tmp_path / "t.json").read_text())["mine"]
+    assert table["targets"] == {"env_steps": 10000.0, "wall_s": 5.0}  # 4.8 >= 4.75 first at 10k
+    assert table["steps"] == {"env_steps": 20000.0, "wall_s": 11.0}  # 90 <= 100 first at 20k
+    assert table["reward"] == {"env_steps": 20000.0, "wall_s": 11.0}
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+    other = tmp_path / "other.csv"
+    other.write_text("a,b\n1,2\n")
+    bad = _afford("curves", str(other), "--out", str(tmp_path / "d.png"))
+    assert bad.returncode == 2 and "not a training log" in bad.stderr
