@@ -291,6 +291,9 @@ def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_pat
     assert values == [float(v) for v in range(int(values[0]), int(values[0]) + len(values))]  # no gap
     assert [m.data for m in direct.iter(["/latched"])]  # the latched message is in the first chunk
 
+    info = afford("bag", "info", str(bag), env=ros_env)
+    assert info.returncode == 0 and "no summary" in info.stdout and f"messages  {len(in_chunks)}" in info.stdout
+
     repaired = afford("bag", "repair", str(bag), env=ros_env)
     assert repaired.returncode == 0, repaired.stderr
     assert f"{len(in_chunks)} messages kept" in repaired.stdout

@@ -27,6 +27,8 @@ def _team(args) -> int:
     )
     mode = "single process" if args.single_process else "one process per node"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
+    if args.record:
+        print(f"recorded into {args.record} (afford bag info {args.record})")
     write_json(args.json, result)
     return 0
 
