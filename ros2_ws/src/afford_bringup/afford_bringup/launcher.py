@@ -206,13 +206,13 @@ def run_team(
         from .recorder import TeamRecording
 
         params["/sim"]["await_subscribers"] = [FOXGLOVE_NODE]
-        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove)
+        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, grid=config.scenario.world == "grid")
     if record:
         from .recorder import NODE_NAME, TeamRecording
 
         params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [NODE_NAME]
         try:
-            recording = TeamRecording(record, names, run_dir)
+            recording = TeamRecording(record, names, run_dir, grid=config.scenario.world == "grid")
         except BaseException:
             if live is not None:
                 live.stop()

@@ -43,8 +43,9 @@ NODE_NAME = "recorder"
 NOISE_TOPICS = ("/rosout", "/parameter_events")
 
 
-def team_topics(robot_names: list[str]) -> dict[str, tuple[str, QoSProfile]]:
-    """The contract's topics of a team (DESIGN.md topic table): name -> (type, writer QoS)."""
+def team_topics(robot_names: list[str], grid: bool = False) -> dict[str, tuple[str, QoSProfile]]:
+    """The contract's topics of a team (DESIGN.md topic table): name -> (type, writer QoS);
+    a grid world adds its latched map."""
     topics = {
         "/clock": ("rosgraph_msgs/msg/Clock", ros_io.QOS_CLOCK),
         "/world/targets": ("sensor_msgs/msg/PointCloud2", ros_io.QOS_TARGETS),
@@ -56,7 +57,19 @@ def team_topics(robot_names: list[str]) -> dict[str, tuple[str, QoSProfile]]:
         topics[f"/{r}/capability"] = ("std_msgs/msg/Float32", ros_io.QOS_CAPABILITY)
         topics[f"/{r}/cmd_vel"] = ("geometry_msgs/msg/TwistStamped", ros_io.QOS_CMD)
         topics[f"/{r}/affordance"] = ("std_msgs/msg/Float32MultiArray", ros_io.QOS_AFFORDANCE)
+    if grid:
+        from sim_node.grid_ros import MAP_TOPIC, QOS_MAP
+
+        topics[MAP_TOPIC] = ("nav_msgs/msg/OccupancyGrid", QOS_MAP)
     return topics
+
+
+def optional_team_topics() -> dict[str, tuple[str, QoSProfile]]:
+    """Topics some teams have, subscribed up front but not waited for: CBBA's bids (its
+    robots create the publisher when they first plan)."""
+    from sim_node.grid_ros import BIDS_TOPIC, QOS_BIDS
+
+    return {BIDS_TOPIC: ("std_msgs/msg/String", QOS_BIDS)}
 
 
 def _reader_qos(writer_qos: QoSProfile) -> QoSProfile:
@@ -83,6 +96,7 @@ class Recorder(Node):
         known: dict[str, tuple[str, QoSProfile]] | None = None,
         status_file: str | None = None,
         node_name: str = NODE_NAME,
+        optional: dict[str, tuple[str, QoSProfile]] | None = None,
         **kwargs,
     ):
         super().__init__(node_name, **kwargs)
@@ -92,13 +106,17 @@ class Recorder(Node):
         self._subs: dict[str, object] = {}
         self.diagnostics = 0
         self._warned: set[str] = set()
-        self._known_depth = {name: qos.depth for name, (_, qos) in (known or {}).items()}
+        self._known_depth = {name: qos.depth for name, (_, qos) in {**(optional or {}), **(known or {})}.items()}
         # /clock of a known team is subscribed last, once every other contract topic has a
         # matched publisher: the simulator awaits this node on /clock before tick 0, so no
         # robot's first answer is missed by a late match.
         self._held = {n: v for n, v in (known or {}).items() if n == "/clock" and self._wanted(n)}
         for name, (msg_type, qos) in (known or {}).items():
             if self._wanted(name) and name not in self._held:
+                self._subscribe(name, msg_type, _reader_qos(qos), [qos_to_dict(qos)])
+        self._awaited = list(self._subs)  # what must have a publisher before /clock
+        for name, (msg_type, qos) in (optional or {}).items():
+            if self._wanted(name) and name not in self._subs:
                 self._subscribe(name, msg_type, _reader_qos(qos), [qos_to_dict(qos)])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._held_since = time.monotonic()
@@ -113,7 +131,7 @@ class Recorder(Node):
         # This node seeing a publisher does not mean that publisher has seen this node yet
         # (each side matches on its own discovery data), so wait a little more after.
         now = time.monotonic()
-        if self._matched_at is None and all(sub.get_publisher_count() > 0 for sub in self._subs.values()):
+        if self._matched_at is None and all(self._subs[t].get_publisher_count() > 0 for t in self._awaited):
             self._matched_at = now
         settled = self._matched_at is not None and now - self._matched_at >= MATCH_SETTLE_S
         if not settled and now - self._held_since < HOLD_TIMEOUT_S:
@@ -196,6 +214,7 @@ def record(
     status_file: str | None = None,
     overwrite: bool = False,
     foxglove_port: int | None = None,
+    optional: dict[str, tuple[str, QoSProfile]] | None = None,
 ) -> tuple[Path | None, dict[str, int]]:
     """Record until SIGINT/SIGTERM (or `duration_s` wall seconds); returns the bag path and
     the message count per topic. Initialises and shuts down rclpy itself. With
@@ -210,7 +229,7 @@ def record(
     rclpy.init(args=["--ros-args", "--log-level", "warn"])
     node = None
     try:
-        node = Recorder(writer, patterns, known, status_file, node_name=node_name)
+        node = Recorder(writer, patterns, known, status_file, node_name=node_name, optional=optional)
         end = time.monotonic() + duration_s if duration_s else None
         try:
             ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)
@@ -233,7 +252,10 @@ class TeamRecording:
 
     READY_TIMEOUT_S = 60.0
 
-    def __init__(self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None):
+    def __init__(
+        self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None,
+        grid: bool = False,
+    ):  # fmt: skip
         import subprocess
 
         from .bag_format import BagError
@@ -249,7 +271,7 @@ class TeamRecording:
         self._log = open(self.log_path, "wb")
         sink = ["--out", str(self.bag)] if self.bag is not None else ["--foxglove-port", str(foxglove_port)]
         argv = [sys.executable, "-m", "afford_bringup.recorder", *sink,
-                "--status-file", str(self.status), "--team-robots", *robot_names]  # fmt: skip
+                "--status-file", str(self.status), *(["--grid"] if grid else []), "--team-robots", *robot_names]  # fmt: skip
         self.proc = subprocess.Popen(
             argv, env=ros_environment(), stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
         )
@@ -318,12 +340,17 @@ def main(argv=None) -> int:
     where.add_argument("--foxglove-port", type=int)
     ap.add_argument("--topics", nargs="+")
     ap.add_argument("--team-robots", nargs="+", default=[], help="subscribe to a team's contract topics up front")
+    ap.add_argument("--grid", action="store_true", help="the team plays a grid world (its map is a contract topic)")
     ap.add_argument("--status-file")
     ap.add_argument("--duration", type=float)
     args = ap.parse_args(argv)
-    known = team_topics(args.team_robots) if args.team_robots else None
+    known = team_topics(args.team_robots, grid=args.grid) if args.team_robots else None
+    optional = optional_team_topics() if args.team_robots else None
     try:
-        path, counts = record(args.out, args.topics, known, args.duration, args.status_file, foxglove_port=args.foxglove_port)
+        path, counts = record(
+            args.out, args.topics, known, args.duration, args.status_file, foxglove_port=args.foxglove_port,
+            optional=optional,
+        )
     except AffordError as exc:
         print(f"recorder: error: {exc}", file=sys.stderr)
         return 2
