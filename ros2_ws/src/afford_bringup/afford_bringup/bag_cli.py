@@ -98,12 +98,20 @@ def _replay(args) -> int:
         if not args.policy:
             raise ConfigError("--as ROBOT needs --policy NAME (the policy to try in its place)")
         options = PolicyOptions(checkpoint=args.checkpoint or "")
+        extra = {k: v for k, v in (("rho", args.rho), ("delta", args.delta)) if v is not None}
+        for key, value in extra.items():
+            if not value > 0:
+                raise ConfigError(f"--{key} must be positive, got {value}")
+        if extra:
+            from dataclasses import replace
+
+            options = replace(options, **extra)
         result = counterfactual(args.bag, args.as_robot, args.policy, options)
         print(counterfactual_table(result))
         write_json(args.json, result)
         return 0
-    if args.policy or args.checkpoint:
-        raise ConfigError("--policy and --checkpoint go with --as ROBOT (counterfactual replay)")
+    if args.policy or args.checkpoint or args.rho is not None or args.delta is not None:
+        raise ConfigError("--policy, --checkpoint, --rho and --delta go with --as ROBOT (counterfactual replay)")
     from .bag_format import BagReader, episode_summaries
     from .replayer import replay
 
@@ -218,6 +226,8 @@ def add_verbs(verbs) -> None:
     p.add_argument("--as", dest="as_robot", metavar="ROBOT", help="counterfactual: the robot whose inputs to replay")
     p.add_argument("--policy", metavar="NAME", help="counterfactual: the policy to try instead")
     p.add_argument("--checkpoint", metavar="PATH", help="counterfactual: checkpoint of a learned policy")
+    p.add_argument("--rho", type=float, help="counterfactual: Algorithm 1 neighbour radius (default the policy's)")
+    p.add_argument("--delta", type=float, help="counterfactual: Algorithm 1 distance floor")
     p.add_argument("--json", metavar="PATH", help="write the result (per tick for --as) as JSON here")
     p.set_defaults(func=_replay)
 
