@@ -160,13 +160,16 @@ def test_robots_share_cells_by_default_and_not_with_exclusive_cells():
     assert excl.positions[0].tolist() == [[1.0, 0.0], [2.0, 0.0], [1.0, 1.0]]
     excl.step(torch.tensor([[PX, NX, STAY]]))  # a swap is refused: both stay
     assert excl.positions[0].tolist() == [[1.0, 0.0], [2.0, 0.0], [1.0, 1.0]]
-    excl.step(torch.tensor([[PY, STAY, NY]]))  # robot_2 moves up into (1, 0) as robot_0 leaves it? no:
-    # robot_0 wants (1, 1), which robot_2 is leaving for (1, 0), which robot_0 is leaving: a swap.
+    excl.step(torch.tensor([[PY, STAY, NY]]))  # robot_0 (1,0) <-> robot_2 (1,1): a swap, both stay
     assert excl.positions[0].tolist() == [[1.0, 0.0], [2.0, 0.0], [1.0, 1.0]]
-    excl.step(torch.tensor([[STAY, PY, NX]]))  # robot_2 -> (0, 1) frees nothing robot_1 needs
+    excl.step(torch.tensor([[STAY, PY, NX]]))  # free cells: both move
     assert excl.positions[0].tolist() == [[1.0, 0.0], [2.0, 1.0], [0.0, 1.0]]
-    excl.step(torch.tensor([[PY, NX, STAY]]))  # a chain: robot_1 -> (1, 1) and robot_0 -> (1, 1): lower wins
+    excl.step(torch.tensor([[PY, NX, STAY]]))  # robot_0 and robot_1 both into (1, 1): the lower index wins
     assert excl.positions[0].tolist() == [[1.0, 1.0], [2.0, 1.0], [0.0, 1.0]]
+    excl.step(torch.tensor([[PX, PY, PX]]))  # a chain: robot_1 leaves (2, 1), robot_0 follows, robot_2 too
+    assert excl.positions[0].tolist() == [[2.0, 1.0], [2.0, 2.0], [1.0, 1.0]]
+    excl.step(torch.tensor([[PY, STAY, PX]]))  # robot_0 into (2, 2) held by robot_1: refused, and so
+    assert excl.positions[0].tolist() == [[2.0, 1.0], [2.0, 2.0], [1.0, 1.0]]  # robot_2's move into (2, 1)
 
 
 # --------------------------------------------------------------------------- scenarios
