@@ -450,3 +450,26 @@ def test_replay_rate_loop_and_topic_filter(team_bag, tmp_path, ros_env):
     span = (times[len(one) - 1] - times[0]) / 1e9
     original = [m.log_time_ns for m in BagReader(bag).iter(["/clock"])]
     assert span < (original[-1] - original[0]) / 1e9 / 2
+
+
+def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
+    """A grid team with CBBA robots: its map and bids are recorded, and each robot's
+    recorded inputs give back its recorded decisions under its own policy."""
+    from afford_bringup.bag_format import BagReader
+    from afford_bringup.team_config import load_team
+
+    bag = tmp_path / "grid_bag"
+    config = REPO / "ros2_ws" / "grid_team.yaml"
+    team = afford("team", str(config), "--record", str(bag), env=ros_env)
+    assert team.returncode == 0, team.stderr
+    reader = BagReader(bag)
+    assert reader.topics["/world/map"].count == 1 and reader.topics["/world/map"].qos[0]["durability"] == "transient_local"
+    assert reader.topics["/cbba/bids"].count > 0
+    robots = load_team(config).robots
+    for name in ("robot_0", "robot_1", "robot_3"):
+        cf = afford("replay", str(bag), "--as", name, "--policy", robots[name].policy, "--json", str(tmp_path / "cf.json"), env=ros_env)
+        assert cf.returncode == 0, cf.stderr
+        data = json.loads((tmp_path / "cf.json").read_text())
+        assert data["decisions"] > 0 and data["differences"] == 0, (name, robots[name].policy)
+    refused = afford("render", str(bag), "--out", str(tmp_path / "g.png"), env=ros_env)
+    assert refused.returncode == 2 and "grid-world run" in refused.stderr

@@ -71,6 +71,11 @@ def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -
             "delta": float(rc.delta),
             "stale_ticks": int(rc.stale_ticks),
             "teammate_wait_s": float(rc.teammate_wait_s),
+            "score": rc.score,
+            "lam": float(rc.lam),
+            "bundle_limit": int(rc.bundle_limit),
+            "comm_range": float(rc.comm_range),
+            "time_limit": float(rc.time_limit),
         }
     return params
 
@@ -201,18 +206,19 @@ def run_team(
     params = node_parameters(config, run_dir, start_timeout_s)
     recording = live = None
     names = [r.name for r in config.scenario.robots]
+    team_kind = {"grid": config.scenario.world == "grid", "cbba": any(r.policy == "cbba" for r in config.robots.values())}
     if foxglove is not None:
         from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
         from .recorder import TeamRecording
 
         params["/sim"]["await_subscribers"] = [FOXGLOVE_NODE]
-        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, grid=config.scenario.world == "grid")
+        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, **team_kind)
     if record:
         from .recorder import NODE_NAME, TeamRecording
 
         params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [NODE_NAME]
         try:
-            recording = TeamRecording(record, names, run_dir, grid=config.scenario.world == "grid")
+            recording = TeamRecording(record, names, run_dir, **team_kind)
         except BaseException:
             if live is not None:
                 live.stop()

@@ -254,7 +254,7 @@ class TeamRecording:
 
     def __init__(
         self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None,
-        grid: bool = False,
+        grid: bool = False, cbba: bool = False,
     ):  # fmt: skip
         import subprocess
 
@@ -271,7 +271,7 @@ class TeamRecording:
         self._log = open(self.log_path, "wb")
         sink = ["--out", str(self.bag)] if self.bag is not None else ["--foxglove-port", str(foxglove_port)]
         argv = [sys.executable, "-m", "afford_bringup.recorder", *sink,
-                "--status-file", str(self.status), *(["--grid"] if grid else []), "--team-robots", *robot_names]  # fmt: skip
+                "--status-file", str(self.status), *(["--grid"] if grid else []), *(["--cbba"] if cbba else []), "--team-robots", *robot_names]  # fmt: skip
         self.proc = subprocess.Popen(
             argv, env=ros_environment(), stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
         )
@@ -341,11 +341,12 @@ def main(argv=None) -> int:
     ap.add_argument("--topics", nargs="+")
     ap.add_argument("--team-robots", nargs="+", default=[], help="subscribe to a team's contract topics up front")
     ap.add_argument("--grid", action="store_true", help="the team plays a grid world (its map is a contract topic)")
+    ap.add_argument("--cbba", action="store_true", help="the team has CBBA robots (subscribe to their bids up front)")
     ap.add_argument("--status-file")
     ap.add_argument("--duration", type=float)
     args = ap.parse_args(argv)
     known = team_topics(args.team_robots, grid=args.grid) if args.team_robots else None
-    optional = optional_team_topics() if args.team_robots else None
+    optional = optional_team_topics() if args.team_robots and args.cbba else None
     try:
         path, counts = record(
             args.out, args.topics, known, args.duration, args.status_file, foxglove_port=args.foxglove_port,
