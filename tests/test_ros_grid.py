@@ -28,7 +28,7 @@ def write_team(tmp_path: Path, scenario_name: str, robots: dict, **extra) -> Pat
         "default": {"policy": "cbba"},
         "robots": robots,
         **extra,
-    }
+    }  # extra may replace the default
     path = tmp_path / "team.yaml"
     path.write_text(yaml.safe_dump(config))
     return path
@@ -45,7 +45,11 @@ def solve_team(tmp_path: Path, scenario: Path, team: Path, env) -> dict:
 def test_lockstep_grid_team_with_mixed_planners_equals_in_process(mode, tmp_path, ros_env):
     scenario = generate_grid("clustered", 5, 8, 14, 12, obstacles=0.12, seed=11, max_steps=60)
     save_grid(scenario, tmp_path / "grid.json")
-    team = write_team(tmp_path, "grid.json", {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "affordance"}})
+    robots = {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "affordance"}}
+    # single-process: CBBA over a range-limited graph with another discount (parameters
+    # from the team YAML reach the robot nodes)
+    default = {"policy": "cbba"} if mode == "processes" else {"policy": "cbba", "comm_range": 6.0, "lam": 0.9}
+    team = write_team(tmp_path, "grid.json", robots, default=default)
     run_dir = tmp_path / "run"
     extra = ["--single-process"] if mode == "single-process" else []
     proc = afford("team", str(team), "--json", str(tmp_path / "team.json"), "--run-dir", str(run_dir), *extra, env=ros_env)
@@ -99,3 +103,26 @@ def test_map_and_bids_topics_round_trip():
     bids.data = bids.data.replace('"robot_2"]', '"robot_9"]')
     with pytest.raises(MessageError, match="winner that is not an agent|sender among them"):
         msg_to_bids(bids)
+
+
+def test_team_yaml_carries_planner_settings(tmp_path):
+    from afford_bringup.team_config import load_team
+    from sim_node.errors import ConfigError
+
+    scenario = generate_grid("uniform", 3, 4, 8, 8, seed=1)
+    save_grid(scenario, tmp_path / "grid.json")
+    team = write_team(tmp_path, "grid.json", {"robot_2": {"policy": "exact", "time_limit": 3.0}},
+                      default={"policy": "cbba", "score": "time", "comm_range": 4.0, "bundle_limit": 2, "lam": 0.8})
+    config = load_team(team)
+    o = config.robots["robot_0"].options()
+    assert (o.score, o.comm_range, o.bundle_limit, o.lam) == ("time", 4.0, 2, 0.8)
+    assert config.robots["robot_2"].options().time_limit == 3.0
+    from afford_bringup.launcher import node_parameters
+
+    params = node_parameters(config, tmp_path, 10.0)
+    assert params["/robot_0/robot_node"]["comm_range"] == 4.0 and params["/robot_2/robot_node"]["time_limit"] == 3.0
+    for bad, message in (({"score": "fast"}, "score: expected tdr or time"), ({"lam": 1.5}, "lam: expected a discount"),
+                         ({"bundle_limit": -1}, "bundle_limit: must be >= 0"), ({"time_limit": 0.0}, "time_limit: must be positive")):
+        path = write_team(tmp_path, "grid.json", {}, default={"policy": "cbba", **bad})
+        with pytest.raises(ConfigError, match=message):
+            load_team(path)

@@ -108,7 +108,8 @@ class CBBALink:
         tasks = s.inst.tasks
         ego_row = self.rows[s.agent.i]
         owner = {int(tasks[j]): self.rows[int(w)] for j, w in enumerate(s.winners()) if w != NONE}
-        self.policy.adopt(self.view, 0, {ego_row: [int(tasks[j]) for j in s.agent.path]}, owner)
+        every_visit = self.policy.replan_every_visit or not s.converged
+        self.policy.adopt(self.view, 0, {ego_row: [int(tasks[j]) for j in s.agent.path]}, owner, every_visit)
         self.policy.stats.rounds += s.rounds
         self.policy.stats.messages += s.rounds * len(self.agents)
         self.finish(self.tick)

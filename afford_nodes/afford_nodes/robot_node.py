@@ -14,6 +14,7 @@ name is refused with a reason and the old policy keeps running.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import sys
 
@@ -49,7 +50,10 @@ class RobotNode(Node):
         self._capability = p["capability"]
         if not self._capability >= 0:
             raise ConfigError(f"parameter capability must be >= 0, got {self._capability}")
-        self._options = PolicyOptions(rho=p["rho"], delta=p["delta"], checkpoint=p["checkpoint"])
+        self._options = PolicyOptions(
+            rho=p["rho"], delta=p["delta"], checkpoint=p["checkpoint"], score=p["score"], lam=p["lam"],
+            bundle_limit=p["bundle_limit"], comm_range=p["comm_range"], time_limit=p["time_limit"],
+        )  # fmt: skip
         check_policy_name(p["policy"])
         self._policy_name = p["policy"]
         self._policy = make_policy(self._policy_name, self._options)
@@ -100,6 +104,11 @@ class RobotNode(Node):
             "delta": declare("delta", DELTA, "Algorithm 1 distance floor (visit radius)"),
             "stale_ticks": declare("stale_ticks", 3, "drop a teammate whose pose is older than this", True),
             "teammate_wait_s": declare("teammate_wait_s", 0.3, "longest wait for teammates' poses", True),
+            "score": declare("score", "tdr", "cbba/sga: tdr (time-discounted reward) or time (marginal path time)", True),
+            "lam": declare("lam", 0.95, "cbba/sga: discount of the time-discounted reward", True),
+            "bundle_limit": declare("bundle_limit", 0, "cbba/sga: most targets per robot (0: no limit)", True),
+            "comm_range": declare("comm_range", 0.0, "cbba: neighbour range of the bids graph (0: complete)", True),
+            "time_limit": declare("time_limit", 10.0, "exact: seconds per MILP solve", True),
             "graph_period_s": declare("graph_period_s", 0.2, "how often to look for teammates", True),
         }
 
@@ -126,8 +135,8 @@ class RobotNode(Node):
 
     def _options_with(self, changed: dict) -> PolicyOptions:
         o = self._options
-        return PolicyOptions(
-            rho=changed.get("rho", o.rho), delta=changed.get("delta", o.delta), checkpoint=changed.get("checkpoint", o.checkpoint)
+        return dataclasses.replace(
+            o, rho=changed.get("rho", o.rho), delta=changed.get("delta", o.delta), checkpoint=changed.get("checkpoint", o.checkpoint)
         )
 
     def _apply_parameters(self, params) -> None:

@@ -231,6 +231,7 @@ class CBBAPolicy(PlanPolicy):
         self.score = PathScore(score, lam)
         self.bundle_limit = bundle_limit or None
         self.comm_range = comm_range or None
+        self.replan_every_visit = self.comm_range is not None
         self.warp = warp
         super().__init__()
 
@@ -239,6 +240,7 @@ class CBBAPolicy(PlanPolicy):
         self.stats.rounds += result.rounds
         self.stats.messages += result.messages
         self.stats.extra["converged"] = self.stats.extra.get("converged", True) and result.converged
+        self.converged = result.converged
         self.last = result
         return result.paths
 

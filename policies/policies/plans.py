@@ -10,7 +10,9 @@ lengths in moves on a grid, Euclidean in the continuous world) and eligibility
 
 Re-deciding: a plan is made on the first tick, and again whenever the world departs from
 it: a target is visited by a robot other than the one the plan gave it to (a teammate
-outside the planners, or a robot passing over it on its way), or the team changes. A
+outside the planners, or a robot passing over it on its way), or the team changes
+(CBBA over a range-limited graph, or after a consensus that hit its round cap: at
+every visit, since its agents' winner lists may then disagree). A
 target visited on the way by the robot that planned it later is just skipped.
 """
 
@@ -152,6 +154,12 @@ class PlanStats:
 class PlanPolicy(GoalPolicy):
     """Follows per-robot target lists; subclasses make the lists (plan())."""
 
+    # True: re-plan at every visit, not only when the world departs from the plan (CBBA
+    # over a range-limited graph, or a consensus that hit its round cap: the agents' winner
+    # lists may disagree, and a visit is the one trigger that every agent sees alike)
+    replan_every_visit = False
+    converged = True  # the last plan's consensus converged (CBBA sets it)
+
     def __init__(self):
         self.members: list[int] | None = None  # rows this policy plans for (None: all)
         self.reset()
@@ -173,6 +181,8 @@ class PlanPolicy(GoalPolicy):
         visited = view.visited[env].numpy()
         new = np.nonzero(visited & ~state["visited"])[0]
         state["visited"] = visited.copy()
+        if len(new) and state.get("every_visit"):
+            return True
         for j in new:
             owner = state["owner"].get(int(j), NONE)
             if owner == NONE or not bool((view.positions[env, owner] == view.target_positions[env, j]).all()):
@@ -189,14 +199,18 @@ class PlanPolicy(GoalPolicy):
             if state is not None:
                 state["visited"] = saved
 
-    def adopt(self, view: TeamView, env: int, routes: dict[int, list[int]], owner: dict[int, int]) -> None:
+    def adopt(
+        self, view: TeamView, env: int, routes: dict[int, list[int]], owner: dict[int, int], every_visit: bool = False
+    ) -> None:
         """Take a plan made elsewhere (a robot node's CBBA consensus): robot row -> target
-        indices, and the planned robot of every assigned target."""
+        indices, the planned robot of every assigned target, and whether to re-plan at
+        every visit."""
         self._plans[env] = {
             "n": view.capabilities.shape[1],
             "routes": routes,
             "owner": owner,
             "visited": view.visited[env].numpy().copy(),
+            "every_visit": every_visit,
         }
         self.stats.plans += 1
 
@@ -216,6 +230,7 @@ class PlanPolicy(GoalPolicy):
                     "routes": routes,
                     "owner": {j: r for r, lst in routes.items() for j in lst},
                     "visited": view.visited[env].numpy().copy(),
+                    "every_visit": self.replan_every_visit or not getattr(self, "converged", True),
                 }
             visited = view.visited[env]
             for r, lst in self._plans[env]["routes"].items():

@@ -28,6 +28,8 @@ from sim_node.errors import ConfigError, ScenarioError
 from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, load
 
 ROBOT_KEYS = {"policy": str, "checkpoint": str, "rho": float, "delta": float, "stale_ticks": int, "teammate_wait_s": float}
+# Planner settings (cbba, sga: score, lam, bundle_limit; cbba: comm_range; exact: time_limit).
+ROBOT_KEYS.update({"score": str, "lam": float, "bundle_limit": int, "comm_range": float, "time_limit": float})
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
 
 
@@ -39,9 +41,17 @@ class RobotConfig:
     delta: float = DELTA
     stale_ticks: int = 3
     teammate_wait_s: float = 0.3
+    score: str = "tdr"
+    lam: float = 0.95
+    bundle_limit: int = 0
+    comm_range: float = 0.0
+    time_limit: float = 10.0
 
     def options(self) -> PolicyOptions:
-        return PolicyOptions(rho=self.rho, delta=self.delta, checkpoint=self.checkpoint)
+        return PolicyOptions(
+            rho=self.rho, delta=self.delta, checkpoint=self.checkpoint, score=self.score, lam=self.lam,
+            bundle_limit=self.bundle_limit, comm_range=self.comm_range, time_limit=self.time_limit,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -86,9 +96,16 @@ def _robot_config(raw: Any, base: RobotConfig, where: str, relative_to: Path) ->
             check_policy_name(values["policy"])
         except ConfigError as exc:
             _fail(f"{where}.policy", str(exc))
-    for key in ("rho", "delta", "teammate_wait_s"):
+    for key in ("rho", "delta", "teammate_wait_s", "time_limit"):
         if key in values and values[key] <= 0:
             _fail(f"{where}.{key}", f"must be positive, got {values[key]}")
+    if values.get("score", "tdr") not in ("tdr", "time"):
+        _fail(f"{where}.score", f"expected tdr or time, got {values['score']!r}")
+    if not 0.0 < values.get("lam", 0.5) < 1.0:
+        _fail(f"{where}.lam", f"expected a discount in (0, 1), got {values['lam']}")
+    for key in ("bundle_limit", "comm_range"):
+        if values.get(key, 0) < 0:
+            _fail(f"{where}.{key}", f"must be >= 0, got {values[key]}")
     if values.get("checkpoint"):
         values["checkpoint"] = str((relative_to / values["checkpoint"]).resolve())
     return replace(base, **values)
