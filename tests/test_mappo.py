@@ -314,3 +314,22 @@ def test_curves_thresholds_and_plot(tmp_path):
     other.write_text("a,b\n1,2\n")
     bad = _afford("curves", str(other), "--out", str(tmp_path / "d.png"))
     assert bad.returncode == 2 and "not a training log" in bad.stderr
+
+
+def test_eval_on_a_folder_of_scenarios(tmp_path):
+    import json
+
+    from sim_node.scenario import save
+
+    for k, (n, m) in enumerate([(3, 4), (3, 4), (5, 5)]):
+        save(generate_continuous(n, m, seed=70 + k), tmp_path / f"s{k}.json")
+    proc = _afford(
+        "eval", "--checkpoint", str(SHIPPED / "affordance_mappo.pt"), "--scenarios", str(tmp_path), "--json", str(tmp_path / "r.json")
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["episodes"] == 3 and result["seed"] is None and 0.9 <= result["target_rate"] <= 1.0
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = _afford("eval", "--policy", "greedy", "--scenarios", str(empty))
+    assert proc.returncode == 2 and "no scenario JSON files" in proc.stderr
