@@ -19,9 +19,9 @@ the task is reachable:
   An incumbent from SGA (marginal path time) bounds T <= UB.
 
 The makespan constraint is exact per robot (no big-M on times), which keeps the LP bound
-tight: 6 robots x 12 targets solve to optimality in about a second, where a two-index
-big-M formulation (arrival times, arc robot-propagation) took the full 30 s limit
-(docs/grid.md). It returns the optimum when HiGHS proves it within the time limit, else
+tight: 6 robots x 12 targets solve to optimality in seconds (median 7 s on a loaded
+2-core machine), where a two-index big-M formulation (arrival times, arc robot
+propagation) took the full 30 s limit (docs/grid.md). It returns the optimum when HiGHS proves it within the time limit, else
 the incumbent with HiGHS's dual bound and the gap (or SGA's plan and the cut bound if
 HiGHS has no incumbent yet). Executed in the grid world the plan takes exactly its
 makespan: a robot follows shortest paths leg by leg, and a target that another robot
