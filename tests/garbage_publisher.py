@@ -1,6 +1,7 @@
 """A node that answers every /clock tick with malformed messages on the team's topics.
 
-Run beside a team (same ROS_DOMAIN_ID): `python tests/garbage_publisher.py robot_0 robot_2`.
+Run beside a team (same ROS_DOMAIN_ID): `python tests/garbage_publisher.py robot_0 robot_2
+robot_0,robot_1,...` (all robot names), with `afford team CONFIG --await garbage`.
 On each tick it publishes, stamped with that tick: a targets cloud whose data is one byte
 short, one (after tick 0) with a target count that is not the episode's, a NaN and an infinite pose for
 the first robot, a negative and a NaN capability for the second, and a NaN cmd_vel for the
@@ -24,13 +25,18 @@ from sim_node import ros_io
 
 
 class Garbage(Node):
-    def __init__(self, pose_robot: str, capability_robot: str):
+    def __init__(self, pose_robot: str, capability_robot: str, robots: list[str]):
         super().__init__("garbage")
         self.pub_targets = self.create_publisher(PointCloud2, "/world/targets", ros_io.QOS_TARGETS)
         self.pub_pose = self.create_publisher(PoseStamped, f"/{pose_robot}/pose", ros_io.QOS_POSE)
         self.pub_cap = self.create_publisher(Float32, f"/{capability_robot}/capability", ros_io.QOS_CAPABILITY)
         self.pub_cmd = self.create_publisher(TwistStamped, f"/{pose_robot}/cmd_vel", ros_io.QOS_CMD)
         self.create_subscription(Clock, "/clock", self.on_clock, ros_io.QOS_CLOCK)
+        # Listening to the world too, so `afford team --await garbage` starts tick 0 only
+        # once this node has been discovered.
+        self.create_subscription(PointCloud2, "/world/targets", lambda msg: None, ros_io.QOS_TARGETS)
+        for name in robots:
+            self.create_subscription(PoseStamped, f"/{name}/pose", lambda msg: None, ros_io.QOS_POSE)
         self.sent = 0
 
     def on_clock(self, msg: Clock) -> None:
@@ -51,12 +57,13 @@ class Garbage(Node):
 
 def main() -> int:
     rclpy.init(args=None)
-    node = Garbage(sys.argv[1], sys.argv[2])
+    node = Garbage(sys.argv[1], sys.argv[2], sys.argv[3].split(","))
     try:
         ros_io.spin_until([node], lambda: False)
     except KeyboardInterrupt:
         pass
     finally:
+        print(f"garbage: answered {node.sent} ticks", flush=True)
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

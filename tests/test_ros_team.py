@@ -5,6 +5,7 @@ Each test has its own ROS_DOMAIN_ID (the ros_env fixture) and leaves no process 
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -82,22 +83,26 @@ def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
 
 
 def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):
-    config = write_config(tmp_path, {**MIXED_TEAM, "episodes": 1})
+    # Ten episodes: the garbage node answers /clock, and its discovery of a simulator that
+    # starts after it may take longer than a whole lockstep episode of 0.1 s.
+    config = write_config(tmp_path, {**MIXED_TEAM, "episodes": 10})
     garbage = subprocess.Popen(
-        [sys.executable, str(REPO / "tests" / "garbage_publisher.py"), "robot_0", "robot_2"],
+        [sys.executable, str(REPO / "tests" / "garbage_publisher.py"), "robot_0", "robot_2", ",".join(f"robot_{i}" for i in range(5))],
         env=ros_env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     try:
         time.sleep(1.0)  # let it join the graph before the first tick
         run_dir = tmp_path / "run"
-        result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(run_dir))
+        result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(run_dir), "--await", "garbage")
     finally:
-        garbage.terminate()
-        garbage.wait(timeout=10)
-    assert result["visits"] == in_process_episodes(config)[0]["visits"]
-    assert sum(result["missed_deadlines"].values()) == 0
+        garbage.send_signal(signal.SIGINT)
+        said = garbage.communicate(timeout=10)[0]
+    assert "answered" in said and "answered 0 ticks" not in said, said
+    assert [e["visits"] for e in result["episodes"]] == [e["visits"] for e in in_process_episodes(config)]
+    assert sum(e for ep in result["episodes"] for e in ep["missed_deadlines"].values()) == 0
     logs = {p.stem: p.read_text() for p in run_dir.glob("*.log")}
     robot_logs = "".join(v for k, v in logs.items() if k.startswith("robot_"))
     for topic in ("/world/targets", "/robot_0/pose", "/robot_2/capability"):

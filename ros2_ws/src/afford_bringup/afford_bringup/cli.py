@@ -23,7 +23,7 @@ def _team(args) -> int:
         print(f"serving the run to Foxglove: connect the app to ws://127.0.0.1:{args.foxglove}", flush=True)
     result = run_team(
         config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record,
-        foxglove=args.foxglove,
+        foxglove=args.foxglove, await_nodes=tuple(args.await_node or ()),
     )
     mode = "single process" if args.single_process else "one process per node"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
@@ -128,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the result JSON here")
     p.add_argument("--run-dir", metavar="DIR", help="keep parameters, scenarios and node logs here")
     p.add_argument("--verbose", action="store_true", help="show the nodes' own output")
+    p.add_argument(
+        "--await", dest="await_node", action="append", metavar="NODE",
+        help="start tick 0 only once your node NODE subscribes to /clock, /world/targets and every pose (repeatable)",
+    )
     p.add_argument("--record", metavar="BAG", help="record the run from its first message into this rosbag2 bag")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
                    help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765)")

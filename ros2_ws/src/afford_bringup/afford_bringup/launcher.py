@@ -197,13 +197,18 @@ def run_team(
     start_timeout_s: float = 30.0,
     record: str | Path | None = None,
     foxglove: int | None = None,
+    await_nodes: tuple[str, ...] = (),
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
     `record`: a bag directory to record the run into from its first message (recorder.py).
-    `foxglove`: a port on localhost to serve the run to the Foxglove app (foxglove_view.py)."""
+    `foxglove`: a port on localhost to serve the run to the Foxglove app (foxglove_view.py).
+    `await_nodes`: names of the user's own nodes that must subscribe to /clock,
+    /world/targets and every pose before tick 0 (the simulator's await_subscribers)."""
     run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params = node_parameters(config, run_dir, start_timeout_s)
+    if await_nodes:
+        params["/sim"]["await_subscribers"] = list(await_nodes)
     recording = live = None
     names = [r.name for r in config.scenario.robots]
     team_kind = {"grid": config.scenario.world == "grid", "cbba": any(r.policy == "cbba" for r in config.robots.values())}
@@ -211,7 +216,7 @@ def run_team(
         from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
         from .recorder import TeamRecording
 
-        params["/sim"]["await_subscribers"] = [FOXGLOVE_NODE]
+        params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [FOXGLOVE_NODE]
         live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, **team_kind)
     if record:
         from .recorder import NODE_NAME, TeamRecording
