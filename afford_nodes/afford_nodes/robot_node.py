@@ -18,7 +18,6 @@ import dataclasses
 import re
 import sys
 
-import rclpy
 import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -326,23 +325,7 @@ class RobotNode(Node):
 
 
 def main(args=None) -> int:
-    ros_io.limit_torch_threads()
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RobotNode()
-        ros_io.spin_until([node], lambda: False)
-    except AffordError as exc:
-        print(f"robot_node: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return ros_io.run_node("robot_node", RobotNode, args=args)
 
 
 if __name__ == "__main__":

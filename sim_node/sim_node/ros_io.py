@@ -252,6 +252,33 @@ def wait_acked(node, timeout_s: float = 2.0) -> None:
             return
 
 
+def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
+    """The main() of a node process: init, build, spin until done(node) or a signal, then
+    (once done) wait for subscribers' acks and shut down. A configuration error is one line
+    `<label>: error: ...` and exit code 2."""
+    import sys
+
+    limit_torch_threads()
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        spin_until([node], lambda: done(node))
+        if done(node):
+            wait_acked(node)
+    except AffordError as exc:
+        print(f"{label}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
 def spin_until(nodes, done, executor=None) -> None:
     """Spin `nodes` on one executor until done() is true or ROS shuts down (SIGINT and
     SIGTERM shut the context down through rclpy's signal handler: a normal stop)."""

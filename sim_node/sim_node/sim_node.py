@@ -19,7 +19,6 @@ import json
 import sys
 import time
 
-import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -301,26 +300,10 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    ros_io.limit_torch_threads()
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        exit_when_done = node.get_parameter("exit_when_done").value
-        ros_io.spin_until([node], lambda: exit_when_done and node.finished)
-        if node.finished:
-            ros_io.wait_acked(node)
-    except AffordError as exc:
-        print(f"sim_node: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    def done(node: SimNode) -> bool:
+        return node.finished and node.get_parameter("exit_when_done").value
+
+    return ros_io.run_node("sim_node", SimNode, done, args=args)
 
 
 if __name__ == "__main__":
