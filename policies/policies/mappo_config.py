@@ -54,7 +54,7 @@ class TrainConfig:
     value_coef: float = 1.0
     max_grad_norm: float = 10.0
     hidden: int = 64
-    total_steps: int = 2_000_000  # environment steps (one step of one environment)
+    total_steps: int = 300_000  # environment steps (one step of one environment); see docs/mappo.md
     eval_every: int = 100_000
     eval_episodes: int = 100
     seed: int = 0
