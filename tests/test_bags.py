@@ -215,8 +215,11 @@ def test_render_png_and_gif(team_bag, tmp_path):
         if out.name == "scenario.gif":
             assert frames == 7
     mp4 = afford("render", str(bag), "--out", str(tmp_path / "x.mp4"), env=env)
-    if shutil.which("ffmpeg") is None:
-        assert mp4.returncode == 2 and "ffmpeg" in mp4.stderr and "Traceback" not in mp4.stderr
+    assert mp4.returncode == 0, mp4.stderr  # imageio-ffmpeg is pinned
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(tmp_path / "x.mp4") as video:
+        assert sum(1 for _ in video) == result["steps"] + 1
     bad = afford("render", str(bag), "--out", str(tmp_path / "x.jpg"), env=env)
     assert bad.returncode == 2 and ".png, .gif or .mp4" in bad.stderr
 

@@ -5,7 +5,7 @@ it can afford, thicker and more opaque the higher the affordance.
 
 Frames come from a bag (the topics of one recorded episode) or from playing a scenario
 in-process with a team config's policies. Output by suffix: .png (the final frame),
-.gif (every frame, pillow), .mp4 (only with an ffmpeg encoder installed).
+.gif (every frame, pillow), .mp4 (H.264 through imageio-ffmpeg's bundled ffmpeg).
 """
 
 from __future__ import annotations
@@ -211,12 +211,22 @@ def _legend(fig, ax) -> None:
         fig.colorbar(sm, ax=ax, fraction=0.04, pad=0.08 if where == "bottom" else 0.02, label=label, location=where)
 
 
+def _have_ffmpeg() -> bool:
+    """imageio-ffmpeg (pinned) ships an ffmpeg binary; a system ffmpeg does as well."""
+    try:
+        import imageio_ffmpeg
+
+        return bool(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError):
+        return shutil.which("ffmpeg") is not None
+
+
 def render(ep: Episode, out: str, fps: float = 10.0) -> dict:
     path = Path(out)
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise ConfigError(f"--out {out}: expected a .png, .gif or .mp4 file name")
-    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
+    if suffix == ".mp4" and not _have_ffmpeg():
         raise ConfigError("--out *.mp4 needs an ffmpeg encoder (none on PATH, imageio-ffmpeg not installed); use .gif")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = _figure()
