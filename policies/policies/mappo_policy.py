@@ -25,7 +25,11 @@ class MappoPolicy(Policy):
         self.actor, self.config = load_actor(checkpoint)
         self.checkpoint = checkpoint
         self.sample = sample
+        self._seed = seed
         self._generator = torch.Generator().manual_seed(seed)
+
+    def reset(self) -> None:
+        self._generator.manual_seed(self._seed)  # sampled episodes replay from their start
 
     @torch.no_grad()
     def act(self, view: TeamView) -> torch.Tensor:

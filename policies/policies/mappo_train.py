@@ -271,6 +271,7 @@ class _LivePolicy(MappoPolicy):
 
     def __init__(self, actor, config, sample):
         self.actor, self.config, self.sample = actor, config, sample
+        self._seed = 0
         self._generator = torch.Generator().manual_seed(0)
 
 

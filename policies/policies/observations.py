@@ -97,7 +97,8 @@ def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Obs
     elapsed [B]: fraction of max_steps played (the value depends on the time left)."""
     b, n = view.capabilities.shape
     able = view.capabilities.unsqueeze(-1) >= view.requirements.unsqueeze(1)  # [B, N, M]
-    dist = torch.where(able, view.distances(), torch.full_like(view.distances(), 4.0))
+    dist = view.distances()
+    dist = torch.where(able, dist, torch.full_like(dist, 4.0))
     others = _others(n)
     if n > 1:
         nearest_other = dist[:, others].min(dim=2).values  # [B, N, M]

@@ -80,7 +80,12 @@ class TeamView:
     dynamics: type = ContinuousDynamics
 
     def distances(self) -> torch.Tensor:
-        return self.dynamics.distances(self.positions, self.target_positions)
+        """Robot-to-target distances [B, N, M] in the world's metric, computed once per view
+        (a view is a snapshot: observations, Algorithm 1 and the heuristics all ask)."""
+        cached = self.__dict__.get("_distances")
+        if cached is None:
+            cached = self.__dict__["_distances"] = self.dynamics.distances(self.positions, self.target_positions)
+        return cached
 
 
 @dataclass

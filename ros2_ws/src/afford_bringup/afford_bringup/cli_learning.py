@@ -42,9 +42,10 @@ def scenarios_for_eval(args, robots: int, targets: int):
     return [generate_continuous(robots, targets, seed=args.seed + k) for k in range(args.episodes)]
 
 
-def evaluate(policy_factory, scenarios, rewards, timing_episodes: int = 50) -> dict:
+def evaluate(policy, scenarios, rewards, timing_episodes: int = 50) -> dict:
     """Target rate, steps and reward on `scenarios` (batched by team size), and the wall
-    time of playing an episode alone (mean over the first `timing_episodes`)."""
+    time of playing an episode alone (mean over the first `timing_episodes`). The policy
+    is reset before each batch and each episode."""
     from sim_node.episode import rollout, rollout_batch
 
     groups: dict[tuple, list] = {}
@@ -52,7 +53,6 @@ def evaluate(policy_factory, scenarios, rewards, timing_episodes: int = 50) -> d
         groups.setdefault((len(s.robots), len(s.targets)), []).append(s)
     done = steps = reward = visited = total = 0.0
     for group in groups.values():
-        policy = policy_factory()
         policy.reset()
         stats = rollout_batch(group, policy.act, rewards)
         visited += float(stats["completed"].sum())
@@ -61,11 +61,9 @@ def evaluate(policy_factory, scenarios, rewards, timing_episodes: int = 50) -> d
         reward += stats["avg_reward"] * len(group)
         done += len(group)
     times = []
-    warm = policy_factory()
-    warm.reset()
-    rollout(scenarios[0], warm.act, rewards)  # first-call costs (allocator, lazy init) are not an episode's
+    policy.reset()
+    rollout(scenarios[0], policy.act, rewards)  # first-call costs (allocator, lazy init) are not an episode's
     for s in scenarios[:timing_episodes]:
-        policy = policy_factory()
         policy.reset()
         start = time.perf_counter()
         rollout(s, policy.act, rewards)
@@ -92,18 +90,16 @@ def _eval(args) -> int:
         raise ConfigError(f"--checkpoint is for --policy mappo, not {args.policy!r}")
     name = args.policy or "mappo"
     robots, targets, rewards, label = args.robots, args.targets, RewardConfig(), name
+    # Built first: a bad name or checkpoint fails before any work.
+    policy = make_policy(name, PolicyOptions(checkpoint=args.checkpoint or "", sample=args.sample))
     if args.checkpoint:
-        from policies.mappo_checkpoint import load_actor
-
-        _, config = load_actor(args.checkpoint)
+        config = policy.config
         robots, targets = robots or config.robots, targets or config.targets
         rewards = config.rewards()
         label = f"mappo ({config.variant}, {Path(args.checkpoint).name})"
     robots, targets = robots or 5, targets or 5
-    options = PolicyOptions(checkpoint=args.checkpoint or "", sample=args.sample)
-    make_policy(name, options)  # fail on a bad name or checkpoint before any work
     scenarios = scenarios_for_eval(args, robots, targets)
-    result = evaluate(lambda: make_policy(name, options), scenarios, rewards)
+    result = evaluate(policy, scenarios, rewards)
     result["policy"] = label
     result["actions"] = "sampled" if args.sample else "argmax"
     result["seed"] = None if args.scenarios else args.seed
