@@ -42,7 +42,7 @@ def processes_in_domain(domain: str) -> list[str]:
 @pytest.fixture
 def ros_env(monkeypatch):
     """Environment for ROS processes of one test; yields it (a dict) for subprocesses."""
-    from afford_bringup.shm import clean_stale_shm
+    from afford_bringup.launch.processes import clean_stale_shm
 
     domain = str(_domain_id())
     for key, value in {

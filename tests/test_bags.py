@@ -39,7 +39,7 @@ def independent_messages(mcap_file: Path) -> list[tuple[str, int, bytes, object]
 @pytest.fixture(scope="module")
 def team_bag(tmp_path_factory):
     """One recorded demo team run (processes), shared by the tests that only read it."""
-    from afford_bringup.shm import clean_stale_shm
+    from afford_bringup.launch.processes import clean_stale_shm
 
     from conftest import _domain_id
 
@@ -113,7 +113,7 @@ def test_team_bag_is_rosbag2_that_other_readers_open(team_bag):
 
 
 def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp_path, ros_env):
-    from afford_bringup.bag_format import BagReader, episode_summaries
+    from afford_bringup.bags.format import BagReader, episode_summaries
 
     bag, result = team_bag
     copy = tmp_path / "replayed"
@@ -159,8 +159,8 @@ def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp
 
 
 def test_recorded_inputs_replayed_through_the_world_reproduce_the_summary(team_bag):
-    from afford_bringup.bag_format import BagReader, episode_summaries
-    from afford_bringup.counterfactual import rescore
+    from afford_bringup.bags.format import BagReader, episode_summaries
+    from afford_bringup.bags.counterfactual import rescore
 
     bag, _ = team_bag
     (recorded,) = episode_summaries(BagReader(bag))
@@ -245,7 +245,7 @@ while True:
 
 
 def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_path, ros_env):
-    from afford_bringup.bag_format import BagReader
+    from afford_bringup.bags.format import BagReader
 
     bag = tmp_path / "killed"
     script = tmp_path / "counter.py"
@@ -309,7 +309,7 @@ def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_pat
 
 
 def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
-    from afford_bringup.bag_format import BagWriter, TopicInfo
+    from afford_bringup.bags.format import BagWriter, TopicInfo
 
     env = dict(os.environ)
     bag, _ = team_bag
@@ -337,7 +337,7 @@ def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
     assert info.returncode == 0 and "fake_msgs/msg/Thing" in info.stdout
     fails("replay", str(strange), says="unknown message type fake_msgs/msg/Thing")
     fails("replay", str(bag), "--topics", "/nothing_like_this", "/nor/*/this", says="matches no topic")
-    fails("replay", str(bag), "--rate", "0", says="--rate must be positive")
+    fails("replay", str(bag), "--rate", "0", says="--rate: must be a positive number")
     fails("team", str(bag.parent / "team.yaml"), "--record", str(bag), says="already exists")
 
 
@@ -398,8 +398,8 @@ def test_foxglove_live_view(tmp_path, ros_env):
 
 
 def test_single_process_team_records_from_tick_0(tmp_path, ros_env, team_bag):
-    from afford_bringup.bag_format import BagReader
-    from sim_node import ros_io
+    from afford_bringup.bags.format import BagReader
+    from sim_node import messages
 
     _, recorded = team_bag
     bag = tmp_path / "single"
@@ -408,15 +408,15 @@ def test_single_process_team_records_from_tick_0(tmp_path, ros_env, team_bag):
     assert result.returncode == 0, result.stderr
     reader = BagReader(bag)
     steps = recorded["steps"]
-    assert [ros_io.stamp_tick(m.clock) for _, m in reader.decoded("/clock")] == list(range(steps + 1))
+    assert [messages.stamp_tick(m.clock) for _, m in reader.decoded("/clock")] == list(range(steps + 1))
     for k in range(5):
-        ticks = [ros_io.read_command(m)[0] for _, m in reader.decoded(f"/robot_{k}/cmd_vel")]
+        ticks = [messages.read_command(m)[0] for _, m in reader.decoded(f"/robot_{k}/cmd_vel")]
         assert ticks[:steps] == list(range(steps)), k
 
 
 def test_replay_rate_loop_and_topic_filter(team_bag, tmp_path, ros_env):
-    from afford_bringup.bag_format import BagReader
-    from sim_node import ros_io
+    from afford_bringup.bags.format import BagReader
+    from sim_node import messages
 
     bag, result = team_bag
     copy = tmp_path / "looped"
@@ -445,7 +445,7 @@ def test_replay_rate_loop_and_topic_filter(team_bag, tmp_path, ros_env):
     assert replay.returncode == 0 and recorder.returncode == 0
     got = BagReader(copy)
     assert set(got.topics) == {"/clock"}  # only what was replayed
-    ticks = [ros_io.stamp_tick(m.clock) for _, m in got.decoded("/clock")]
+    ticks = [messages.stamp_tick(m.clock) for _, m in got.decoded("/clock")]
     one = list(range(result["steps"] + 1))
     assert ticks[: 2 * len(one)] == one + one  # whole rounds, in order
     # --rate 4: a round takes a quarter of the recorded span of /clock
@@ -458,8 +458,8 @@ def test_replay_rate_loop_and_topic_filter(team_bag, tmp_path, ros_env):
 def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
     """A grid team with CBBA robots: its map and bids are recorded, and each robot's
     recorded inputs give back its recorded decisions under its own policy."""
-    from afford_bringup.bag_format import BagReader
-    from afford_bringup.team_config import load_team
+    from afford_bringup.bags.format import BagReader
+    from afford_bringup.launch.team_config import load_team
 
     bag = tmp_path / "grid_bag"
     config = REPO / "ros2_ws" / "grid_team.yaml"
@@ -474,5 +474,16 @@ def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
         assert cf.returncode == 0, cf.stderr
         data = json.loads((tmp_path / "cf.json").read_text())
         assert data["decisions"] > 0 and data["differences"] == 0, (name, robots[name].policy)
-    refused = afford("render", str(bag), "--out", str(tmp_path / "g.png"), env=ros_env)
-    assert refused.returncode == 2 and "grid-world run" in refused.stderr
+    # The grid run renders on its map, and its recorded inputs replay to its recorded summary.
+    from PIL import Image
+
+    from afford_bringup.bags.counterfactual import rescore
+    from afford_bringup.bags.format import episode_summaries
+
+    drawn = afford("render", str(bag), "--out", str(tmp_path / "g.png"), env=ros_env)
+    assert drawn.returncode == 0, drawn.stderr
+    assert Image.open(tmp_path / "g.png").size[0] > 300
+    (recorded,) = episode_summaries(reader)
+    (replayed,) = rescore(str(bag))
+    for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits"):
+        assert replayed[key] == recorded[key], key

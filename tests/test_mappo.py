@@ -17,14 +17,14 @@ from policies.mappo_train import Trainer, ValueNorm
 from policies.observations import critic_state, observe, target_features
 from sim_node.errors import AffordError, ConfigError
 from sim_node.scenario import generate_continuous
-from sim_node.world import ContinuousWorld
+from sim_node.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "policies" / "checkpoints"
 
 
 def world_of(n=3, m=4, seed=5):
-    return ContinuousWorld.from_scenarios([generate_continuous(n, m, seed=seed)])
+    return World.from_scenarios([generate_continuous(n, m, seed=seed)])
 
 
 def test_observation_layout_and_values():

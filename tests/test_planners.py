@@ -12,7 +12,7 @@ import pytest
 from policies.cbba import CBBAAgent, Message, beats, cbba, comm_graph
 from policies.exact import makespan_of, solve_exact
 from policies.plans import NONE, Instance, PathScore, instance_of
-from policies.registry import PolicyOptions, make_policy
+from policies.registry import make_policy
 from policies.sga import sga
 from policies.team import TeamPolicy
 from sim_node.episode import rollout
@@ -118,7 +118,7 @@ def test_exact_bound_and_gap_under_a_tiny_time_limit():
 @pytest.mark.parametrize("seed", range(8))
 def test_no_heuristic_beats_the_exact_optimum_and_the_exact_plan_runs_as_predicted(seed):
     scenario = small(seed, n=3, m=5, pattern=("uniform", "clustered", "quadrant", "perimeter")[seed % 4])
-    exact = make_policy("exact", PolicyOptions(time_limit=30))
+    exact = make_policy("exact", {"time_limit": 30.0})
     exact.reset()
     result, _ = rollout(scenario, exact.act)
     first = exact.results[0]

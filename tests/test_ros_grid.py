@@ -86,9 +86,10 @@ def test_cbba_sessions_reproduce_the_batched_consensus():
 
 
 def test_map_and_bids_topics_round_trip():
+    from afford_nodes.exchange_link import envelope, envelope_of
+    from policies.cbba import Message, bids_payload, parse_bids
     from sim_node.grid import from_obstacles
-    from sim_node.grid_ros import bids_to_msg, map_to_msg, msg_to_bids, msg_to_map
-    from sim_node.ros_io import MessageError
+    from sim_node.messages import MessageError, map_to_msg, msg_to_map
 
     grid = from_obstacles(4, 3, [(1, 0), (3, 2)])
     msg = map_to_msg(grid)
@@ -97,16 +98,20 @@ def test_map_and_bids_topics_round_trip():
     msg.data[0] = 50
     with pytest.raises(MessageError, match="0 \\(free\\) or 100"):
         msg_to_map(msg)
-    bids = bids_to_msg("robot_2", 7, 3, ["robot_0", "robot_2"], [1, 4], [0.5, 0.0], [1, -1], [3.0, 3.0], True)
-    back = msg_to_bids(bids)
-    assert back["sender"] == 1 and back["z"].tolist() == [1, -1] and back["y"].tolist() == [0.5, 0.0]
+    agents = ["robot_0", "robot_2"]
+    payload = bids_payload(agents, [1, 4], Message(1, [0.5, 0.0], [1, -1], [3.0, 3.0], True))
+    bids = envelope("robot_2", 7, 3, payload)
+    robot, tick, round_, got = envelope_of(bids)
+    back = parse_bids(robot, got)
+    assert (robot, tick, round_) == ("robot_2", 7, 3)
+    assert back["agents"].index(robot) == 1 and back["z"].tolist() == [1, -1] and back["y"].tolist() == [0.5, 0.0]
     bids.data = bids.data.replace('"robot_2"]', '"robot_9"]')
-    with pytest.raises(MessageError, match="winner that is not an agent|sender among them"):
-        msg_to_bids(bids)
+    with pytest.raises(ValueError, match="winner that is not an agent|sender among them"):
+        parse_bids(*envelope_of(bids)[::3])
 
 
 def test_team_yaml_carries_planner_settings(tmp_path):
-    from afford_bringup.team_config import load_team
+    from afford_bringup.launch.team_config import load_team
     from sim_node.errors import ConfigError
 
     scenario = generate_grid("uniform", 3, 4, 8, 8, seed=1)
@@ -115,13 +120,13 @@ def test_team_yaml_carries_planner_settings(tmp_path):
                       default={"policy": "cbba", "score": "time", "comm_range": 4.0, "bundle_limit": 2, "lam": 0.8})
     config = load_team(team)
     o = config.robots["robot_0"].options()
-    assert (o.score, o.comm_range, o.bundle_limit, o.lam) == ("time", 4.0, 2, 0.8)
-    assert config.robots["robot_2"].options().time_limit == 3.0
-    from afford_bringup.launcher import node_parameters
+    assert (o["score"], o["comm_range"], o["bundle_limit"], o["lam"]) == ("time", 4.0, 2, 0.8)
+    assert config.robots["robot_2"].options()["time_limit"] == 3.0
+    from afford_bringup.launch.launcher import node_parameters
 
     params = node_parameters(config, tmp_path, 10.0)
     assert params["/robot_0/robot_node"]["comm_range"] == 4.0 and params["/robot_2/robot_node"]["time_limit"] == 3.0
-    for bad, message in (({"score": "fast"}, "score: expected tdr or time"), ({"lam": 1.5}, "lam: expected a discount"),
+    for bad, message in (({"score": "fast"}, "score: expected one of tdr, time"), ({"lam": 1.5}, r"lam: expected a value in \(0, 1\)"),
                          ({"bundle_limit": -1}, "bundle_limit: must be >= 0"), ({"time_limit": 0.0}, "time_limit: must be positive")):
         path = write_team(tmp_path, "grid.json", {}, default={"policy": "cbba", **bad})
         with pytest.raises(ConfigError, match=message):

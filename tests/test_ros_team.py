@@ -14,8 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from afford_bringup.cli import solve_policy
-from afford_bringup.team_config import load_team
+from afford_bringup.launch.team_config import in_process_policy, load_team
 from conftest import REPO, afford
 from sim_node.episode import rollout
 
@@ -39,7 +38,7 @@ def in_process_episodes(config_path: Path) -> list[dict]:
     config = load_team(config_path)
     results = []
     for scenario in config.scenarios:
-        policy = solve_policy(scenario, None, str(config_path), None)
+        policy = in_process_policy(scenario, team=str(config_path))
         policy.reset()
         result, _ = rollout(scenario, policy.act)
         results.append(result.to_dict())

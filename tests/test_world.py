@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from sim_node.scenario import generate_continuous
-from sim_node.world import ACTIONS, ContinuousDynamics, ContinuousWorld
+from sim_node.dynamics import ACTIONS, ContinuousDynamics
+from sim_node.world import World
 
 F32 = torch.float32
 STAY, PX, NX, PY, NY = range(5)
@@ -16,7 +17,7 @@ FAR = [0.9, 0.9]  # a target position no test robot gets near
 
 def world(pos, cap, tpos, req, max_steps=50, **kw):
     """A world from per-environment lists: pos [B][N][2], cap [B][N], tpos [B][M][2], req [B][M]."""
-    return ContinuousWorld(
+    return World(
         positions=torch.tensor(pos, dtype=F32),
         capabilities=torch.tensor(cap, dtype=F32),
         target_positions=torch.tensor(tpos, dtype=F32),
@@ -168,9 +169,9 @@ def test_per_environment_max_steps():
 
 def test_index_actions_and_float_commands_are_identical():
     sc = generate_continuous(4, 4, seed=11, max_steps=30)
-    a = ContinuousWorld.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
-    b = ContinuousWorld.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
-    c = ContinuousWorld.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
+    a = World.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
+    b = World.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
+    c = World.from_scenarios([sc, generate_continuous(4, 4, seed=12, max_steps=30)])
     g = torch.Generator().manual_seed(0)
     total = torch.zeros(2, 4)
     for _ in range(30):
@@ -189,20 +190,20 @@ def test_index_actions_and_float_commands_are_identical():
         assert torch.equal(a.visited, other.visited)
         assert torch.equal(a.credit, other.credit)
     # The robots did move (the comparison is not between two idle worlds).
-    start = ContinuousWorld.from_scenarios([sc, generate_continuous(4, 4, seed=12)]).positions
+    start = World.from_scenarios([sc, generate_continuous(4, 4, seed=12)]).positions
     assert not torch.allclose(a.positions, start)
 
 
 def test_from_scenarios_copies_the_scenario_and_rejects_mixed_shapes():
     sc = generate_continuous(3, 2, seed=5, max_steps=17)
-    w = ContinuousWorld.from_scenarios([sc])
+    w = World.from_scenarios([sc])
     close(w.positions[0], [[r.x, r.y] for r in sc.robots])
     close(w.capabilities[0], [r.capability for r in sc.robots])
     close(w.target_positions[0], [[t.x, t.y] for t in sc.targets])
     close(w.requirements[0], [t.requirement for t in sc.targets])
     assert w.max_steps.tolist() == [17]
     with pytest.raises(ValueError, match="one team and target count"):
-        ContinuousWorld.from_scenarios([sc, generate_continuous(3, 3, seed=5)])
+        World.from_scenarios([sc, generate_continuous(3, 3, seed=5)])
 
 
 # --------------------------------------------------------------------------- steering

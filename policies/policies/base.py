@@ -1,9 +1,17 @@
-"""The Policy interface every decision rule implements (heuristics, MAPPO actor, CBBA).
+"""The Policy interface every decision rule implements (heuristics, MAPPO actor, planners,
+and users' own classes: `policy: my_pkg.my_module:MyPolicy`).
 
 A policy maps a TeamView (batched [B, N, ...] tensors of what the robots know) to one
 discrete action per robot, [B, N] long. The in-process rollout calls it once per tick for
 the whole team; a robot node builds a batch-1 view from its topics and keeps its own row.
 Policies hold no ROS and may keep state between ticks (reset() starts an episode).
+
+A policy declares its settings in `options` (policies.options.Option) and takes them as
+keyword arguments of the same names; the registry builds it from validated values.
+
+A policy that talks (CBBA) names its topic in `exchange_topic` and returns an Exchange
+from start_exchange() at the ticks where it must agree with its teammates; a robot node
+carries the exchange over ROS (afford_nodes.exchange_link), the same way for any policy.
 """
 
 from __future__ import annotations
@@ -16,36 +24,77 @@ import torch
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO, affordance
+from .options import Option
+
+
+class Exchange(ABC):
+    """A conversation in rounds among the robots whose policies talk, begun at one tick.
+    Each round every participant sends one payload (a JSON object) and waits for everyone
+    else's of the same round."""
+
+    participants: list[str]  # robot names in team order, this robot among them
+    round: int = 0  # the round whose payloads are being exchanged (1, 2, ...)
+
+    @abstractmethod
+    def outgoing(self) -> dict:
+        """Begin the next round; this robot's payload for it."""
+
+    @abstractmethod
+    def incoming(self, payloads: dict[str, dict]) -> bool:
+        """Every other participant's payload of the current round, by robot name (each one
+        passed the policy's check_payload). True when the exchange is over."""
+
+    @abstractmethod
+    def finish(self, heard_everyone: bool) -> None:
+        """Hand the outcome to the policy; heard_everyone is False when teammates fell
+        silent and the exchange ends with what this robot has."""
+
+    def take_notes(self) -> list[str]:
+        """Lines for the robot's log that came up since the last call (odd payloads)."""
+        return []
 
 
 class Policy(ABC):
     name: ClassVar[str]
+    options: ClassVar[tuple[Option, ...]] = ()
+    exchange_topic: ClassVar[str | None] = None  # a policy that talks: its topic
+    worlds: ClassVar[tuple[str, ...] | None] = None  # the world kinds it can play (None: every one)
 
     def reset(self) -> None:
         """Forget per-episode state; called before the first tick of an episode."""
 
     @abstractmethod
     def act(self, view: TeamView) -> torch.Tensor:
-        """One action index (see sim_node.world.ACTIONS) per robot: [B, N] long."""
+        """One action index (see sim_node.dynamics.ACTIONS) per robot: [B, N] long."""
+
+    @staticmethod
+    def check_payload(sender: str, payload: dict) -> None:
+        """For a policy that talks: raise ValueError (naming what is wrong) when a payload
+        received on exchange_topic is malformed; it is dropped on arrival then."""
+
+    def start_exchange(self, view: TeamView, ego: int, names: list[str], talking: list[str]) -> Exchange | None:
+        """For a policy that talks: the exchange robot `ego` (its row; names: the view's
+        robots in order; talking: those whose nodes publish on exchange_topic) must run
+        before it acts at this tick, or None to act at once."""
+        return None
 
 
 def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False) -> torch.Tensor:
     """Algorithm 1 for every robot of the view, computed once per view and (rho, delta).
 
     Distances are the world's (path lengths on a grid; `euclidean` forces straight-line
-    ones, the paper's literal reading). rho is in continuous-arena units; a grid world
-    scales it by its rho_scale (cells per arena unit)."""
+    ones, the paper's literal reading). rho is in continuous-arena units; a world scales
+    it by its dynamics' rho_scale (a grid: cells per arena unit)."""
     cache = view.__dict__.setdefault("_affordance_cache", {})
     key = (float(rho), float(delta), bool(euclidean))
     if key not in cache:
-        rho = rho * getattr(view.dynamics, "rho_scale", 1.0)
         cache[key] = affordance(
             view.positions,
             view.capabilities,
             view.target_positions,
             view.requirements,
             view.visited,
-            rho=rho,
+            rho=rho * view.dynamics.rho_scale,
             delta=delta,
             distances=None if euclidean else view.distances(),
         )

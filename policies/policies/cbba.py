@@ -34,7 +34,11 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-from .plans import NONE, Instance, PathScore, PlanPolicy
+from sim_node.topics import BIDS
+
+from .base import Exchange
+from .options import BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, LAM_OPTION, SCORE_OPTION, WARP_OPTION
+from .plans import NONE, Instance, PathScore, PlanPolicy, instance_of
 
 EPS = 1e-12
 
@@ -223,7 +227,16 @@ def cbba(
 
 
 class CBBAPolicy(PlanPolicy):
+    """CBBA for the whole team in-process (plan), or one robot's side of it over ROS
+    (start_exchange: the robots that run CBBA agree through /cbba/bids)."""
+
     name = "cbba"
+    options = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, WARP_OPTION)
+    exchange_topic = BIDS.name
+
+    @staticmethod
+    def check_payload(sender: str, payload: dict) -> None:
+        parse_bids(sender, payload)
 
     def __init__(
         self, score: str = "tdr", lam: float = 0.95, bundle_limit: int = 0, comm_range: float = 0.0, warp: bool = False
@@ -243,6 +256,16 @@ class CBBAPolicy(PlanPolicy):
         self.converged = result.converged
         self.last = result
         return result.paths
+
+    def start_exchange(self, view, ego, names, talking):
+        """A consensus when this robot must plan at this tick (its first tick, or the
+        world departed from the plan), among the team's robots that talk, in team order:
+        the rows the in-process TeamPolicy gives its CBBA policy, so a lockstep ROS team
+        plans exactly as `afford solve --team`."""
+        if not self.needs_plan(view, 0):
+            return None
+        agents = [n for n in names if n in talking or n == names[ego]]
+        return CBBAExchange(self, view, names, agents, names[ego])
 
 
 class CBBASession:
@@ -298,3 +321,91 @@ class CBBASession:
 
     def winners(self) -> np.ndarray:
         return self.agent.z.copy()
+
+
+# --------------------------------------------------------------------------- over ROS
+
+PAYLOAD_KEYS = ("agents", "tasks", "y", "z", "s", "changed")
+
+
+def bids_payload(agents: list[str], tasks, msg: Message) -> dict:
+    """One agent's round message as the JSON payload of /cbba/bids (winners by name)."""
+    return {
+        "agents": list(agents),
+        "tasks": [int(t) for t in tasks],
+        "y": [float(v) for v in msg.y],
+        "z": [agents[k] if k >= 0 else "" for k in np.asarray(msg.z).tolist()],
+        "s": [float(v) for v in msg.s],
+        "changed": bool(msg.changed),
+    }
+
+
+def parse_bids(sender: str, d) -> dict:
+    """Check a /cbba/bids payload from `sender`; z becomes indices into the sender's own
+    agents list (-1 for none). ValueError names what is wrong."""
+    if not isinstance(d, dict) or set(d) != set(PAYLOAD_KEYS):
+        raise ValueError(f"{sender}: expected the keys {sorted(PAYLOAD_KEYS)}")
+    agents, tasks = d["agents"], d["tasks"]
+    if not (isinstance(agents, list) and all(isinstance(a, str) for a in agents) and sender in agents):
+        raise ValueError(f"{sender}: agents must list names, the sender among them")
+    m = len(tasks) if isinstance(tasks, list) else -1
+    if not (m >= 0 and isinstance(d["y"], list) and len(d["y"]) == m and isinstance(d["z"], list) and len(d["z"]) == m):
+        raise ValueError(f"{sender}: y and z need one entry per task")
+    if not (isinstance(d["s"], list) and len(d["s"]) == len(agents)):
+        raise ValueError(f"{sender}: s needs one timestamp per agent")
+    try:
+        y = np.array(d["y"], dtype=float)
+        s = np.array(d["s"], dtype=float)
+        z = np.array([agents.index(n) if n else -1 for n in d["z"]], dtype=np.int64)
+    except (ValueError, TypeError):
+        raise ValueError(f"{sender}: bad bid values or a winner that is not an agent") from None
+    if not (np.isfinite(y).all() and np.isfinite(s).all()):
+        raise ValueError(f"{sender}: non-finite bid or timestamp")
+    return {"agents": agents, "tasks": tasks, "y": y, "z": z, "s": s, "changed": bool(d["changed"])}
+
+
+class CBBAExchange(Exchange):
+    """One robot's consensus at one tick: a CBBASession over the participants' payloads,
+    whose plan (this robot's path and every task's winner) the policy adopts at the end.
+    A consensus that ends because teammates fell silent keeps this robot's own bundle as
+    it stands and makes the policy re-plan at every visit."""
+
+    def __init__(self, policy: CBBAPolicy, view, names: list[str], agents: list[str], me: str):
+        self.policy, self.view, self.participants, self.me = policy, view, agents, me
+        self.rows = [names.index(a) for a in agents]
+        self.session = CBBASession(
+            instance_of(view, 0, self.rows), agents.index(me), policy.score, policy.bundle_limit,
+            policy.comm_range, policy.warp,
+        )  # fmt: skip
+        self._notes: list[str] = []
+
+    @property
+    def round(self) -> int:
+        return self.session.round
+
+    def outgoing(self) -> dict:
+        return bids_payload(self.participants, self.session.inst.tasks, self.session.next_message())
+
+    def incoming(self, payloads: dict[str, dict]) -> bool:
+        parsed = {name: parse_bids(name, p) for name, p in payloads.items()}
+        tasks = self.session.inst.tasks.tolist()
+        odd = [a for a, d in parsed.items() if d["agents"] != self.participants or d["tasks"] != tasks]
+        if odd:
+            self._notes.append(f"{odd[0]} plans with other agents or targets; using its bids anyway")
+        index = self.participants.index
+        messages = {index(a): Message(index(a), d["y"], d["z"], d["s"], d["changed"]) for a, d in parsed.items()}
+        return self.session.finish_round(messages)
+
+    def take_notes(self) -> list[str]:
+        notes, self._notes = self._notes, []
+        return notes
+
+    def finish(self, heard_everyone: bool) -> None:
+        s, policy = self.session, self.policy
+        tasks = s.inst.tasks
+        ego_row = self.rows[s.agent.i]
+        owner = {int(tasks[j]): self.rows[int(w)] for j, w in enumerate(s.winners()) if w != NONE}
+        every_visit = policy.replan_every_visit or not s.converged
+        policy.adopt(self.view, 0, {ego_row: [int(tasks[j]) for j in s.agent.path]}, owner, every_visit)
+        policy.stats.rounds += s.rounds
+        policy.stats.messages += s.rounds * len(self.participants)

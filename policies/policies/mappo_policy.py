@@ -12,12 +12,15 @@ import torch
 from sim_node.world import TeamView
 
 from .base import Policy
+from .options import CHECKPOINT_OPTION, SAMPLE_OPTION
 from .mappo_checkpoint import CheckpointError, load_actor
 from .observations import observe
 
 
 class MappoPolicy(Policy):
     name = "mappo"
+    options = (CHECKPOINT_OPTION, SAMPLE_OPTION)
+    worlds = ("continuous",)  # the actors are trained on the continuous world
 
     def __init__(self, checkpoint: str, sample: bool = False, seed: int = 0):
         if not checkpoint:

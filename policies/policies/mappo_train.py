@@ -25,7 +25,7 @@ from torch import nn
 from sim_node.errors import ConfigError
 from sim_node.episode import rollout_batch
 from sim_node.scenario import generate_continuous, sample_continuous
-from sim_node.world import ContinuousWorld
+from sim_node.world import World
 
 from . import mappo_checkpoint as ckpt
 from .mappo_config import TrainConfig
@@ -79,10 +79,10 @@ class TrainingWorlds:
         self.config, self.gen = config, generator
         self.world = self._fresh(config.envs)
 
-    def _fresh(self, count: int) -> ContinuousWorld:
+    def _fresh(self, count: int) -> World:
         c = self.config
         pos, cap, tpos, req = sample_continuous(count, c.robots, c.targets, self.gen)
-        return ContinuousWorld(pos, cap, tpos, req, max_steps=c.max_steps, rewards=c.rewards())
+        return World(pos, cap, tpos, req, max_steps=c.max_steps, rewards=c.rewards())
 
     def refill(self, done: torch.Tensor) -> None:
         rows = done.nonzero().squeeze(-1)
@@ -140,7 +140,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ rollout
 
-    def _observe(self, world: ContinuousWorld):
+    def _observe(self, world: World):
         view = world.view()
         obs = observe(view, self.config.layout, self.config.rho, self.config.delta)
         state = critic_state(view, obs, world.t.float() / self.config.max_steps)
@@ -276,7 +276,8 @@ class _LivePolicy(MappoPolicy):
 
 
 def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, resume: str | None = None, progress=True):
-    """Train until config.total_steps env steps; saves `out` after each evaluation.
+    """Train until config.total_steps env steps in all (a resumed run counts the steps it
+    was trained before); saves `out` after each evaluation.
 
     Returns the evaluation history (a list of dicts, also in the CSV/JSON log)."""
     resume_data = None
@@ -305,8 +306,8 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
         batch = trainer.collect()
         losses = trainer.update(batch)
         trainer.wall_s += time.perf_counter() - start
-        if bar is not None:
-            bar.update(trainer.env_steps - before)
+        if bar is not None:  # the last update may overshoot the total; the bar stops at it
+            bar.update(min(trainer.env_steps, config.total_steps) - min(before, config.total_steps))
         if trainer.env_steps >= next_eval or trainer.env_steps >= config.total_steps:
             row = {**trainer.evaluate(), **{k: round(v, 5) for k, v in losses.items()}}
             trainer.history.append(row)

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import torch
 
-from sim_node.world import DT, TeamView
+from sim_node.dynamics import DT
+from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
 from .base import team_affordance

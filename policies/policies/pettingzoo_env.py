@@ -5,7 +5,7 @@
     obs, infos = env.reset(seed=0)
     obs, rewards, terminations, truncations, infos = env.step({a: 0 for a in env.agents})
 
-Same world, rules and observations as training (batch of one ContinuousWorld, the
+Same world, rules and observations as training (batch of one World, the
 observation builder of policies.observations flattened to a vector: ego, then targets,
 then teammates). Each reset draws a new scenario from the env's seeded generator, or
 plays `scenario=` (a Scenario) every time. It lives in `policies` rather than `sim_node`
@@ -23,7 +23,8 @@ from pettingzoo import ParallelEnv
 
 from sim_node.rewards import RewardConfig
 from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, sample_continuous
-from sim_node.world import ACTIONS, ContinuousWorld
+from sim_node.dynamics import ACTIONS
+from sim_node.world import World
 
 from .observations import EGO_FEATURES, LAYOUTS, MATE_FEATURES, observe, target_features
 
@@ -51,7 +52,7 @@ class AffordParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._size = EGO_FEATURES + targets * target_features(layout) + (robots - 1) * MATE_FEATURES
         self._gen = torch.Generator().manual_seed(0)
-        self.world: ContinuousWorld | None = None
+        self.world: World | None = None
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
@@ -70,10 +71,10 @@ class AffordParallelEnv(ParallelEnv):
         if seed is not None:
             self._gen.manual_seed(int(seed))
         if self.scenario is not None:
-            self.world = ContinuousWorld.from_scenarios([self.scenario], self.reward_config)
+            self.world = World.from_scenarios([self.scenario], self.reward_config)
         else:
             pos, cap, tpos, req = sample_continuous(1, self.n, self.m, self._gen)
-            self.world = ContinuousWorld(pos, cap, tpos, req, max_steps=self.max_steps, rewards=self.reward_config)
+            self.world = World(pos, cap, tpos, req, max_steps=self.max_steps, rewards=self.reward_config)
         self.agents = list(self.possible_agents)
         return self._observations(), {a: {} for a in self.agents}
 

@@ -1,77 +1,128 @@
-"""Policy names as users write them (team configs, `afford solve --planner`, the robot
-node's `policy` parameter), and how each is built."""
+"""Policy names as users write them (team configs, `afford solve --planner`, `afford eval
+--policy`, the robot node's `policy` parameter, `afford policy ROBOT NAME`), and how each
+is built.
+
+A name is a built-in policy (greedy, affordance, sga, cbba, exact, mappo) or a user's
+class as `module:Class` (`my_pkg.my_module:MyPolicy`): the module is imported from the
+Python path (the current directory is on it), and the class must be a policies.Policy
+that lists its options (policies.options) and takes them as keyword arguments. Every
+problem is one ConfigError naming the policy: a module that does not import, a missing
+class, a class that is not a Policy, an option it does not have, a bad value.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import importlib
+import inspect
+import re
+import sys
 
-from sim_node.errors import ConfigError
+from sim_node.errors import AffordError, ConfigError
 
-from .affordance import DELTA, RHO
 from .base import Policy
-from .heuristics import AffordanceHeuristic, Greedy
+from .options import Option, check_values, defaults
 
-
-@dataclass(frozen=True)
-class PolicyOptions:
-    """Everything a policy may be configured with; each policy takes what it needs."""
-
-    rho: float = RHO
-    delta: float = DELTA
-    checkpoint: str = ""
-    euclidean: bool = False  # affordance: straight-line distances even on a grid
-    score: str = "tdr"  # cbba, sga: "tdr" (time-discounted reward) or "time" (marginal path time)
-    lam: float = 0.95  # cbba, sga: discount of the time-discounted reward
-    bundle_limit: int = 0  # cbba, sga: most tasks per robot (0: no limit)
-    comm_range: float = 0.0  # cbba: neighbour distance of the communication graph (0: complete)
-    warp: bool = False  # cbba, sga: bid warping (bids never rise along a bundle)
-    time_limit: float = 10.0  # exact: seconds per solve
-    sample: bool = False  # mappo: sample actions instead of argmax (evaluation only)
-
-
-_FACTORIES = {
-    "greedy": lambda o: Greedy(),
-    "affordance": lambda o: AffordanceHeuristic(rho=o.rho, delta=o.delta, euclidean=o.euclidean),
-    "sga": lambda o: _planner("sga", o),
-    "cbba": lambda o: _planner("cbba", o),
-    "exact": lambda o: _planner("exact", o),
-    "mappo": lambda o: _mappo(o),
+BUILTIN = {
+    "greedy": ("policies.heuristics", "Greedy"),
+    "affordance": ("policies.heuristics", "AffordanceHeuristic"),
+    "sga": ("policies.sga", "SGAPolicy"),
+    "cbba": ("policies.cbba", "CBBAPolicy"),
+    "exact": ("policies.exact", "ExactPolicy"),
+    "mappo": ("policies.mappo_policy", "MappoPolicy"),
 }
-POLICY_NAMES = tuple(_FACTORIES)
+POLICY_NAMES = tuple(BUILTIN)
+_DOTTED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-def _mappo(options: PolicyOptions) -> Policy:
-    from .mappo_policy import MappoPolicy  # torch networks load only when asked for
-
-    return MappoPolicy(options.checkpoint, sample=options.sample)
+def is_builtin(name: str) -> bool:
+    return name in BUILTIN
 
 
-def _planner(name: str, o: PolicyOptions) -> Policy:
-    """The planners of policies.plans: SGA, CBBA and the exact MILP."""
-    if o.score not in ("tdr", "time"):
-        raise ConfigError(f"score: expected 'tdr' or 'time', got {o.score!r}")
-    if not 0.0 < o.lam < 1.0:
-        raise ConfigError(f"lam: expected a discount in (0, 1), got {o.lam}")
-    if o.bundle_limit < 0 or o.comm_range < 0 or o.time_limit <= 0:
-        raise ConfigError("bundle_limit and comm_range must be >= 0 and time_limit > 0")
-    if name == "sga":
-        from .sga import SGAPolicy
-
-        return SGAPolicy(o.score, o.lam, o.bundle_limit, o.warp)
-    if name == "cbba":
-        from .cbba import CBBAPolicy
-
-        return CBBAPolicy(o.score, o.lam, o.bundle_limit, o.comm_range, o.warp)
-    from .exact import ExactPolicy
-
-    return ExactPolicy(o.time_limit)
+@functools.lru_cache(maxsize=None)
+def policy_class(name: str) -> type[Policy]:
+    """The class of a policy name (built-in or `module:Class`)."""
+    if name in BUILTIN:
+        module, cls_name = BUILTIN[name]
+        return getattr(importlib.import_module(module), cls_name)
+    if ":" not in name:
+        raise ConfigError(
+            f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}, or your own class as module:Class"
+        )
+    module, _, cls_name = name.partition(":")
+    if not _DOTTED.match(module) or not _IDENT.match(cls_name):
+        raise ConfigError(f"policy {name!r}: expected module:Class, like my_pkg.my_policy:MyPolicy")
+    if "" not in sys.path:
+        sys.path.append("")  # the current directory, as `python -m` has it
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        raise ConfigError(f"policy {name!r}: cannot import {module} ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # the user's module raised while importing
+        raise ConfigError(f"policy {name!r}: importing {module} failed ({type(exc).__name__}: {exc})") from None
+    cls = getattr(mod, cls_name, None)
+    if cls is None:
+        raise ConfigError(f"policy {name!r}: module {module} has no {cls_name}")
+    if not (isinstance(cls, type) and issubclass(cls, Policy)):
+        raise ConfigError(f"policy {name!r}: {cls_name} is not a Policy (subclass policies.Policy)")
+    if inspect.isabstract(cls):
+        missing = ", ".join(sorted(cls.__abstractmethods__))
+        raise ConfigError(f"policy {name!r}: {cls_name} does not implement {missing}")
+    opts = cls.options
+    if not (isinstance(opts, tuple) and all(isinstance(o, Option) for o in opts)):
+        raise ConfigError(f"policy {name!r}: {cls_name}.options must be a tuple of policies.Option")
+    return cls
 
 
 def check_policy_name(name: str) -> None:
-    if name not in _FACTORIES:
-        raise ConfigError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}")
+    policy_class(name)
 
 
-def make_policy(name: str, options: PolicyOptions = PolicyOptions()) -> Policy:
-    check_policy_name(name)
-    return _FACTORIES[name](options)
+def options_of(name: str) -> tuple[Option, ...]:
+    return policy_class(name).options
+
+
+@functools.lru_cache(maxsize=None)
+def builtin_options() -> dict[str, Option]:
+    """Every option of the built-in policies, by name (shared ones listed once)."""
+    out: dict[str, Option] = {}
+    for name in POLICY_NAMES:
+        for opt in options_of(name):
+            if out.setdefault(opt.name, opt) != opt:
+                raise TypeError(f"two built-in policies define option {opt.name} differently")
+    return out
+
+
+def check_options(name: str, values: dict, where: str = "") -> dict:
+    """`values` validated for policy `name`; an option it does not have is an error."""
+    return check_values(options_of(name), values, where, f"policy {name}")
+
+
+def make_policy(name: str, values: dict | None = None) -> Policy:
+    """Build policy `name` with option values (missing ones take their defaults)."""
+    cls = policy_class(name)
+    given = check_options(name, values or {})
+    kwargs = {**defaults(cls.options), **given}
+    if name in BUILTIN:
+        return cls(**kwargs)
+    try:
+        inspect.signature(cls).bind(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"policy {name!r}: its constructor does not take its options ({exc})") from None
+    try:
+        return cls(**kwargs)
+    except AffordError:
+        raise
+    except Exception as exc:  # a user's constructor failed: say so, in one line
+        raise ConfigError(f"policy {name!r}: building it failed ({type(exc).__name__}: {exc})") from None
+
+
+def check_plays(policy: Policy, world: str, where: str = "") -> None:
+    """A ConfigError when `policy` (or a member of a team of policies) cannot play `world`."""
+    from .team import TeamPolicy
+
+    for p in policy.policies if isinstance(policy, TeamPolicy) else [policy]:
+        if p.worlds is not None and world not in p.worlds:
+            at = f"{where}: " if where else ""
+            raise ConfigError(f"{at}policy {p.name} plays {', '.join(p.worlds)} worlds only, not {world}")

@@ -1,5 +1,6 @@
-"""Episode results (the JSON both `afford team` and `afford solve` write) and the
-in-process, batched rollout of a scenario under a policy (no ROS).
+"""Episode results (the JSON both `afford team` and `afford solve` write) and the one
+in-process episode loop (play), with the two ways it is used: one scenario (rollout)
+and a batch of same-sized scenarios (rollout_batch). No ROS.
 
 Result fields: targets_completed, targets_total, steps (ticks played), makespan (tick of
 the last visit, 0 if none), credit (targets completed per robot name), visits as
@@ -16,7 +17,7 @@ import torch
 
 from .rewards import RewardConfig
 from .scenario import Scenario
-from .world import ContinuousWorld, TeamView, make_world
+from .world import TeamView, World, make_world
 
 
 @dataclass
@@ -33,7 +34,7 @@ class EpisodeResult:
     travel: float = 0.0  # distance moved by all robots (grid: moves)
 
     @classmethod
-    def from_world(cls, world: ContinuousWorld, scenario: Scenario, env: int = 0, **extra) -> "EpisodeResult":
+    def from_world(cls, world: World, scenario: Scenario, env: int = 0, **extra) -> "EpisodeResult":
         names = scenario.robot_names
         by, ticks = world.visited_by[env].tolist(), world.visit_tick[env].tolist()
         visits = sorted([t, j, r] for j, (r, t) in enumerate(zip(by, ticks)) if r >= 0)
@@ -74,6 +75,24 @@ def summarize(episodes: list[dict]) -> dict:
     }
 
 
+def play(
+    world: World,
+    act: Callable[[TeamView], torch.Tensor],
+    on_tick: Callable[[World, TeamView], None] | None = None,
+) -> torch.Tensor:
+    """Step `world` until every episode of its batch is done, `act` deciding each tick from
+    the world's view; `on_tick(world, view)` sees every tick, the final one included.
+    Returns each environment's total reward (summed over robots) [B]."""
+    total = torch.zeros(world.batch, dtype=torch.float64)
+    while True:
+        view = world.view()
+        if on_tick is not None:
+            on_tick(world, view)
+        if bool(world.done.all()):
+            return total
+        total += world.step(act(view)).rewards.sum(-1).double()
+
+
 def rollout(
     scenario: Scenario,
     act: Callable[[TeamView], torch.Tensor],
@@ -81,12 +100,9 @@ def rollout(
 ) -> tuple[EpisodeResult, float]:
     """Play one episode in the batched world (batch 1); returns (result, total reward)."""
     world = make_world([scenario], rewards)
-    total = 0.0
     start = time.perf_counter()
-    while not bool(world.done.all()):
-        step = world.step(act(world.view()))
-        total += float(step.rewards.sum())
-    return EpisodeResult.from_world(world, scenario, wall_time_s=time.perf_counter() - start), total
+    total = play(world, act)
+    return EpisodeResult.from_world(world, scenario, wall_time_s=time.perf_counter() - start), float(total[0])
 
 
 def rollout_batch(
@@ -97,9 +113,7 @@ def rollout_batch(
     """Play many same-sized scenarios at once; returns target_rate, avg_steps, avg_reward
     (summed over robots, per episode) and the per-episode tensors."""
     world = make_world(scenarios, rewards)
-    total = torch.zeros(world.batch)
-    while not bool(world.done.all()):
-        total += world.step(act(world.view())).rewards.sum(-1)
+    total = play(world, act)
     return {
         "target_rate": float(world.visited.float().mean()),
         "avg_steps": float(world.t.float().mean()),

@@ -14,9 +14,10 @@ the visit rule (rewards.visit_and_reward) and every policy take grid worlds unch
   its larger component, none under 0.5; a move into a blocked cell or off the grid is no
   move), distances (shortest-path lengths, inf when unreachable) and steer (the move that
   follows the goal's distance field downhill).
-- GridWorld: ContinuousWorld with GridDynamics. A robot visits a target on arrival at its
-  cell (path distance 0 < delta in Algorithm 2's rule), so a robot that needs L moves to
-  reach its last target finishes at tick L, and a target under a start cell is visited at 0.
+A grid world is the one batched World (sim_node.world) with GridDynamics. A robot visits
+a target on arrival at its cell (path distance 0 < delta in Algorithm 2's rule), so a
+robot that needs L moves to reach its last target finishes at tick L, and a target under
+a start cell is visited at 0.
 
 By default robots may share cells (the paper models no collisions). With
 `exclusive_cells` a move is refused when its cell is taken; see GridDynamics.integrate.
@@ -33,7 +34,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 
 from .errors import MapError
-from .world import ACTIONS, ContinuousWorld
+from .dynamics import ACTIONS
 
 FREE_CHARS = ".GS"
 BLOCKED_CHARS = "@OTW"
@@ -278,41 +279,3 @@ class GridDynamics:
         d = torch.where(inside, d, torch.inf)
         best = d.argmin(dim=-1)
         return torch.where(has_goal & torch.isfinite(d[..., 0]), best, torch.zeros_like(best))
-
-    def pairwise(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """Path lengths between position sets a [B, K, 2] and b [B, M, 2]: [B, K, M]."""
-        return self.distances(a, b)
-
-
-@dataclass
-class GridWorld(ContinuousWorld):
-    """A batch of grid episodes (one map for the whole batch)."""
-
-    grid_dynamics: GridDynamics | None = None
-
-    def __post_init__(self):
-        if self.grid_dynamics is None:
-            raise ValueError("GridWorld needs grid_dynamics")
-        self.dynamics = self.grid_dynamics
-        super().__post_init__()
-
-    @classmethod
-    def from_scenarios(cls, scenarios, rewards=None):
-        maps = [s.grid_map for s in scenarios]
-        if any(m is None for m in maps):
-            raise ValueError("every scenario of a grid batch needs its grid map")
-        if any(not maps[0].same_as(m) for m in maps[1:]):
-            raise ValueError("a grid batch needs one map for every scenario")
-        exclusive = {bool(s.grid.get("exclusive_cells", False)) for s in scenarios}
-        if len(exclusive) != 1:
-            raise ValueError("a grid batch needs one exclusive_cells setting")
-        base = ContinuousWorld.from_scenarios(scenarios, rewards)
-        return cls(
-            positions=base.positions,
-            capabilities=base.capabilities,
-            target_positions=base.target_positions,
-            requirements=base.requirements,
-            max_steps=base.max_steps,
-            rewards=base.rewards,
-            grid_dynamics=GridDynamics(maps[0], exclusive=exclusive.pop()),
-        )

@@ -1,4 +1,4 @@
-"""Validation of grid scenarios (world "grid"), called by scenario.validate.
+"""Validation of grid scenarios (world "grid"), for world_kinds.Grid.check.
 
 The grid object is either {"width": W, "height": H, "obstacles": [[x, y], ...]} or
 {"map_file": "x.map"} (a MovingAI map, relative to the scenario file), each optionally
@@ -74,8 +74,8 @@ def _grid_map(raw: Any, source: str, base_dir) -> tuple[dict, GridMap]:
     return out, grid
 
 
-def _cell(entry: dict, grid: GridMap, where: str, what: str) -> tuple[int, int]:
-    x, y = _int(entry["x"], f"{where}.x"), _int(entry["y"], f"{where}.y")
+def _cell(entry, grid: GridMap, where: str, what: str) -> tuple[int, int]:
+    x, y = _int(entry.x, f"{where}.x"), _int(entry.y, f"{where}.y")
     if not grid.inside(x, y):
         raise ScenarioError(f"{where}: cell ({x}, {y}) is outside the {grid.width} x {grid.height} grid")
     if not grid.free(x, y):
@@ -83,14 +83,15 @@ def _cell(entry: dict, grid: GridMap, where: str, what: str) -> tuple[int, int]:
     return x, y
 
 
-def check_grid(obj: dict, robots, targets, source: str, base_dir) -> tuple[dict, GridMap]:
-    """Validate the grid-specific parts of a scenario; returns (grid object, GridMap)."""
+def check_grid(data, robots, targets, source: str, base_dir) -> tuple[dict, GridMap]:
+    """Validate the grid-specific parts of a scenario (its grid object `data`, the robots'
+    and targets' specs); returns (grid object, GridMap)."""
     try:
-        grid_obj, grid = _grid_map(obj["grid"], source, base_dir)
+        grid_obj, grid = _grid_map(data, source, base_dir)
     except MapError as exc:
         raise MapError(f"{source}: grid.map_file: {exc}") from None
-    r_cells = [_cell(r, grid, f"{source}: robots[{i}]", "robot") for i, r in enumerate(obj["robots"])]
-    t_cells = [_cell(t, grid, f"{source}: targets[{j}]", "target") for j, t in enumerate(obj["targets"])]
+    r_cells = [_cell(r, grid, f"{source}: robots[{i}]", "robot") for i, r in enumerate(robots)]
+    t_cells = [_cell(t, grid, f"{source}: targets[{j}]", "target") for j, t in enumerate(targets)]
     seen: dict[tuple[int, int], int] = {}
     for j, c in enumerate(t_cells):
         if c in seen:

@@ -7,7 +7,7 @@ from builtin_interfaces.msg import Duration, Time
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .ros_io import FRAME
+from .messages import FRAME
 from .scenario import CAPABILITY_RANGE
 
 

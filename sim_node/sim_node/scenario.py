@@ -20,12 +20,12 @@ from typing import Any
 
 import torch
 
+from .dynamics import ARENA
 from .errors import ScenarioError
+from .world_kinds import KINDS, WORLDS
 
-ARENA = 1.0  # the continuous arena is [-ARENA, ARENA]^2
 CAPABILITY_RANGE = (0.3, 1.0)
 DEFAULT_MAX_STEPS = 200
-WORLDS = ("continuous", "grid")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _DECIMALS = 4  # generated files are for people to read and edit
 
@@ -52,8 +52,8 @@ class Scenario:
     targets: tuple[TargetSpec, ...]
     max_steps: int = DEFAULT_MAX_STEPS
     seed: int | None = None
-    grid: dict[str, Any] | None = field(default=None)
-    grid_map: Any = field(default=None, compare=False, repr=False)  # grid.GridMap of a grid world
+    grid: dict[str, Any] | None = field(default=None)  # the world's own data (world_kinds: data_key)
+    grid_map: Any = field(default=None, compare=False, repr=False)  # its parsed form (grid.GridMap)
 
     @property
     def robot_names(self) -> list[str]:
@@ -61,9 +61,10 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"world": self.world}
-        if self.grid is not None:
-            out["grid"] = self.grid
-        cell = int if self.world == "grid" else float  # grid positions are integer cells
+        key = KINDS[self.world].data_key
+        if key is not None:
+            out[key] = self.grid
+        cell = int if KINDS[self.world].integer_positions else float
         out["robots"] = [
             {"name": r.name, "x": cell(r.x), "y": cell(r.y), "capability": r.capability} for r in self.robots
         ]
@@ -158,23 +159,23 @@ def _keys(obj: Any, where: str, required: set[str], optional: set[str] = frozens
     return obj
 
 
-def _in_arena(x: float, y: float, where: str) -> None:
-    if abs(x) > ARENA or abs(y) > ARENA:
-        raise ScenarioError(f"{where}: position ({x}, {y}) is outside the arena [-{ARENA}, {ARENA}]^2")
-
-
 def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = None) -> Scenario:
     """Check a parsed scenario object and build a Scenario; errors name the field.
 
-    base_dir: where a grid's relative map_file is looked up (the scenario file's folder)."""
-    obj = _keys(data, source, {"world", "robots", "targets"}, {"grid", "max_steps", "seed"})
+    base_dir: where a grid's relative map_file is looked up (the scenario file's folder).
+    What differs between worlds is checked by the world's kind (world_kinds)."""
+    data_keys = {k.data_key for k in KINDS.values() if k.data_key}
+    obj = _keys(data, source, {"world", "robots", "targets"}, {"max_steps", "seed", *data_keys})
     world = obj["world"]
     if world not in WORLDS:
         raise ScenarioError(f"{source}: world: expected one of {', '.join(WORLDS)}, got {world!r}")
-    if world == "grid" and "grid" not in obj:
-        raise ScenarioError(f"{source}: grid: missing (a grid world needs its grid object)")
-    if world != "grid" and "grid" in obj:
-        raise ScenarioError(f"{source}: grid: only allowed when world is 'grid'")
+    kind = KINDS[world]
+    if kind.data_key and kind.data_key not in obj:
+        raise ScenarioError(f"{source}: {kind.data_key}: missing (a {world} world needs its {kind.data_key} object)")
+    for key in data_keys - {kind.data_key}:
+        if key in obj:
+            owner = next(k.name for k in KINDS.values() if k.data_key == key)
+            raise ScenarioError(f"{source}: {key}: only allowed when world is {owner!r}")
 
     robots_raw = obj["robots"]
     if not isinstance(robots_raw, list) or not robots_raw:
@@ -190,8 +191,6 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
         cap = _number(r["capability"], f"{where}.capability")
         if cap < 0:
             raise ScenarioError(f"{where}.capability: must be >= 0, got {cap}")
-        if world == "continuous":
-            _in_arena(x, y, where)
         robots.append(RobotSpec(name, x, y, cap))
     names = [r.name for r in robots]
     dup = next((n for n in names if names.count(n) > 1), None)
@@ -210,8 +209,6 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
         req = _number(t["requirement"], f"{where}.requirement")
         if req <= 0:
             raise ScenarioError(f"{where}.requirement: must be > 0 (capability ratios divide by it), got {req}")
-        if world == "continuous":
-            _in_arena(x, y, where)
         # Compare as the world does (float32), so a file that validates is feasible there.
         if torch.tensor(req, dtype=torch.float32) > torch.tensor(top, dtype=torch.float32):
             raise ScenarioError(
@@ -226,12 +223,8 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
     seed = obj.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise ScenarioError(f"{source}: seed: expected an integer or null, got {seed!r}")
-    grid = grid_map = None
-    if world == "grid":
-        from .grid_scenario import check_grid
-
-        grid, grid_map = check_grid(obj, robots, targets, source, base_dir)
-    return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed, grid=grid, grid_map=grid_map)
+    extra, parsed = kind.check(obj.get(kind.data_key), robots, targets, source, base_dir)
+    return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed, grid=extra, grid_map=parsed)
 
 
 def load(path: str | Path) -> Scenario:

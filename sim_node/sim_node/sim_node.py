@@ -4,13 +4,22 @@ Lockstep (default): publish tick t (/clock, /world/targets, every /<r>/pose), wa
 every live robot's cmd_vel stamped t has arrived or `deadline_s` has passed (a missing
 command counts as "stay" and a missed deadline), step, repeat. A robot that misses
 `max_missed` deadlines in a row is no longer waited for until it sends a command again,
-so a robot that dies costs a few deadlines, not one per tick. Realtime: step at
-`rate_hz` with whatever command arrived since the last tick.
+so a robot that dies costs a few deadlines, not one per tick; with nobody left to wait
+for, ticks follow each other as fast as the node spins. Realtime: step at `rate_hz` with
+whatever command arrived since the last tick.
 
-The world is the batched ContinuousWorld (or GridWorld for grid scenarios, whose map is
-published latched on /world/map before the first tick) with batch 1, scored with the scenario's own
-capabilities (never what robots claim). Each episode ends with a summary on /diagnostics
-and, when `result_file` is set, the result JSON of all episodes so far.
+The world is the batched World with batch 1, of the scenarios' kind (world_kinds; a kind
+with a description, the grid's map, has it published latched before the first tick),
+scored with the scenario's own capabilities, never what robots claim: a robot whose
+published capability differs from the scenario's is reported in the log and on
+/diagnostics (status `afford/capability`). Each episode ends with a summary on
+/diagnostics and, when `result_file` is set, the result JSON of all episodes so far.
+
+Before tick 0 the simulator waits up to `start_timeout_s` for the whole team (every robot
+publishes cmd_vel and subscribes to its teammates' topics), logging whom it waits for;
+then it starts with whoever is there. Nodes named in `await_subscribers` (a recorder, a
+user's node) must subscribe to /clock, /world/targets and every pose first; if one never
+does, the simulator stops with an error instead of starting without it.
 """
 
 from __future__ import annotations
@@ -19,23 +28,29 @@ import json
 import sys
 import time
 
+import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from nav_msgs.msg import OccupancyGrid
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float32
 from visualization_msgs.msg import MarkerArray
 
-from . import ros_io
+from . import messages, ros_io, topics
 from .episode import EpisodeResult, summarize
 from .errors import AffordError
 from .markers import world_markers
 from .scenario import load
 from .world import make_world
+from .world_kinds import kind_of
 
 STEPPING_MODES = ("lockstep", "realtime")
+WAIT_REPORT_S = 5.0  # how often to log whom the start still waits for
+_DESCRIPTION_TYPES = {"nav_msgs/msg/OccupancyGrid": OccupancyGrid}
 
 
 class SimNode(Node):
@@ -53,28 +68,51 @@ class SimNode(Node):
         self.finished = False
         self.results: list[dict] = []
 
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._steady = steady
-        self._pub_clock = self.create_publisher(ClockMsg, "/clock", ros_io.QOS_CLOCK)
-        self._pub_targets = self.create_publisher(PointCloud2, "/world/targets", ros_io.QOS_TARGETS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", ros_io.QOS_DIAGNOSTICS)
-        self._pub_markers = self.create_publisher(MarkerArray, "/viz/markers", ros_io.QOS_MARKERS)
-        self._warn = ros_io.RateLimitedWarnings(self.get_logger())
         names = self._scenarios[0].robot_names
         if any(s.robot_names != names for s in self._scenarios):
             raise AffordError("every scenario of a run must have the same robot names")
+        try:
+            self._kind = kind_of(self._scenarios)
+            description = self._kind.description(self._scenarios)
+        except ValueError as exc:
+            raise AffordError(f"the scenarios of one run must share one world: {exc}") from None
         self._names = names
-        self._publish_map()
-        self._pub_pose = [self.create_publisher(PoseStamped, f"/{n}/pose", ros_io.QOS_POSE) for n in names]
+        self._capabilities = {r.name: r.capability for r in self._scenarios[0].robots}
+        self._claims: dict[str, float] = {}
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        pub = self._publisher
+        self._pub_clock = pub(ClockMsg, topics.CLOCK)
+        self._pub_targets = pub(PointCloud2, topics.TARGETS)
+        self._pub_diag = pub(DiagnosticArray, topics.DIAGNOSTICS)
+        self._pub_markers = pub(MarkerArray, topics.MARKERS)
+        self._warn = ros_io.RateLimitedWarnings(self.get_logger())
+        if description is not None:
+            entry = topics.find(self._kind.description_topic)
+            self._pub_description = pub(_DESCRIPTION_TYPES[entry.type], entry)
+            self._pub_description.publish(description)
+        self._pub_pose = [pub(PoseStamped, topics.POSE, n) for n in names]
         for i, n in enumerate(names):
             self.create_subscription(
-                TwistStamped, f"/{n}/cmd_vel", lambda msg, i=i: self._on_command(i, msg), ros_io.QOS_CMD
-            )
+                TwistStamped, topics.CMD_VEL.path(n), lambda msg, i=i: self._on_command(i, msg),
+                ros_io.reader_qos(topics.CMD_VEL),
+            )  # fmt: skip
+            self.create_subscription(
+                Float32, topics.CAPABILITY.path(n), lambda msg, n=n: self._on_capability(n, msg),
+                ros_io.reader_qos(topics.CAPABILITY),
+            )  # fmt: skip
         self._episode = -1
         self._waiting_since = time.monotonic()
-        self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=steady)
+        self._last_wait_report = self._waiting_since
+        self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=self._steady)
         self._deadline_timer = None
         self._rate_timer = None
+        # Lockstep with nobody to wait for: the next tick comes from this timer, so ticks
+        # follow one another through the executor (no recursion, commands still heard).
+        self._step_soon = self.create_timer(0.0, self._on_step_soon, clock=self._steady, autostart=False)
+
+    def _publisher(self, msg_type, topic: topics.Topic, robot: str | None = None):
+        return self.create_publisher(msg_type, topic.path(robot), ros_io.writer_qos(topic))
 
     def _declare_parameters(self) -> dict:
         def declare(name, default, text):
@@ -104,48 +142,49 @@ class SimNode(Node):
         values["scenario_files"] = files
         return values
 
-    def _publish_map(self) -> None:
-        """Grid runs: one map for every episode, on /world/map (latched) from the start."""
-        worlds = {s.world for s in self._scenarios}
-        if len(worlds) > 1:
-            raise AffordError("every scenario of a run must be of one world (continuous or grid)")
-        if worlds != {"grid"}:
-            return
-        from .grid_ros import MAP_TOPIC, QOS_MAP, map_to_msg
-        from nav_msgs.msg import OccupancyGrid
-
-        grid = self._scenarios[0].grid_map
-        if any(not grid.same_as(s.grid_map) for s in self._scenarios[1:]):
-            raise AffordError("every grid scenario of a run must have the same map")
-        self._pub_map = self.create_publisher(OccupancyGrid, MAP_TOPIC, QOS_MAP)
-        self._pub_map.publish(map_to_msg(grid))
-
     # ------------------------------------------------------------------ start
 
-    def _team_ready(self) -> bool:
-        """Every robot sends commands and has subscribed to every teammate's topics."""
+    def _missing(self) -> tuple[list[str], list[str]]:
+        """What the start still waits for: (robots, awaited nodes), each with the reason."""
+        robots, nodes = [], []
         names = set(self._names)
         for n in self._names:
-            if self.count_publishers(f"/{n}/cmd_vel") == 0:
-                return False
-            for topic in (f"/{n}/pose", f"/{n}/capability"):
+            if self.count_publishers(topics.CMD_VEL.path(n)) == 0:
+                robots.append(f"{n} (no cmd_vel publisher)")
+                continue
+            for topic in (topics.POSE.path(n), topics.CAPABILITY.path(n)):
                 subs = {i.node_namespace.strip("/") for i in self.get_subscriptions_info_by_topic(topic)}
                 if not (names - {n}) <= subs:
-                    return False
-        # Nodes named in await_subscribers (`afford team --record`'s recorder) must see tick 0.
-        awaited = ("/clock", "/world/targets", *(f"/{n}/pose" for n in self._names)) if self._await_subscribers else ()
-        for topic in awaited:
-            subs = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
-            if not self._await_subscribers <= subs:
-                return False
-        return True
+                    robots.append(f"{sorted(names - {n} - subs)[0]} (not subscribed to {topic})")
+                    break
+        if self._await_subscribers:
+            world = (topics.CLOCK.path(), topics.TARGETS.path(), *(topics.POSE.path(n) for n in self._names))
+            for topic in world:
+                subs = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
+                for node in sorted(self._await_subscribers - subs):
+                    nodes.append(f"node {node} (not subscribed to {topic})")
+                if nodes:
+                    break
+        return robots, nodes
 
     def _check_team_ready(self) -> None:
-        waited = time.monotonic() - self._waiting_since
-        if not self._team_ready():
+        now = time.monotonic()
+        robots, nodes = self._missing()
+        if robots or nodes:
+            waited = now - self._waiting_since
             if waited < self._start_timeout_s:
+                if now - self._last_wait_report >= WAIT_REPORT_S:
+                    self._last_wait_report = now
+                    self.get_logger().info(f"waiting {waited:.0f} s for: {', '.join(robots + nodes)}")
                 return
-            self.get_logger().warning(f"team incomplete after {waited:.0f} s; starting with whoever is there")
+            self._start_timer.cancel()
+            if nodes:
+                raise AffordError(
+                    f"{', '.join(nodes)}: still missing after start_timeout_s = {self._start_timeout_s:g} s; not starting"
+                )
+            self.get_logger().warning(
+                f"team incomplete after {waited:.0f} s ({', '.join(robots)}); starting with whoever is there"
+            )
         self._start_timer.cancel()
         self._start_episode()
 
@@ -176,28 +215,30 @@ class SimNode(Node):
     def _publish_tick(self) -> None:
         w = self._world
         tick = int(w.t[0])
-        stamp = ros_io.tick_stamp(tick)
+        stamp = messages.tick_stamp(tick)
         self._pub_clock.publish(ClockMsg(clock=stamp))
         self._pub_targets.publish(
-            ros_io.targets_to_cloud(tick, w.target_positions[0], w.requirements[0], w.visited[0], w.visited_by[0])
+            messages.targets_to_cloud(tick, w.target_positions[0], w.requirements[0], w.visited[0], w.visited_by[0])
         )
         for i, (x, y) in enumerate(w.positions[0].tolist()):
-            self._pub_pose[i].publish(ros_io.make_pose(tick, x, y))
+            self._pub_pose[i].publish(messages.make_pose(tick, x, y))
         if self._markers_on:
             self._pub_markers.publish(world_markers(w, self._names, stamp))
-        if self._mode == "lockstep":
+        if self._mode == "lockstep" and not bool(w.done[0]):
             n = len(self._names)
             self._awaited = [self._missed[i] < self._max_missed for i in range(n)]
             self._answered = [False] * n
             self._commands.zero_()
-            self._deadline_timer.reset()
-            self._maybe_step()
+            if any(self._awaited):
+                self._deadline_timer.reset()
+            else:
+                self._step_soon.reset()
 
     def _on_command(self, i: int, msg: TwistStamped) -> None:
         try:
-            tick, vx, vy = ros_io.read_command(msg)
-        except ros_io.MessageError as exc:
-            self._warn.drop(f"/{self._names[i]}/cmd_vel", str(exc))
+            tick, vx, vy = messages.read_command(msg)
+        except messages.MessageError as exc:
+            self._warn.drop(topics.CMD_VEL.path(self._names[i]), str(exc))
             return
         if self._episode < 0 or self.finished or bool(self._world.done[0]):
             return
@@ -208,12 +249,32 @@ class SimNode(Node):
         self._missed[i] = 0
         self._commands[0, i, 0], self._commands[0, i, 1] = vx, vy
         self._answered[i] = True
-        if self._mode == "lockstep":
-            self._maybe_step()
-
-    def _maybe_step(self) -> None:
-        if all(got or not wait for got, wait in zip(self._answered, self._awaited)):
+        if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
+            self._advance()
+
+    def _on_capability(self, name: str, msg: Float32) -> None:
+        try:
+            claimed = messages.read_capability(msg)
+        except messages.MessageError as exc:
+            self._warn.drop(topics.CAPABILITY.path(name), str(exc))
+            return
+        truth = self._capabilities[name]
+        if np.float32(claimed) == np.float32(truth) or self._claims.get(name) == claimed:
+            return
+        self._claims[name] = claimed
+        text = f"{name} publishes capability {claimed:.4g}, but the scenario gives it {truth:.4g}; scored with {truth:.4g}"
+        self.get_logger().warning(text)
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name="afford/capability", message=text, hardware_id="sim",
+            values=[KeyValue(key="robot", value=name), KeyValue(key="published", value=str(claimed)),
+                    KeyValue(key="scenario", value=str(truth))],
+        )  # fmt: skip
+        self._pub_diag.publish(DiagnosticArray(status=[status]))
+
+    def _on_step_soon(self) -> None:
+        self._step_soon.cancel()
+        if not self.finished and not bool(self._world.done[0]):
             self._advance()
 
     def _on_deadline(self) -> None:
@@ -241,12 +302,12 @@ class SimNode(Node):
         self._commands.zero_()
 
     def _advance(self) -> None:
+        """Step once and publish the new tick (the final state too, for viewers and
+        recorders); the next step waits for its commands (lockstep) or the rate timer."""
         self._world.step(self._commands.clone())
+        self._publish_tick()
         if bool(self._world.done[0]):
-            self._publish_tick()  # the final state, for viewers and recorders
             self._finish_episode()
-        else:
-            self._publish_tick()
 
     # ------------------------------------------------------------------ episodes
 
@@ -295,7 +356,7 @@ class SimNode(Node):
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
         )
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = ros_io.tick_stamp(result["steps"])
+        msg.header.stamp = messages.tick_stamp(result["steps"])
         self._pub_diag.publish(msg)
 
 

@@ -1,66 +1,18 @@
-"""The batched continuous world: state as [batch, entity, dim] tensors, one step in a few
-vectorised lines. The simulator node runs this same code with batch size 1.
-
-Dynamics are MPE's (simple_spread): velocity damped by 0.25 each step, force = 5 * command,
-unit mass, dt = 0.1, semi-implicit Euler. Two deliberate differences from MPE, both so the
-arena of the design is a real arena: positions are clamped to [-1, 1]^2 (the velocity
-component into the wall is zeroed), and robots are points without contact forces (the
-paper's rewards have no collision term, and its targets are visited, not pushed).
-
-A command is a vector in [-1, 1]^2 (what /<r>/cmd_vel carries); the five discrete actions
-are the commands in ACTIONS: stay, +x, -x, +y, -y.
+"""The batched world: state as [batch, entity, dim] tensors, one step in a few vectorised
+lines, for every kind of world (its Dynamics decides motion and distances: continuous
+MPE dynamics, or grid moves; sim_node.world_kinds). The simulator node runs this same code
+with batch size 1; training, evaluation and benchmarks run it batched.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 
+from .dynamics import ACTIONS, ContinuousDynamics, Dynamics
 from .rewards import RewardConfig, visit_and_reward
-from .scenario import ARENA, Scenario
-
-DT = 0.1
-DAMPING = 0.25
-SENSITIVITY = 5.0
-TICK_NS = 100_000_000  # sim time advances DT per tick; stamps carry tick * TICK_NS
-ACTIONS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-ACTION_NAMES = ("stay", "+x", "-x", "+y", "-y")
-
-
-class ContinuousDynamics:
-    """Motion model shared by the world step and by policies that plan one step ahead."""
-
-    name = "continuous"
-
-    @staticmethod
-    def integrate(pos: torch.Tensor, vel: torch.Tensor, command: torch.Tensor):
-        vel = vel * (1.0 - DAMPING) + (SENSITIVITY * command.clamp(-1.0, 1.0)) * DT
-        pos = pos + vel * DT
-        clamped = pos.clamp(-ARENA, ARENA)
-        vel = torch.where(clamped != pos, torch.zeros_like(vel), vel)
-        return clamped, vel
-
-    @staticmethod
-    def distances(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
-        """Euclidean robot-to-target distances [B, N, M]."""
-        return (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
-
-    @classmethod
-    def steer(cls, positions, prev_positions, goals, has_goal) -> torch.Tensor:
-        """The discrete action whose next position is closest to each robot's goal.
-
-        The velocity is estimated from the last displacement (exact for this integrator
-        away from the walls), so a robot brakes instead of overshooting. Robots without a
-        goal stay. positions, prev_positions, goals [B, N, 2]; has_goal [B, N] bool.
-        """
-        vel = (positions - prev_positions) / DT
-        actions = ACTIONS.to(positions.device)  # [A, 2]
-        nxt, _ = cls.integrate(
-            positions.unsqueeze(2), vel.unsqueeze(2), actions.view(1, 1, -1, 2).expand(*positions.shape[:2], -1, -1)
-        )
-        best = (nxt - goals.unsqueeze(2)).norm(dim=-1).argmin(dim=-1)
-        return torch.where(has_goal, best, torch.zeros_like(best))
+from .world_kinds import kind_of
 
 
 @dataclass
@@ -77,7 +29,7 @@ class TeamView:
     target_positions: torch.Tensor  # [B, M, 2]
     requirements: torch.Tensor  # [B, M]
     visited: torch.Tensor  # [B, M] bool
-    dynamics: type = ContinuousDynamics
+    dynamics: Dynamics = ContinuousDynamics
 
     def distances(self) -> torch.Tensor:
         """Robot-to-target distances [B, N, M] in the world's metric, computed once per view
@@ -96,8 +48,8 @@ class StepResult:
 
 
 @dataclass
-class ContinuousWorld:
-    """A batch of episodes of the continuous world."""
+class World:
+    """A batch of episodes of one world (one Dynamics for the whole batch)."""
 
     positions: torch.Tensor
     capabilities: torch.Tensor
@@ -105,7 +57,7 @@ class ContinuousWorld:
     requirements: torch.Tensor
     max_steps: torch.Tensor | int  # [B] or one limit for all
     rewards: RewardConfig = field(default_factory=RewardConfig)
-    dynamics = ContinuousDynamics
+    dynamics: Dynamics = ContinuousDynamics
 
     def __post_init__(self):
         b, n, _ = self.positions.shape
@@ -123,7 +75,8 @@ class ContinuousWorld:
         self._visit(torch.ones(b, dtype=torch.bool))
 
     @classmethod
-    def from_scenarios(cls, scenarios: list[Scenario], rewards: RewardConfig | None = None):
+    def from_scenarios(cls, scenarios: list, rewards: RewardConfig | None = None) -> "World":
+        """The batched world of these scenarios (one kind, team size and target count)."""
         shapes = {(len(s.robots), len(s.targets)) for s in scenarios}
         if len(shapes) != 1:
             raise ValueError(f"a batch needs one team and target count, got {sorted(shapes)}")
@@ -135,6 +88,20 @@ class ContinuousWorld:
             requirements=torch.tensor([[t.requirement for t in s.targets] for s in scenarios], dtype=f32),
             max_steps=torch.tensor([s.max_steps for s in scenarios]),
             rewards=rewards or RewardConfig(),
+            dynamics=kind_of(scenarios).dynamics(scenarios),
+        )
+
+    @classmethod
+    def from_view(cls, view: TeamView, max_steps, rewards: RewardConfig | None = None) -> "World":
+        """A world whose tick 0 is what a view shows (replaying recorded inputs)."""
+        return cls(
+            positions=view.positions.clone(),
+            capabilities=view.capabilities.clone(),
+            target_positions=view.target_positions.clone(),
+            requirements=view.requirements.clone(),
+            max_steps=max_steps,
+            rewards=rewards or RewardConfig(),
+            dynamics=view.dynamics,
         )
 
     @property
@@ -187,13 +154,6 @@ class ContinuousWorld:
         return StepResult(rewards, winner, self.done.clone())
 
 
-def make_world(scenarios: list[Scenario], rewards: RewardConfig | None = None) -> ContinuousWorld:
-    """The batched world of these scenarios: ContinuousWorld, or grid.GridWorld for grid ones."""
-    worlds = {s.world for s in scenarios}
-    if len(worlds) != 1:
-        raise ValueError(f"a batch needs one kind of world, got {sorted(worlds)}")
-    if worlds == {"grid"}:
-        from .grid import GridWorld
-
-        return GridWorld.from_scenarios(scenarios, rewards)
-    return ContinuousWorld.from_scenarios(scenarios, rewards)
+def make_world(scenarios: list, rewards: RewardConfig | None = None) -> World:
+    """The batched world of these scenarios."""
+    return World.from_scenarios(scenarios, rewards)

@@ -34,6 +34,29 @@ def result_table(result: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
-def write_json(path: str | Path | None, data: dict) -> None:
+def check_out(path: str | Path | None, flag: str = "--json") -> None:
+    """Fail now, before any work, if an output file cannot be written where asked."""
+    if not path:
+        return
+    import os
+
+    from sim_node.errors import ConfigError
+
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise ConfigError(f"{flag} {path}: is a directory, expected a file name")
+    if not parent.is_dir():
+        raise ConfigError(f"{flag} {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise ConfigError(f"{flag} {path}: not writable")
+
+
+def write_json(path: str | Path | None, data: dict, flag: str = "--json") -> None:
     if path:
-        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+        from sim_node.errors import ConfigError
+
+        try:
+            Path(path).write_text(json.dumps(data, indent=2) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"{flag} {path}: cannot write ({exc.strerror})") from None

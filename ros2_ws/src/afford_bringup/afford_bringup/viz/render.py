@@ -4,22 +4,25 @@ that completed them, each robot's trail, and its affordance shown as lines to th
 it can afford, thicker and more opaque the higher the affordance.
 
 Frames come from a bag (the topics of one recorded episode) or from playing a scenario
-in-process with a team config's policies. Output by suffix: .png (the final frame),
-.gif (every frame, pillow), .mp4 (H.264 through imageio-ffmpeg's bundled ffmpeg).
+in-process with a team config's policies (sim_node.episode.play, a frame per tick). Both
+worlds draw: a grid world on its map (blocked cells grey, y down as in MovingAI maps).
+Output by suffix: .png (the final frame), .gif (every frame, pillow), .mp4 (H.264 through
+imageio-ffmpeg's bundled ffmpeg). No ROS here.
 """
 
 from __future__ import annotations
 
-import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from afford_bringup.bags.counterfactual import bag_dynamics, split_episodes
+from afford_bringup.bags.format import BagError, BagReader
+from afford_nodes.teammates import natural_key
+from sim_node import messages, topics
 from sim_node.errors import ConfigError
-
-from .bag_format import BagError, BagReader
 
 FORMATS = (".png", ".gif", ".mp4")
 
@@ -40,59 +43,51 @@ class Episode:
     capabilities: np.ndarray  # [N]
     frames: list[Frame]
     title: str
+    grid: object = None  # sim_node.grid.GridMap of a grid world
+
+
+def _grid_of(dynamics):
+    return getattr(dynamics, "grid", None)
 
 
 # --------------------------------------------------------------------------- sources
 
 
-def _split_ticks(items):
+def _by_episode(items) -> list[dict]:
     """[(tick, value)] in recorded order -> one dict tick->value per episode."""
-    out, last = [], None
-    for tick, value in items:
-        if last is None or tick < last:
-            out.append({})
-        out[-1][tick] = value
-        last = tick
-    return out
+    return [dict(e) for e in split_episodes(items)]
 
 
 def episode_from_bag(bag: str, episode: int = 0) -> Episode:
-    from sim_node import ros_io
-
-    from .counterfactual import map_topic
-
     reader = BagReader(bag)
-    if map_topic() in reader.topics:
-        raise ConfigError(f"{bag} is a grid-world run; render draws continuous-world episodes only")
-    if "/world/targets" not in reader.topics:
-        raise BagError(f"{bag} has no /world/targets; nothing to draw")
-    robots = (t.split("/")[1] for t in reader.topics if t.count("/") == 2 and t.endswith("/pose"))
-    names = sorted(robots, key=lambda n: [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", n)])
+    if topics.TARGETS.path() not in reader.topics:
+        raise BagError(f"{bag} has no {topics.TARGETS.path()}; nothing to draw")
+    names = sorted({r for r in (topics.POSE.robot_of(t) for t in reader.topics) if r}, key=natural_key)
     if not names:
         raise BagError(f"{bag} has no /<robot>/pose topic; nothing to draw")
 
     def cloud(msg):
-        tick, pos, req, _ = ros_io.cloud_to_targets(msg)
-        raw = np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(-1, 6)
-        return tick, (pos, req, raw[:, 5].astype(int))
+        t = messages.cloud_to_targets(msg)
+        return t.tick, (t.positions, t.requirements, t.visited_by)
 
-    targets = _split_ticks([cloud(m) for _, m in reader.decoded("/world/targets")])
+    targets = _by_episode([cloud(m) for _, m in reader.decoded(topics.TARGETS.path())])
     if episode >= len(targets):
         raise ConfigError(f"--episode {episode}: the bag holds {len(targets)} episode(s)")
     targets = targets[episode]
     poses, affs = {}, {}
     for name in names:
-        p = _split_ticks([(t, (x, y)) for t, x, y in (ros_io.read_pose(m) for _, m in reader.decoded(f"/{name}/pose"))])
+        read = (messages.read_pose(m) for _, m in reader.decoded(topics.POSE.path(name)))
+        p = _by_episode([(t, (x, y)) for t, x, y in read])
         poses[name] = p[episode] if episode < len(p) else {}
-        cmd_topic, aff_topic = f"/{name}/cmd_vel", f"/{name}/affordance"
+        cmd_topic, aff_topic = topics.CMD_VEL.path(name), topics.AFFORDANCE.path(name)
         if cmd_topic in reader.topics and aff_topic in reader.topics:
-            ticks = [ros_io.read_command(m)[0] for _, m in reader.decoded(cmd_topic)]
+            ticks = [messages.read_command(m)[0] for _, m in reader.decoded(cmd_topic)]
             values = [np.asarray(m.data, dtype=np.float32) for _, m in reader.decoded(aff_topic)]
-            a = _split_ticks(list(zip(ticks, values)))  # one affordance right before each command
+            a = _by_episode(list(zip(ticks, values)))  # one affordance right before each command
             affs[name] = a[episode] if episode < len(a) else {}
     caps = []
     for name in names:
-        topic = f"/{name}/capability"
+        topic = topics.CAPABILITY.path(name)
         caps.append(reader.decoded(topic)[-1][1].data if topic in reader.topics and reader.topics[topic].count else np.nan)
     frames = []
     for tick in sorted(targets):
@@ -108,35 +103,32 @@ def episode_from_bag(bag: str, episode: int = 0) -> Episode:
         frames.append(Frame(tick, np.array([poses[n][tick] for n in names]), pos, req, by, aff))
     if not frames:
         raise BagError(f"{bag}: no tick has both the targets and every robot's pose")
-    return Episode(names, np.array(caps, dtype=np.float32), frames, f"{Path(bag).name}, episode {episode}")
+    title = f"{Path(bag).name}, episode {episode}"
+    return Episode(names, np.array(caps, dtype=np.float32), frames, title, _grid_of(bag_dynamics(reader)))
 
 
-def episode_from_scenario(scenario_path: str, team: str | None, planner: str) -> Episode:
+def episode_from_scenario(scenario_path: str, policy, label: str) -> Episode:
+    """Play a scenario in-process under `policy`, a frame per tick (the last included)."""
     from policies.base import team_affordance
+    from sim_node.episode import play
     from sim_node.scenario import load
-    from sim_node.world import ContinuousWorld
-
-    from .cli import solve_policy
+    from sim_node.world import make_world
 
     scenario = load(scenario_path)
-    if getattr(scenario, "world", "continuous") != "continuous":
-        raise ConfigError(f"{scenario_path}: only continuous-world scenarios can be rendered")
-    policy = solve_policy(scenario, planner, team, None)
     policy.reset()
-    world = ContinuousWorld.from_scenarios([scenario])
+    world = make_world([scenario])
     frames = []
-    while True:
-        view = world.view()
+
+    def frame(world, view):
         aff = team_affordance(view)[0].numpy().copy()
         frames.append(
             Frame(int(world.t[0]), world.positions[0].numpy().copy(), world.target_positions[0].numpy().copy(),
                   world.requirements[0].numpy().copy(), world.visited_by[0].numpy().copy(), aff)
         )  # fmt: skip
-        if bool(world.done[0]):
-            break
-        world.step(policy.act(view))
-    label = f"team {Path(team).name}" if team else f"planner {planner}"
-    return Episode(scenario.robot_names, world.capabilities[0].numpy().copy(), frames, f"{Path(scenario_path).name}, {label}")
+
+    play(world, policy.act, on_tick=frame)
+    title = f"{Path(scenario_path).name}, {label}"
+    return Episode(scenario.robot_names, world.capabilities[0].numpy().copy(), frames, title, _grid_of(world.dynamics))
 
 
 # --------------------------------------------------------------------------- drawing
@@ -165,10 +157,20 @@ def draw(ax, ep: Episode, k: int) -> None:
         return colormaps["Reds"](0.25 + 0.75 * v)
 
     ax.clear()
-    ax.set_xlim(-1.05, 1.05)
-    ax.set_ylim(-1.05, 1.05)
+    if ep.grid is None:
+        ax.set_xlim(-1.05, 1.05)
+        ax.set_ylim(-1.05, 1.05)
+        ax.grid(alpha=0.2)
+        robot_s, target_s, font, below = 160.0, 220.0, 7.0, 15.0
+    else:  # cells on the map, (0, 0) top-left, y down
+        g = ep.grid
+        ax.imshow(np.where(g.blocked, 0.55, 1.0), cmap="gray", vmin=0, vmax=1, interpolation="nearest", zorder=0)
+        ax.set_xlim(-0.5, g.width - 0.5)
+        ax.set_ylim(g.height - 0.5, -0.5)
+        cell = 330.0 / max(g.width, g.height)  # points per cell in this figure
+        robot_s, target_s = max(9.0, (0.8 * cell) ** 2), max(12.0, (0.95 * cell) ** 2)
+        font, below = min(7.0, max(3.0, 0.45 * cell)), max(4.0, 0.9 * cell)
     ax.set_aspect("equal")
-    ax.grid(alpha=0.2)
     n = len(ep.names)
     caps = np.nan_to_num(ep.capabilities, nan=0.6)
     # affordance lines: only to targets the robot can afford and that are still open
@@ -190,14 +192,15 @@ def draw(ax, ep: Episode, k: int) -> None:
     for j, ((x, y), req) in enumerate(zip(f.target_positions, f.requirements)):
         done = f.visited_by[j] >= 0
         color = (0.75, 0.75, 0.75) if done else reds(norm(req))
-        ax.scatter([x], [y], s=220, marker="s", color=color, edgecolor="k", lw=0.6, zorder=3)
-        ax.add_patch(Circle((x, y), 0.1, fill=False, ls="--", lw=0.4, zorder=3))  # the visit radius
+        ax.scatter([x], [y], s=target_s, marker="s", color=color, edgecolor="k", lw=0.6, zorder=3)
+        if ep.grid is None:
+            ax.add_patch(Circle((x, y), 0.1, fill=False, ls="--", lw=0.4, zorder=3))  # the visit radius
         label = f"\u2713{int(f.visited_by[j])}" if done else f"{req:.2f}"
-        ax.annotate(label, (x, y), xytext=(0, -15), textcoords="offset points", ha="center", fontsize=7, zorder=5)
+        ax.annotate(label, (x, y), xytext=(0, -below), textcoords="offset points", ha="center", fontsize=font, zorder=5)
     # robots
     for i, ((x, y), cap) in enumerate(zip(f.positions, caps)):
-        ax.scatter([x], [y], s=160, marker="o", color=blues(norm(cap)), edgecolor="k", lw=0.8, zorder=4)
-        ax.annotate(f"{i}", (x, y), ha="center", va="center", fontsize=7, color="w" if cap > 0.6 else "k", zorder=5)
+        ax.scatter([x], [y], s=robot_s, marker="o", color=blues(norm(cap)), edgecolor="k", lw=0.8, zorder=4)
+        ax.annotate(f"{i}", (x, y), ha="center", va="center", fontsize=font, color="w" if cap > 0.6 else "k", zorder=5)
     done = int((f.visited_by >= 0).sum())
     ax.set_title(f"{ep.title}\ntick {f.tick}: {done}/{len(f.requirements)} targets", fontsize=9)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from sim_node.errors import ConfigError
 
-from .bag_format import TopicInfo, message_definition
+from .format import TopicInfo, message_definition
 
 DEFAULT_PORT = 8765
 NODE_NAME = "foxglove_bridge"

@@ -7,51 +7,56 @@
     default: {policy: affordance}
     robots:
       robot_3: {policy: greedy}
+      robot_4: {policy: my_pkg.my_policy:MyPolicy, my_option: 2.0}
 
 With a scenario file every episode replays it; a generated scenario uses seed, seed + 1, ...
 for successive episodes, keeping the first episode's robot capabilities (the robots are the
-same nodes throughout). Several files can be listed, one per episode, if their robots agree. Every error names the file and the key.
+same nodes throughout). Several files can be listed, one per episode, if their robots agree.
+
+Robot keys are `policy` and the robot's settings (afford_nodes.settings.robot_options: the
+node's own, every built-in policy's options, and the robot's policy's own). A file option
+(checkpoint) is relative to this YAML and must exist; every distinct policy is built once
+here, so a bad checkpoint or a user's class that does not load fails before anything starts.
+A user's policy module is imported from the current directory or this YAML's folder.
+Every error names the file and the key. No ROS here.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from policies.affordance import DELTA, RHO
-from policies.registry import PolicyOptions, check_policy_name
-from sim_node.errors import ConfigError, ScenarioError
+from afford_nodes.settings import robot_options
+from policies.registry import check_plays, make_policy, options_of
+from policies.team import TeamPolicy
+from sim_node.errors import AffordError, ConfigError, ScenarioError
 from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, load
 
-ROBOT_KEYS = {"policy": str, "checkpoint": str, "rho": float, "delta": float, "stale_ticks": int, "teammate_wait_s": float}
-# Planner settings (cbba, sga: score, lam, bundle_limit; cbba: comm_range; exact: time_limit).
-ROBOT_KEYS.update({"score": str, "lam": float, "bundle_limit": int, "comm_range": float, "time_limit": float})
+DEFAULT_POLICY = "affordance"
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
+_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots"}
 
 
 @dataclass(frozen=True)
 class RobotConfig:
-    policy: str = "affordance"
-    checkpoint: str = ""
-    rho: float = RHO
-    delta: float = DELTA
-    stale_ticks: int = 3
-    teammate_wait_s: float = 0.3
-    score: str = "tdr"
-    lam: float = 0.95
-    bundle_limit: int = 0
-    comm_range: float = 0.0
-    time_limit: float = 10.0
+    policy: str = DEFAULT_POLICY
+    values: dict = field(default_factory=dict)  # settings given in the file (default + own)
 
-    def options(self) -> PolicyOptions:
-        return PolicyOptions(
-            rho=self.rho, delta=self.delta, checkpoint=self.checkpoint, score=self.score, lam=self.lam,
-            bundle_limit=self.bundle_limit, comm_range=self.comm_range, time_limit=self.time_limit,
-        )  # fmt: skip
+    def settings(self) -> dict:
+        """Every setting of this robot's node, defaults filled in (its ROS parameters)."""
+        return {name: self.values.get(name, opt.default) for name, opt in robot_options(self.policy).items()}
+
+    def options(self) -> dict:
+        """The values its policy takes, as given (the rest are the policy's defaults)."""
+        return {o.name: self.values[o.name] for o in options_of(self.policy) if o.name in self.values}
+
+    def key(self) -> tuple:
+        return (self.policy, tuple(sorted(self.options().items())))
 
 
 @dataclass(frozen=True)
@@ -62,10 +67,24 @@ class TeamConfig:
     rate_hz: float = 10.0
     robots: dict[str, RobotConfig] = field(default_factory=dict)  # every scenario robot
     source: str = "team config"
+    python_path: tuple[str, ...] = ()  # where users' policy modules are looked up
 
     @property
     def scenario(self) -> Scenario:
         return self.scenarios[0]
+
+    def team_policy(self, names: list[str]) -> TeamPolicy:
+        """The in-process twin of this team for robots `names` (one policy object per
+        distinct policy and options, as one robot node each would run)."""
+        missing = [n for n in names if n not in self.robots]
+        if missing:
+            raise ConfigError(f"{self.source}: the scenario has robots the team config does not: {missing}")
+        built: dict[tuple, Any] = {}
+        for n in names:
+            rc = self.robots[n]
+            if rc.key() not in built:
+                built[rc.key()] = make_policy(rc.policy, rc.options())
+        return TeamPolicy([built[self.robots[n].key()] for n in names])
 
 
 def _fail(where: str, message: str):
@@ -83,32 +102,39 @@ def _check_type(value: Any, kind: type, where: str):
     return value
 
 
-def _robot_config(raw: Any, base: RobotConfig, where: str, relative_to: Path) -> RobotConfig:
+def _robot_values(raw: Any, policy: str, where: str, relative_to: Path) -> dict:
+    """One mapping of robot settings, checked against what a robot of `policy` takes."""
     if not isinstance(raw, dict):
         _fail(where, f"expected a mapping of robot settings, got {raw!r}")
+    known = robot_options(policy)
     values = {}
     for key, value in raw.items():
-        if key not in ROBOT_KEYS:
-            _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(ROBOT_KEYS)})")
-        values[key] = _check_type(value, ROBOT_KEYS[key], f"{where}.{key}")
-    if "policy" in values:
-        try:
-            check_policy_name(values["policy"])
-        except ConfigError as exc:
-            _fail(f"{where}.policy", str(exc))
-    for key in ("rho", "delta", "teammate_wait_s", "time_limit"):
-        if key in values and values[key] <= 0:
-            _fail(f"{where}.{key}", f"must be positive, got {values[key]}")
-    if values.get("score", "tdr") not in ("tdr", "time"):
-        _fail(f"{where}.score", f"expected tdr or time, got {values['score']!r}")
-    if not 0.0 < values.get("lam", 0.5) < 1.0:
-        _fail(f"{where}.lam", f"expected a discount in (0, 1), got {values['lam']}")
-    for key in ("bundle_limit", "comm_range"):
-        if values.get(key, 0) < 0:
-            _fail(f"{where}.{key}", f"must be >= 0, got {values[key]}")
-    if values.get("checkpoint"):
-        values["checkpoint"] = str((relative_to / values["checkpoint"]).resolve())
-    return replace(base, **values)
+        if key == "policy":
+            continue
+        if key not in known:
+            _fail(f"{where}.{key}", f"unknown key (allowed: policy, {', '.join(known)})")
+        opt = known[key]
+        value = opt.validate(value, f"{where}.{key}")
+        if opt.path and value:
+            path = (relative_to / value).resolve()
+            if not path.is_file():
+                _fail(f"{where}.{key}", f"no such file {path}")
+            value = str(path)
+        values[key] = value
+    return values
+
+
+def _policy_name(raw: Any, inherited: str, where: str) -> str:
+    if not isinstance(raw, dict) or "policy" not in raw:
+        return inherited
+    name = raw["policy"]
+    if not isinstance(name, str):
+        _fail(f"{where}.policy", f"expected a policy name, got {name!r}")
+    try:
+        options_of(name)
+    except ConfigError as exc:
+        _fail(f"{where}.policy", str(exc))
+    return name
 
 
 def _scenarios(raw: Any, episodes: int, where: str, relative_to: Path) -> tuple[Scenario, ...]:
@@ -150,13 +176,18 @@ def _check_same_team(scenarios: tuple[Scenario, ...], files: list[str], where: s
             _fail(where, f"{name} has other robots (names or capabilities) than {files[0]}; one team plays all episodes")
 
 
+def _with_python_path(dirs: tuple[str, ...]) -> None:
+    for d in dirs:
+        if d not in sys.path:
+            sys.path.append(d)
+
+
 def parse(data: Any, source: str = "team config", relative_to: Path = Path(".")) -> TeamConfig:
     if not isinstance(data, dict):
         _fail(source, "expected a mapping at the top level")
-    allowed = {"scenario", "stepping", "episodes", "default", "robots"}
     for key in data:
-        if key not in allowed:
-            _fail(f"{source}: {key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        if key not in _TOP_KEYS:
+            _fail(f"{source}: {key}", f"unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
     if "scenario" not in data:
         _fail(source, "missing key 'scenario'")
     episodes = _check_type(data.get("episodes", 1), int, f"{source}: episodes")
@@ -178,8 +209,12 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
     if deadline <= 0 or rate <= 0:
         _fail(f"{source}: stepping", "deadline_s and rate_hz must be positive")
 
+    python_path = tuple(dict.fromkeys([str(Path.cwd()), str(relative_to.resolve())]))
+    _with_python_path(python_path)
     scenarios = _scenarios(data["scenario"], episodes, f"{source}: scenario", relative_to)
-    base = _robot_config(data.get("default", {}) or {}, RobotConfig(), f"{source}: default", relative_to)
+    default_raw = data.get("default", {}) or {}
+    default_policy = _policy_name(default_raw, DEFAULT_POLICY, f"{source}: default")
+    default_values = _robot_values(default_raw, default_policy, f"{source}: default", relative_to)
     overrides = data.get("robots", {}) or {}
     if not isinstance(overrides, dict):
         _fail(f"{source}: robots", f"expected a mapping from robot name to settings, got {overrides!r}")
@@ -187,11 +222,31 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
     for name in overrides:
         if name not in names:
             _fail(f"{source}: robots.{name}", f"no robot of that name in the scenario (robots: {', '.join(names)})")
-    robots = {
-        n: _robot_config(overrides[n], base, f"{source}: robots.{n}", relative_to) if n in overrides else base
-        for n in names
-    }
-    return TeamConfig(scenarios, mode, deadline, rate, robots, source)
+    robots = {}
+    for n in names:
+        where = f"{source}: robots.{n}"
+        policy = _policy_name(overrides.get(n), default_policy, where)
+        own = _robot_values(overrides[n], policy, where, relative_to) if n in overrides else {}
+        known = robot_options(policy)
+        inherited = {k: v for k, v in default_values.items() if k in known}  # a user policy's own stay with it
+        robots[n] = RobotConfig(policy, {**inherited, **own})
+    config = TeamConfig(scenarios, mode, deadline, rate, robots, source, python_path)
+    _check_policies_build(config)
+    return config
+
+
+def _check_policies_build(config: TeamConfig) -> None:
+    """Build every distinct policy once: a checkpoint that is not one, or a user's class
+    that fails to build, is an error now rather than in five robot processes later."""
+    seen = set()
+    for name, rc in config.robots.items():
+        if rc.key() in seen:
+            continue
+        seen.add(rc.key())
+        try:
+            check_plays(make_policy(rc.policy, rc.options()), config.scenario.world)
+        except AffordError as exc:
+            raise ConfigError(f"{config.source}: robots.{name}: {exc}") from None
 
 
 def load_team(path: str | Path) -> TeamConfig:
@@ -207,3 +262,11 @@ def load_team(path: str | Path) -> TeamConfig:
         at = f" (line {mark.line + 1})" if mark is not None else ""
         raise ConfigError(f"{path}: not valid YAML{at}") from None
     return parse(data, source=str(path), relative_to=path.parent)
+
+
+def in_process_policy(scenario: Scenario, planner: str | None = None, team: str | Path | None = None, values=None):
+    """The policy that plays `scenario` in-process: a team config's policies per robot
+    (`team`), or one policy for every robot (`planner` with option `values`)."""
+    if team:
+        return load_team(team).team_policy(scenario.robot_names)
+    return make_policy(planner or DEFAULT_POLICY, values or {})

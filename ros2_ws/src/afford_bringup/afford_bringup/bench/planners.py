@@ -10,7 +10,7 @@ configuration. As in the paper the grids are large for the step budget, so the m
 throughput: the fraction of targets completed within max_steps (and the makespan of the
 episodes that finish). The default run is short (32 x 32, 10% obstacles, 2 seeds, 40 steps);
 --full uses 64 x 64, 10 seeds and 100 steps.
-Prints a table, writes --json and a Figure-7-like bar chart (--png).
+Prints a table, writes --json and, when asked (--png), a Figure-7-like bar chart.
 """
 
 from __future__ import annotations
@@ -28,17 +28,20 @@ EXPERIMENTS = {
 DEFAULT_PLANNERS = ("greedy", "affordance", "cbba")
 
 
-def add_bench_options(parser) -> None:
-    g = parser.add_argument_group("planners benchmark (afford bench planners)")
+def add_options(parser) -> None:
+    from afford_bringup.argtypes import count, fraction
+    from sim_node.grid_patterns import PATTERNS
+
+    g = parser
     g.add_argument("--experiments", nargs="+", choices=sorted(EXPERIMENTS), help="default: all four")
-    g.add_argument("--patterns", nargs="+", help="default: all five")
-    g.add_argument("--planners", nargs="+", help=f"default: {' '.join(DEFAULT_PLANNERS)} (also sga, exact)")
-    g.add_argument("--seeds", type=int, help="scenarios per configuration (default 2; --full 10)")
-    g.add_argument("--grid", type=int, nargs=2, metavar=("W", "H"), help="grid size (default 32 32; --full 64 64)")
-    g.add_argument("--obstacle-fraction", type=float, default=0.1, help="random obstacles (default 0.1)")
-    g.add_argument("--steps", type=int, help="max_steps per episode (default 40; --full 100)")
+    g.add_argument("--patterns", nargs="+", choices=PATTERNS, help="default: all five")
+    g.add_argument("--planners", nargs="+", help=f"default: {' '.join(DEFAULT_PLANNERS)} (also sga, exact, module:Class)")
+    g.add_argument("--seeds", type=count, help="scenarios per configuration (default 2; --full 10)")
+    g.add_argument("--grid", type=count, nargs=2, metavar=("W", "H"), help="grid size (default 32 32; --full 64 64)")
+    g.add_argument("--obstacle-fraction", type=fraction, default=0.1, help="random obstacles (default 0.1)")
+    g.add_argument("--steps", type=count, help="max_steps per episode (default 40; --full 100)")
     g.add_argument("--full", action="store_true", help="the larger sizes: 64 x 64, 10 seeds, 100 steps")
-    g.add_argument("--png", metavar="PATH", help="bar chart (default docs/bench_planners.png)")
+    g.add_argument("--png", metavar="PATH", help="also draw the Figure-7-like bar chart here")
 
 
 def _settings(args) -> dict:
@@ -56,12 +59,12 @@ def _settings(args) -> dict:
     }
 
 
-def run(settings: dict, progress=print) -> dict:
+def measure(settings: dict, progress=print) -> dict:
     """Every (experiment, configuration, pattern, planner): target rate over the seeds."""
     import numpy as np
 
     from policies.registry import check_policy_name, make_policy
-    from sim_node.episode import EpisodeResult
+    from sim_node.episode import EpisodeResult, play
     from sim_node.errors import ConfigError
     from sim_node.grid import to_movingai
     from sim_node.grid_patterns import PATTERNS, generate_grid, random_obstacles
@@ -75,8 +78,18 @@ def run(settings: dict, progress=print) -> dict:
     w, h = settings["grid"]
     # One map for the whole run, so every configuration's seeds run as one batch.
     grid = random_obstacles(w, h, settings["obstacles"], np.random.default_rng(12345))
-    tmp = Path(tempfile.mkdtemp(prefix="afford_bench_")) / "bench.map"
-    tmp.write_text(to_movingai(grid))
+    with tempfile.TemporaryDirectory(prefix="afford_bench_") as folder:
+        tmp = Path(folder) / "bench.map"
+        tmp.write_text(to_movingai(grid))
+        scenarios = {
+            (n, m, pattern): [
+                generate_grid(pattern, n, m, map_file=tmp, seed=1000 * s + 7, max_steps=settings["steps"])
+                for s in range(settings["seeds"])
+            ]
+            for exp in settings["experiments"]
+            for n, m in EXPERIMENTS[exp]
+            for pattern in settings["patterns"]
+        }
     rows = []
     start = time.perf_counter()
     total = sum(len(EXPERIMENTS[e]) for e in settings["experiments"]) * len(settings["patterns"])
@@ -84,19 +97,15 @@ def run(settings: dict, progress=print) -> dict:
     for exp in settings["experiments"]:
         for n, m in EXPERIMENTS[exp]:
             for pattern in settings["patterns"]:
-                scenarios = [
-                    generate_grid(pattern, n, m, map_file=tmp, seed=1000 * s + 7, max_steps=settings["steps"])
-                    for s in range(settings["seeds"])
-                ]
+                batch = scenarios[(n, m, pattern)]
                 for name in settings["planners"]:
                     policy = make_policy(name)
                     policy.reset()
-                    world = make_world(scenarios)
+                    world = make_world(batch)
                     t0 = time.perf_counter()
-                    while not bool(world.done.all()):
-                        world.step(policy.act(world.view()))
+                    play(world, policy.act)
                     wall = time.perf_counter() - t0
-                    results = [EpisodeResult.from_world(world, s, env=k) for k, s in enumerate(scenarios)]
+                    results = [EpisodeResult.from_world(world, s, env=k) for k, s in enumerate(batch)]
                     finished = [r.makespan for r in results if r.targets_completed == r.targets_total]
                     rows.append(
                         {
@@ -108,7 +117,7 @@ def run(settings: dict, progress=print) -> dict:
                             "completion": sum(r.targets_completed for r in results) / sum(r.targets_total for r in results),
                             "finished_episodes": len(finished),
                             "mean_makespan_finished": float(np.mean(finished)) if finished else None,
-                            "travel": float(world.travel.sum() / len(scenarios)),
+                            "travel": float(world.travel.sum() / len(batch)),
                             "wall_s": wall,
                         }
                     )
@@ -200,13 +209,18 @@ def chart(data: dict, path: str | Path) -> None:
     plt.close(fig)
 
 
-def bench_planners(args) -> dict:
+def run(args) -> dict:
+    from afford_bringup.report import check_out
+
+    check_out(args.png, "--png")
     settings = _settings(args)
-    data = run(settings)
+    data = measure(settings)
     print(table(data))
-    png = Path(args.png or "docs/bench_planners.png")
-    png.parent.mkdir(parents=True, exist_ok=True)
-    chart(data, png)
-    print(f"chart {png}; {data['wall_s']:.0f} s")
+    if args.png:
+        chart(data, args.png)
+        print(f"chart {args.png}")
+    else:
+        print("(--png FILE draws the Figure-7-like chart)")
+    print(f"{data['wall_s']:.0f} s")
     data["summary"] = summary(data)
     return data

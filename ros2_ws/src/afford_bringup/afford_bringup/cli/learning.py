@@ -1,14 +1,19 @@
-"""`afford train` and `afford eval`: MAPPO training and evaluation on unseen scenarios."""
+"""`afford train`, `afford eval`, `afford curves`: MAPPO training, evaluation on unseen
+scenarios, training curves."""
 
 from __future__ import annotations
 
+import argparse
 import time
 from dataclasses import fields
 from pathlib import Path
 
 from sim_node.errors import ConfigError
 
-from .report import write_json
+from afford_bringup.argtypes import count
+from afford_bringup.report import check_out, write_json
+
+from .policy_flags import add_policy_flags, policy_values
 
 EVAL_SEED_BASE = 1_000_000  # `afford eval` scenarios: seeds from here, never drawn in training
 
@@ -20,6 +25,10 @@ def _train(args) -> int:
     values = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if getattr(args, f.name, None) is not None}
     config = TrainConfig(**values).validate()
     out = Path(args.out or f"runs/{config.variant}_seed{config.seed}.pt")
+    for path, flag in ((out, "--out"), (Path(args.log) if args.log else None, "--log")):
+        if path is not None and path.parent != Path("") and not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)  # runs/ by default
+        check_out(path, flag)
     history = train(config, out, log=args.log, resume=args.resume, progress=not args.no_progress)
     last = history[-1]
     print(
@@ -81,27 +90,29 @@ def evaluate(policy, scenarios, rewards, timing_episodes: int = 50) -> dict:
 
 
 def _eval(args) -> int:
-    from policies.registry import PolicyOptions, make_policy
+    from policies.registry import check_plays, make_policy
     from sim_node.rewards import RewardConfig
 
-    if not args.checkpoint and not args.policy:
+    checkpoint = getattr(args, "opt_checkpoint", None)
+    if not checkpoint and not args.policy:
         raise ConfigError("give --checkpoint PATH (a MAPPO actor) or --policy NAME")
-    if args.checkpoint and args.policy not in (None, "mappo"):
-        raise ConfigError(f"--checkpoint is for --policy mappo, not {args.policy!r}")
     name = args.policy or "mappo"
+    check_out(args.json)
     robots, targets, rewards, label = args.robots, args.targets, RewardConfig(), name
-    # Built first: a bad name or checkpoint fails before any work.
-    policy = make_policy(name, PolicyOptions(checkpoint=args.checkpoint or "", sample=args.sample))
-    if args.checkpoint:
+    # Built first: a bad name, option or checkpoint fails before any work.
+    policy = make_policy(name, policy_values(args, name))
+    if name == "mappo":
         config = policy.config
         robots, targets = robots or config.robots, targets or config.targets
         rewards = config.rewards()
-        label = f"mappo ({config.variant}, {Path(args.checkpoint).name})"
+        label = f"mappo ({config.variant}, {Path(checkpoint).name})"
     robots, targets = robots or 5, targets or 5
     scenarios = scenarios_for_eval(args, robots, targets)
+    for world in sorted({s.world for s in scenarios}):
+        check_plays(policy, world, args.scenarios or "the evaluation scenarios")
     result = evaluate(policy, scenarios, rewards)
     result["policy"] = label
-    result["actions"] = "sampled" if args.sample else "argmax"
+    result["actions"] = "sampled" if getattr(policy, "sample", False) else "argmax"
     result["seed"] = None if args.scenarios else args.seed
     print(f"{'policy':<40} {'target rate':>11} {'avg steps':>9} {'avg reward':>10} {'exec time (s)':>13}")
     print(
@@ -114,8 +125,10 @@ def _eval(args) -> int:
 
 
 def _curves(args) -> int:
-    from .training_plots import plot_curves, read_log, thresholds_table
+    from afford_bringup.viz.curves import plot_curves, read_log, thresholds_table
 
+    check_out(args.out, "--out")
+    check_out(args.json)
     labels = args.label or [Path(p).stem for p in args.logs]
     if len(labels) != len(args.logs):
         raise ConfigError(f"--label: {len(labels)} labels for {len(args.logs)} logs")
@@ -131,78 +144,67 @@ def _curves(args) -> int:
     return 0
 
 
-def _bench_env(args) -> dict:
-    from .bench_env import bench_env
-
-    return bench_env(seconds=args.seconds)
-
-
-def add_bench_options(parser) -> None:
-    parser.add_argument("--seconds", type=float, default=2.0, help="env: seconds timed per system and batch size")
-
-
 def add_verbs(verbs) -> None:
-    from .cli import BENCHMARKS
-
-    BENCHMARKS["env"] = _bench_env
     from policies.mappo_config import VARIANTS, TrainConfig
 
     d = TrainConfig()
+    defaults = argparse.ArgumentDefaultsHelpFormatter
     p = verbs.add_parser(
-        "train",
-        help="train MAPPO on the batched continuous world",
-        description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters.",
-    )
-    p.add_argument("--variant", choices=sorted(VARIANTS), default=d.variant)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--robots", type=int, default=d.robots)
-    p.add_argument("--targets", type=int, default=d.targets)
-    p.add_argument("--steps", dest="total_steps", type=int, default=d.total_steps, help="environment steps to train")
+        "train", help="train MAPPO on the batched continuous world", formatter_class=defaults,
+        description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters"
+        " (docs/mappo.md says how each is read).",
+    )  # fmt: skip
+    p.add_argument("--variant", choices=sorted(VARIANTS), default=d.variant, help="observation layout x reward structure")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the networks, the scenarios and the sampling")
+    p.add_argument("--robots", type=int, default=d.robots, help="robots per training scenario")
+    p.add_argument("--targets", type=int, default=d.targets, help="targets per training scenario")
+    p.add_argument(
+        "--steps", dest="total_steps", type=int, default=d.total_steps,
+        help="environment steps to train in all; with --resume, the total including the steps already trained",
+    )  # fmt: skip
     p.add_argument("--envs", type=int, default=d.envs, help="environments stepped together (the paper's batch 128)")
     p.add_argument("--rollout", type=int, default=d.rollout, help="steps per environment per update")
-    p.add_argument("--epochs", type=int, default=d.epochs)
-    p.add_argument("--minibatches", type=int, default=d.minibatches)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--entropy", type=float, default=d.entropy)
-    p.add_argument("--gamma", type=float, default=d.gamma)
-    p.add_argument("--gae-lambda", dest="gae_lambda", type=float, default=d.gae_lambda)
-    p.add_argument("--clip", type=float, default=d.clip)
-    p.add_argument("--max-steps", dest="max_steps", type=int, default=d.max_steps)
-    p.add_argument("--step-bonus", dest="step_bonus", action="store_true", help="Appendix D.1.1's step bonus")
-    p.add_argument("--eval-every", dest="eval_every", type=int, default=d.eval_every, help="env steps")
-    p.add_argument("--eval-episodes", dest="eval_episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--epochs", type=int, default=d.epochs, help="PPO epochs per update")
+    p.add_argument("--minibatches", type=int, default=d.minibatches, help="minibatches per epoch")
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate (actor and critic)")
+    p.add_argument("--entropy", type=float, default=d.entropy, help="entropy bonus coefficient")
+    p.add_argument("--gamma", type=float, default=d.gamma, help="discount factor")
+    p.add_argument("--gae-lambda", dest="gae_lambda", type=float, default=d.gae_lambda, help="GAE lambda")
+    p.add_argument("--clip", type=float, default=d.clip, help="PPO clip range")
+    p.add_argument("--max-steps", dest="max_steps", type=int, default=d.max_steps, help="episode step limit")
+    p.add_argument("--step-bonus", dest="step_bonus", action="store_true", help="Appendix D.1.1's step bonus in the rewards")
+    p.add_argument("--eval-every", dest="eval_every", type=int, default=d.eval_every, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=int, default=d.eval_episodes, help="episodes per evaluation")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
     p.add_argument("--out", metavar="PATH", help="checkpoint file (default runs/VARIANT_seedS.pt)")
-    p.add_argument("--log", metavar="PATH", help="evaluation log CSV (a JSON copy beside it)")
-    p.add_argument("--resume", metavar="PATH", help="continue training from this checkpoint")
-    p.add_argument("--no-progress", dest="no_progress", action="store_true")
+    p.add_argument("--log", metavar="PATH", help="evaluation log CSV, a JSON copy beside it (default: beside --out)")
+    p.add_argument("--resume", metavar="PATH", help="continue training from this checkpoint (--steps is the new total)")
+    p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
     p = verbs.add_parser(
-        "eval",
-        help="evaluate a checkpoint or a policy on unseen scenarios",
+        "eval", help="evaluate a checkpoint or a policy on unseen scenarios", formatter_class=defaults,
         description="Evaluate on scenarios never used in training (seeds from 1000000, or a folder of files).",
-    )
-    p.add_argument("--checkpoint", metavar="PATH", help="a MAPPO checkpoint")
-    p.add_argument("--policy", help="a policy name instead (greedy, affordance, ...)")
-    p.add_argument("--episodes", type=int, default=500)
+    )  # fmt: skip
+    p.add_argument("--policy", help="a policy instead of a checkpoint: greedy, affordance, ..., or module:Class")
+    p.add_argument("--episodes", type=count, default=500, help="scenarios to evaluate on")
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help="first scenario seed")
     p.add_argument("--scenarios", metavar="DIR", help="evaluate on these scenario JSON files instead")
-    p.add_argument("--robots", type=int, help="team size (default: the checkpoint's, else 5)")
-    p.add_argument("--targets", type=int, help="targets (default: the checkpoint's, else 5)")
-    p.add_argument("--sample", action="store_true", help="sample the actor's actions instead of argmax")
-    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--robots", type=count, help="team size (default: the checkpoint's, else 5)")
+    p.add_argument("--targets", type=count, help="targets (default: the checkpoint's, else 5)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here")
+    add_policy_flags(p, "the policy (--checkpoint alone: a MAPPO actor)")
     p.set_defaults(func=_eval)
 
     p = verbs.add_parser(
-        "curves",
-        help="plot training logs like the paper's Figure 2",
-        description="Plot targets visited, episode length and reward of training logs; print when each run reached the paper's thresholds.",
-    )
+        "curves", help="plot training logs like the paper's Figure 2",
+        description="Plot targets visited, episode length and reward of training logs; print when each run reached"
+        " the paper's thresholds.",
+    )  # fmt: skip
     p.add_argument("logs", nargs="+", help="training log CSV files (afford train writes them)")
     p.add_argument("--label", nargs="+", help="one label per log (default: file names)")
-    p.add_argument("--x", choices=["env_steps", "wall_s"], default="env_steps")
-    p.add_argument("--mode", choices=["sample", "argmax"], default="sample", help="which evaluation to plot")
-    p.add_argument("--out", required=True, metavar="FILE.png")
-    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--x", choices=["env_steps", "wall_s"], default="env_steps", help="the x axis (default env_steps)")
+    p.add_argument("--mode", choices=["sample", "argmax"], default="sample", help="which evaluation to plot (default sample)")
+    p.add_argument("--out", required=True, metavar="FILE.png", help="the plot to write")
+    p.add_argument("--json", metavar="PATH", help="write the thresholds table here")
     p.set_defaults(func=_curves)

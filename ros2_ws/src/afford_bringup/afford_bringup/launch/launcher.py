@@ -3,20 +3,20 @@ stop everything, return the result.
 
 By default each node is its own process (`python -m sim_node.sim_node`,
 `python -m afford_nodes.robot_node` with `--ros-args`, a namespace per robot and one
-generated ROS parameter file), the way `ros2 launch` would start them. Children run in
-their own process groups and die with the launcher (PR_SET_PDEATHSIG); Ctrl-C or SIGTERM
-stops them all (SIGINT, then SIGKILL after a grace period), and stale Fast DDS segments are
-removed from /dev/shm afterwards. `single_process=True` composes all nodes in this process
-on one executor instead.
+generated ROS parameter file), the way `ros2 launch` would start them (processes.py:
+process groups that die with the launcher; Ctrl-C or SIGTERM stops them all, and stale
+Fast DDS segments are removed from /dev/shm afterwards). `single_process=True` composes
+all nodes in this process on one executor instead.
+
+The run directory (parameters, scenarios, node logs, result) is a temporary one that is
+removed afterwards, unless `run_dir` names one to keep; a failed run keeps it and says where.
 """
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
-import signal
-import subprocess
+import shutil
 import sys
 import tempfile
 import time
@@ -27,19 +27,10 @@ import yaml
 from sim_node.errors import AffordError
 from sim_node.scenario import save
 
-from .shm import clean_stale_shm
+from .processes import NodeProcesses, clean_stale_shm, ros_environment
 from .team_config import TeamConfig
 
-GRACE_S = 5.0
-_PR_SET_PDEATHSIG = 1
-
-
-def ros_environment() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    return env
+START_TIMEOUT_S = 30.0
 
 
 def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -> dict:
@@ -66,78 +57,18 @@ def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -
             "use_sim_time": True,
             "capability": float(robot.capability),
             "policy": rc.policy,
-            "checkpoint": rc.checkpoint,
-            "rho": float(rc.rho),
-            "delta": float(rc.delta),
-            "stale_ticks": int(rc.stale_ticks),
-            "teammate_wait_s": float(rc.teammate_wait_s),
-            "score": rc.score,
-            "lam": float(rc.lam),
-            "bundle_limit": int(rc.bundle_limit),
-            "comm_range": float(rc.comm_range),
-            "time_limit": float(rc.time_limit),
+            **rc.settings(),
         }
     return params
 
 
-def _die_with_parent() -> None:
-    os.setpgrp()
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
-
-
-class _Processes:
-    def __init__(self, run_dir: Path, verbose: bool):
-        self.run_dir, self.verbose = run_dir, verbose
-        self.procs: dict[str, subprocess.Popen] = {}
-        self._logs = []
-
-    def start(self, name: str, argv: list[str], env: dict) -> None:
-        log = None if self.verbose else open(self.run_dir / f"{name}.log", "wb")
-        if log is not None:
-            self._logs.append(log)
-        self.procs[name] = subprocess.Popen(
-            argv, env=env, stdout=log, stderr=subprocess.STDOUT if log else None, preexec_fn=_die_with_parent
-        )
-
-    def log_tail(self, name: str, lines: int = 15) -> str:
-        path = self.run_dir / f"{name}.log"
-        if not path.exists():
-            return ""
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
-
-    def stop(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + GRACE_S
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait()
-        for log in self._logs:
-            log.close()
-
-
 def _run_processes(config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float) -> None:
-    env = ros_environment()
-    procs = _Processes(run_dir, verbose)
+    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path)))
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     try:
-        procs.start("sim", [sys.executable, "-m", "sim_node.sim_node", *ros_args], env)
+        procs.start_module("sim", "sim_node.sim_node", ros_args)
         for robot in config.scenario.robots:
-            argv = [sys.executable, "-m", "afford_nodes.robot_node", "--ros-args", "-r", f"__ns:=/{robot.name}"]
-            procs.start(robot.name, argv + ros_args[1:], env)
+            procs.start_module(robot.name, "afford_nodes.robot_node", ["--ros-args", "-r", f"__ns:=/{robot.name}", *ros_args[1:]])
         sim = procs.procs["sim"]
         deadline = time.monotonic() + timeout_s
         reported = set()
@@ -194,40 +125,60 @@ def run_team(
     single_process: bool = False,
     run_dir: str | Path | None = None,
     verbose: bool = False,
-    start_timeout_s: float = 30.0,
+    start_timeout_s: float = START_TIMEOUT_S,
     record: str | Path | None = None,
     foxglove: int | None = None,
     await_nodes: tuple[str, ...] = (),
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
-    `record`: a bag directory to record the run into from its first message (recorder.py).
-    `foxglove`: a port on localhost to serve the run to the Foxglove app (foxglove_view.py).
+    `record`: a bag directory to record the run into from its first message (bags.recorder).
+    `foxglove`: a port on localhost to serve the run to the Foxglove app (bags.foxglove).
     `await_nodes`: names of the user's own nodes that must subscribe to /clock,
-    /world/targets and every pose before tick 0 (the simulator's await_subscribers)."""
-    run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="afford_team_"))
+    /world/targets and every pose before tick 0 (the simulator's await_subscribers; the
+    run fails if one has not after start_timeout_s)."""
+    keep = run_dir is not None
+    run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes)
+    except BaseException as exc:
+        if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
+            raise AffordError(f"{exc}\n(the run's logs are kept in {run_dir})") from None
+        if not keep:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    if keep:
+        result["run_dir"] = str(run_dir)
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return result
+
+
+def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes) -> dict:
     params = node_parameters(config, run_dir, start_timeout_s)
-    if await_nodes:
-        params["/sim"]["await_subscribers"] = list(await_nodes)
+    awaited = list(await_nodes)
     recording = live = None
     names = [r.name for r in config.scenario.robots]
-    team_kind = {"grid": config.scenario.world == "grid", "cbba": any(r.policy == "cbba" for r in config.robots.values())}
+    talking = sorted({t for t in (_exchange_topic(rc.policy) for rc in config.robots.values()) if t})
+    team = {"world": config.scenario.world, "exchanges": talking, "python_path": list(config.python_path)}
     if foxglove is not None:
-        from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
-        from .recorder import TeamRecording
+        from afford_bringup.bags.foxglove import NODE_NAME as FOXGLOVE_NODE
+        from afford_bringup.bags.recorder import TeamRecording
 
-        params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [FOXGLOVE_NODE]
-        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, **team_kind)
+        awaited.append(FOXGLOVE_NODE)
+        live = TeamRecording(None, names, run_dir, foxglove_port=foxglove, **team)
     if record:
-        from .recorder import NODE_NAME, TeamRecording
+        from afford_bringup.bags.recorder import NODE_NAME, TeamRecording
 
-        params["/sim"]["await_subscribers"] = params["/sim"].get("await_subscribers", []) + [NODE_NAME]
+        awaited.append(NODE_NAME)
         try:
-            recording = TeamRecording(record, names, run_dir, **team_kind)
+            recording = TeamRecording(record, names, run_dir, **team)
         except BaseException:
             if live is not None:
                 live.stop()
             raise
+    if awaited:
+        params["/sim"]["await_subscribers"] = awaited
     params_file = run_dir / "params.yaml"
     params_file.write_text(yaml.safe_dump({k: {"ros__parameters": v} for k, v in params.items()}, sort_keys=False))
     steps = sum(s.max_steps for s in config.scenarios)
@@ -251,11 +202,16 @@ def run_team(
         live.finish(episodes=len(config.scenarios))
     result_path = run_dir / "result.json"
     if not result_path.exists():
-        raise AffordError(f"the simulator wrote no result (logs in {run_dir})")
+        raise AffordError("the simulator wrote no result")
     result = json.loads(result_path.read_text())
     result["run_wall_time_s"] = time.perf_counter() - started
-    result["run_dir"] = str(run_dir)
     if record:
         result["bag"] = str(record)
         result["recorder_cpu_s"] = recording.cpu_s
     return result
+
+
+def _exchange_topic(policy: str) -> str | None:
+    from policies.registry import policy_class
+
+    return policy_class(policy).exchange_topic

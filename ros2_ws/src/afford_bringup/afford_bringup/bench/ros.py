@@ -4,13 +4,24 @@ count of ticks over the wall time of its episodes (start-up and discovery exclud
 
 from __future__ import annotations
 
-from .launcher import run_team
-from .team_config import parse
-
 BENCH_TARGETS = 20  # enough targets that episodes last tens of ticks
 
 
+def add_options(parser) -> None:
+    from afford_bringup.argtypes import count
+
+    parser.add_argument("--robots", type=count, nargs="+", default=[5, 15], help="team sizes (default 5 15)")
+    parser.add_argument("--episodes", type=count, default=3, help="episodes per measurement (default 3)")
+
+
+def run(args) -> dict:
+    return bench_ros(args.robots, episodes=args.episodes)
+
+
 def bench_ros(team_sizes: list[int], episodes: int = 3) -> dict:
+    from afford_bringup.launch.launcher import run_team
+    from afford_bringup.launch.team_config import parse
+
     rows = []
     print(f"{'robots':>6} {'mode':>16} {'ticks':>6} {'ticks/s':>8}")
     for n in team_sizes:

@@ -13,9 +13,17 @@ from __future__ import annotations
 
 import time
 
-import torch
-
 BATCHES = (64, 256, 1024, 4096)
+
+
+def add_options(parser) -> None:
+    from afford_bringup.argtypes import positive
+
+    parser.add_argument("--seconds", type=positive, default=2.0, help="seconds timed per system and batch size (default 2)")
+
+
+def run(args) -> dict:
+    return bench_env(seconds=args.seconds)
 
 
 def _timed(step, count_per_call: int, seconds: float) -> float:
@@ -38,6 +46,8 @@ def bench_afford(envs: int, seconds: float, compiled: bool = True) -> float:
     """The world's own step and observation builder; `compiled` runs them through
     torch.compile (inductor fuses the [B, N, N, M] affordance arithmetic into a few C++
     loops; the first call compiles, which the warm-up absorbs)."""
+    import torch
+
     from policies.mappo_config import TrainConfig
     from policies.mappo_train import TrainingWorlds
 
@@ -59,6 +69,7 @@ def bench_afford_eager(envs: int, seconds: float) -> float:
 
 
 def bench_vmas(envs: int, seconds: float) -> float:
+    import torch
     import vmas
 
     env = vmas.make_env("simple_spread", num_envs=envs, device="cpu", continuous_actions=False, n_agents=5, seed=0)
@@ -71,6 +82,7 @@ def bench_vmas(envs: int, seconds: float) -> float:
 
 
 def bench_mpe2(seconds: float) -> float:
+    import torch
     from mpe2 import simple_spread_v3
 
     env = simple_spread_v3.parallel_env(N=5, max_cycles=25, continuous_actions=False)

@@ -1,14 +1,14 @@
 """The recorder: a ROS node that writes every topic it discovers (or the ones named) into a
-rosbag2 bag (see bag_format), with each topic's type, type hash and offered QoS.
+rosbag2 bag (bags.format), with each topic's type, type hash and offered QoS.
 
 Topics are found from the ROS graph every `DISCOVERY_PERIOD_S`; each is subscribed with
 a QoS every publisher is compatible with (transient_local when all publishers are, so a
 latched message published before the recorder joined is still recorded). Messages are
 written as they arrive, as serialized CDR, stamped with their receive time. A team run
-(`afford team --record`) also passes the contract's topics up front (`team_topics`), so
-they are subscribed before the simulator publishes tick 0.
+(`afford team --record`) also passes the contract's topics up front (sim_node.topics:
+team_topics), so they are subscribed before the simulator publishes tick 0.
 
-Run alone: `python -m afford_bringup.recorder --out BAG [--topics ...]`; SIGINT or
+Run alone: `python -m afford_bringup.bags.recorder --out BAG [--topics ...]`; SIGINT or
 SIGTERM closes the bag (summary + metadata.yaml). A chunk is flushed at least every
 FLUSH_PERIOD_S, so a SIGKILL loses at most that much.
 """
@@ -27,10 +27,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from sim_node import ros_io
+from sim_node import ros_io, topics
 from sim_node.errors import AffordError
 
-from .bag_format import BagWriter, TopicInfo, message_class, qos_from_dicts, qos_to_dict
+from afford_bringup.launch.processes import cpu_seconds, die_with_parent, ros_environment, stop_group
+
+from .format import BagWriter, TopicInfo, message_class, qos_from_dicts, qos_to_dict
 
 DISCOVERY_PERIOD_S = 0.1
 FLUSH_PERIOD_S = 1.0
@@ -43,33 +45,16 @@ NODE_NAME = "recorder"
 NOISE_TOPICS = ("/rosout", "/parameter_events")
 
 
-def team_topics(robot_names: list[str], grid: bool = False) -> dict[str, tuple[str, QoSProfile]]:
-    """The contract's topics of a team (DESIGN.md topic table): name -> (type, writer QoS);
-    a grid world adds its latched map."""
-    topics = {
-        "/clock": ("rosgraph_msgs/msg/Clock", ros_io.QOS_CLOCK),
-        "/world/targets": ("sensor_msgs/msg/PointCloud2", ros_io.QOS_TARGETS),
-        "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", ros_io.QOS_DIAGNOSTICS),
-        "/viz/markers": ("visualization_msgs/msg/MarkerArray", ros_io.QOS_MARKERS),
-    }
-    for r in robot_names:
-        topics[f"/{r}/pose"] = ("geometry_msgs/msg/PoseStamped", ros_io.QOS_POSE)
-        topics[f"/{r}/capability"] = ("std_msgs/msg/Float32", ros_io.QOS_CAPABILITY)
-        topics[f"/{r}/cmd_vel"] = ("geometry_msgs/msg/TwistStamped", ros_io.QOS_CMD)
-        topics[f"/{r}/affordance"] = ("std_msgs/msg/Float32MultiArray", ros_io.QOS_AFFORDANCE)
-    if grid:
-        from sim_node.grid_ros import MAP_TOPIC, QOS_MAP
-
-        topics[MAP_TOPIC] = ("nav_msgs/msg/OccupancyGrid", QOS_MAP)
-    return topics
+def known_topics(robot_names: list[str], world: str = "continuous") -> dict[str, tuple[str, QoSProfile]]:
+    """The contract's topics of a team (sim_node.topics): name -> (type, writer QoS)."""
+    return {name: (t.type, ros_io.writer_qos(t)) for name, t in topics.team_topics(robot_names, world).items()}
 
 
-def optional_team_topics() -> dict[str, tuple[str, QoSProfile]]:
-    """Topics some teams have, subscribed up front but not waited for: CBBA's bids (its
-    robots create the publisher when they first plan)."""
-    from sim_node.grid_ros import BIDS_TOPIC, QOS_BIDS
-
-    return {BIDS_TOPIC: ("std_msgs/msg/String", QOS_BIDS)}
+def exchange_topics(names: list[str]) -> dict[str, tuple[str, QoSProfile]]:
+    """Topics some teams have, subscribed up front but not waited for: the exchanges of
+    policies that talk (their robots create the publisher when they first plan)."""
+    qos = ros_io.qos_profile(topics.EXCHANGE_QOS)
+    return {name: (topics.EXCHANGE_TYPE, qos) for name in names}
 
 
 def _reader_qos(writer_qos: QoSProfile) -> QoSProfile:
@@ -85,9 +70,16 @@ def _hidden(topic: str) -> bool:
     return any(part.startswith("_") for part in topic.split("/"))
 
 
+def _is_episode_summary(data: bytes) -> bool:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    return any(s.name == "afford/episode" for s in deserialize_message(data, DiagnosticArray).status)
+
+
 class Recorder(Node):
     """`writer`: a BagWriter, or another sink with the same add_topic, update_qos, write
-    and flush_chunk (foxglove_view.FoxgloveSink serves the messages live instead)."""
+    and flush_chunk (bags.foxglove.FoxgloveSink serves the messages live instead)."""
 
     def __init__(
         self,
@@ -190,7 +182,7 @@ class Recorder(Node):
         # Receive time on this node's system clock, as `ros2 bag record` stamps. (rclpy's
         # EventsExecutor cannot pass MessageInfo to a callback, hence no source time.)
         self.writer.write(topic, data, time.time_ns())
-        if topic == "/diagnostics":
+        if topic == topics.DIAGNOSTICS.name and _is_episode_summary(data):
             self.diagnostics += 1
             self._write_status(ready=True)
 
@@ -220,8 +212,8 @@ def record(
     the message count per topic. Initialises and shuts down rclpy itself. With
     `foxglove_port` (and no `out`) the messages are served to Foxglove instead."""
     if foxglove_port is not None:
-        from .foxglove_view import NODE_NAME as FOXGLOVE_NODE
-        from .foxglove_view import FoxgloveSink
+        from .foxglove import NODE_NAME as FOXGLOVE_NODE
+        from .foxglove import FoxgloveSink
 
         writer, node_name = FoxgloveSink(foxglove_port), FOXGLOVE_NODE
     else:
@@ -254,12 +246,11 @@ class TeamRecording:
 
     def __init__(
         self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None,
-        grid: bool = False, cbba: bool = False,
+        world: str = "continuous", exchanges: list[str] = (), python_path: list[str] = (),
     ):  # fmt: skip
         import subprocess
 
-        from .bag_format import BagError
-        from .launcher import _die_with_parent, ros_environment
+        from .format import BagError
 
         self.bag = Path(bag) if bag else None
         self.cpu_s: float | None = None
@@ -270,11 +261,12 @@ class TeamRecording:
         self.log_path = run_dir / f"{what}.log"
         self._log = open(self.log_path, "wb")
         sink = ["--out", str(self.bag)] if self.bag is not None else ["--foxglove-port", str(foxglove_port)]
-        argv = [sys.executable, "-m", "afford_bringup.recorder", *sink,
-                "--status-file", str(self.status), *(["--grid"] if grid else []), *(["--cbba"] if cbba else []), "--team-robots", *robot_names]  # fmt: skip
+        argv = [sys.executable, "-m", "afford_bringup.bags.recorder", *sink, "--status-file", str(self.status),
+                "--world", world, *(["--exchanges", *exchanges] if exchanges else []), "--team-robots", *robot_names]  # fmt: skip
         self.proc = subprocess.Popen(
-            argv, env=ros_environment(), stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
-        )
+            argv, env=ros_environment(list(python_path)), stdout=self._log, stderr=subprocess.STDOUT,
+            preexec_fn=die_with_parent,
+        )  # fmt: skip
         deadline = time.monotonic() + self.READY_TIMEOUT_S
         while not self._read_status().get("ready"):
             if self.proc.poll() is not None or time.monotonic() > deadline:
@@ -300,53 +292,33 @@ class TeamRecording:
             time.sleep(0.05)
         seen = self._read_status().get("diagnostics", 0)
         time.sleep(LINGER_S)  # robots answer the final tick after the summary
-        self.cpu_s = self._cpu_seconds()
+        self.cpu_s = cpu_seconds(self.proc.pid)
         if seen < episodes:
             print(f"warning: the recorder saw {seen} of {episodes} episode summaries", file=sys.stderr)
         code = self.stop()
         if code != 0:
             raise AffordError(f"the recorder exited with code {code}:\n{self._tail()}")
 
-    def _cpu_seconds(self) -> float | None:
-        """User + system CPU seconds the recorder process has used so far (Linux /proc)."""
-        import os
-
-        try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except (OSError, IndexError, ValueError):
-            return None
-
     def stop(self) -> int:
-        import os
-        import signal
-        import subprocess
-
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+        code = stop_group(self.proc, grace_s=15.0)
         self._log.close()
-        return self.proc.returncode
+        return code
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m afford_bringup.recorder")
+    ap = argparse.ArgumentParser(prog="python -m afford_bringup.bags.recorder")
     where = ap.add_mutually_exclusive_group(required=True)
     where.add_argument("--out")
     where.add_argument("--foxglove-port", type=int)
     ap.add_argument("--topics", nargs="+")
     ap.add_argument("--team-robots", nargs="+", default=[], help="subscribe to a team's contract topics up front")
-    ap.add_argument("--grid", action="store_true", help="the team plays a grid world (its map is a contract topic)")
-    ap.add_argument("--cbba", action="store_true", help="the team has CBBA robots (subscribe to their bids up front)")
+    ap.add_argument("--world", default="continuous", help="the team's world kind (its contract topics)")
+    ap.add_argument("--exchanges", nargs="+", default=[], help="exchange topics of the team's talking policies")
     ap.add_argument("--status-file")
     ap.add_argument("--duration", type=float)
     args = ap.parse_args(argv)
-    known = team_topics(args.team_robots, grid=args.grid) if args.team_robots else None
-    optional = optional_team_topics() if args.team_robots and args.cbba else None
+    known = known_topics(args.team_robots, args.world) if args.team_robots else None
+    optional = exchange_topics(args.exchanges) if args.exchanges else None
     try:
         path, counts = record(
             args.out, args.topics, known, args.duration, args.status_file, foxglove_port=args.foxglove_port,

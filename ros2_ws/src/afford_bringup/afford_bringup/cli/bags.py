@@ -6,7 +6,10 @@ from pathlib import Path
 
 from sim_node.errors import ConfigError
 
-from .report import write_json
+from afford_bringup.argtypes import positive
+from afford_bringup.report import check_out, write_json
+
+from .policy_flags import add_policy_flags, flag_value, given_flags, policy_values
 
 
 def _qos_text(profiles: list[dict]) -> str:
@@ -19,7 +22,7 @@ def _qos_text(profiles: list[dict]) -> str:
 
 
 def bag_info(path: str) -> dict:
-    from .bag_format import BagReader, episode_summaries
+    from afford_bringup.bags.format import BagReader, episode_summaries
 
     reader = BagReader(path)
     return {
@@ -61,10 +64,10 @@ def info_table(info: dict) -> str:
 
 
 def _record(args) -> int:
-    from .recorder import record
+    from afford_bringup.bags.recorder import record
 
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration must be positive, got {args.duration}")
+    if Path(args.out).exists():
+        raise ConfigError(f"--out {args.out}: already exists; choose a new bag path")
     print(f"recording into {args.out} (Ctrl-C to stop)", flush=True)
     path, counts = record(args.out, args.topics, duration_s=args.duration)
     print(info_table(bag_info(str(path))))
@@ -72,6 +75,7 @@ def _record(args) -> int:
 
 
 def _bag_info(args) -> int:
+    check_out(args.json)
     info = bag_info(args.bag)
     print(info_table(info))
     write_json(args.json, info)
@@ -79,7 +83,7 @@ def _bag_info(args) -> int:
 
 
 def _bag_repair(args) -> int:
-    from .bag_format import repair
+    from afford_bringup.bags.format import repair
 
     path, kept, complete = repair(args.bag)
     note = "it was complete; rewritten" if complete else "recovered up to the last complete chunk"
@@ -90,53 +94,67 @@ def _bag_repair(args) -> int:
 def _replay(args) -> int:
     import sys
 
+    check_out(args.json)
     if args.as_robot:
-        from policies.registry import PolicyOptions
-
-        from .counterfactual import counterfactual, counterfactual_table
-
-        if not args.policy:
-            raise ConfigError("--as ROBOT needs --policy NAME (the policy to try in its place)")
-        options = PolicyOptions(checkpoint=args.checkpoint or "")
-        extra = {k: v for k, v in (("rho", args.rho), ("delta", args.delta)) if v is not None}
-        for key, value in extra.items():
-            if not value > 0:
-                raise ConfigError(f"--{key} must be positive, got {value}")
-        if extra:
-            from dataclasses import replace
-
-            options = replace(options, **extra)
-        result = counterfactual(args.bag, args.as_robot, args.policy, options)
-        print(counterfactual_table(result))
-        write_json(args.json, result)
-        return 0
-    if args.policy or args.checkpoint or args.rho is not None or args.delta is not None:
-        raise ConfigError("--policy, --checkpoint, --rho and --delta go with --as ROBOT (counterfactual replay)")
-    from .bag_format import BagReader, episode_summaries
-    from .replayer import replay
+        return _counterfactual(args)
+    if args.policy or given_flags(args):
+        raise ConfigError("--policy and its options go with --as ROBOT (counterfactual replay)")
+    from afford_bringup.bags.format import BagReader, episode_summaries
+    from afford_bringup.bags.replayer import replay
 
     result = replay(
-        args.bag, args.topics, rate=args.rate, loop=args.loop, wait_subscribers_s=args.wait_for_subscribers,
+        args.bag, args.topics, rate=args.rate, loop=args.loop, wait_subscribers_s=args.wait_for_subscribers or 0.0,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )  # fmt: skip
     result["episodes"] = episode_summaries(BagReader(args.bag)) if "/diagnostics" in result["topics"] else []
     print(
         f"replayed {result['published']} messages on {len(result['topics'])} topics in {result['wall_time_s']:.2f} s"
-        f" (bag {result['bag_duration_s']:.2f} s at rate {args.rate:g})"
+        f" (bag {result['bag_duration_s']:.2f} s at rate {args.rate:g})" + (", interrupted" if result["interrupted"] else "")
     )
+    write_json(args.json, result)
+    return 130 if result["interrupted"] and not args.loop else 0
+
+
+def _counterfactual(args) -> int:
+    from afford_bringup.bags.counterfactual import counterfactual, counterfactual_table
+    from policies.options import DELTA_OPTION, RHO_OPTION
+    from policies.registry import make_policy
+
+    if not args.policy:
+        raise ConfigError("--as ROBOT needs --policy NAME (the policy to try in its place)")
+    # --rho and --delta are the affordance check's too, so they are taken whatever the policy.
+    values = policy_values(args, args.policy, extra=("rho", "delta"))
+    check = {}
+    for opt in (RHO_OPTION, DELTA_OPTION):
+        raw = flag_value(args, opt.name)
+        check[opt.name] = opt.default if raw is None else opt.parse(str(raw), opt.flag)
+    policy = make_policy(args.policy, values)
+    result = counterfactual(args.bag, args.as_robot, policy, check["rho"], check["delta"], args.policy)
+    print(counterfactual_table(result))
     write_json(args.json, result)
     return 0
 
 
 def _render(args) -> int:
-    from .render import episode_from_bag, episode_from_scenario, render
+    from afford_bringup.viz.render import FORMATS, episode_from_bag, episode_from_scenario, render
 
+    from .world import solve_policy
+
+    check_out(args.out, "--out")
+    if Path(args.out).suffix.lower() not in FORMATS:
+        raise ConfigError(f"--out {args.out}: expected a .png, .gif or .mp4 file name")
     source = Path(args.source)
     if args.team or (source.is_file() and source.suffix == ".json"):
         if not source.is_file():
             raise ConfigError(f"{source}: no such scenario file")
-        episode = episode_from_scenario(str(source), args.team, args.planner)
+        from sim_node.scenario import load
+
+        policy = solve_policy(args, load(source), str(source))
+        label = f"team {Path(args.team).name}" if args.team else f"planner {args.planner}"
+        episode = episode_from_scenario(str(source), policy, label)
     else:
+        if args.episode < 0:
+            raise ConfigError(f"--episode {args.episode}: must be >= 0")
         episode = episode_from_bag(str(source), args.episode)
     if args.tick is not None:
         keep = [f for f in episode.frames if f.tick <= args.tick]
@@ -148,58 +166,14 @@ def _render(args) -> int:
     return 0
 
 
-def _metadata_topics(bag: Path) -> list[dict]:
-    import yaml
-
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    return meta["topics_with_message_count"]
-
-
-def bench_record(args) -> dict:
-    """`afford bench record`: lockstep ticks/s of the same teams without and with
-    `--record` (one process per node), and the bag each recording left."""
-    import tempfile
-
-    from .launcher import run_team
-    from .team_config import parse
-
-    rows = []
-    print(f"{'robots':>6} {'recording':>9} {'ticks':>6} {'ticks/s':>8} {'bag MiB':>8} {'messages':>8} {'rec cpu s':>7}")
-    for n in args.robots:
-        config = parse({"scenario": {"robots": n, "targets": 20, "seed": 1000}, "episodes": args.episodes}, source="bench")
-        for recording in (False, True, True, False):  # ABBA, so that drifting load hits both alike
-            bag = Path(tempfile.mkdtemp(prefix="afford_bench_")) / "bag" if recording else None
-            result = run_team(config, record=bag)
-            eps = result.get("episodes", [result])
-            ticks, seconds = sum(e["steps"] for e in eps), sum(e["wall_time_s"] for e in eps)
-            size = sum(f.stat().st_size for f in bag.iterdir()) / 2**20 if bag else 0.0
-            cpu = result.get("recorder_cpu_s")
-            messages = sum(t["message_count"] for t in _metadata_topics(bag)) if bag else 0
-            rows.append({"robots": n, "record": recording, "ticks": ticks, "ticks_per_s": ticks / seconds,
-                         "bag_mib": size, "messages": messages, "recorder_cpu_s": cpu})  # fmt: skip
-            extra = f" {messages:>8} {cpu:>7.2f}" if bag and cpu is not None else ""
-            print(f"{n:>6} {'yes' if recording else 'no':>9} {ticks:>6} {ticks / seconds:>8.1f} {size:>8.2f}{extra}", flush=True)
-    summary = []
-    for n in args.robots:
-        rate = {r: sorted(x["ticks_per_s"] for x in rows if x["robots"] == n and x["record"] == r) for r in (False, True)}
-        mean = {r: sum(v) / len(v) for r, v in rate.items()}
-        summary.append({"robots": n, "ticks_per_s": mean[False], "ticks_per_s_recording": mean[True]})
-        print(f"{n} robots: {mean[False]:.1f} ticks/s without, {mean[True]:.1f} with the recorder"
-              f" ({100 * (mean[True] / mean[False] - 1):+.0f}%)")  # fmt: skip
-    return {"record_overhead": summary, "runs": rows}
-
-
 def add_verbs(verbs) -> None:
-    from .cli import BENCHMARKS
-
-    BENCHMARKS["record"] = bench_record
     p = verbs.add_parser(
         "record", help="record topics into a rosbag2 (MCAP) bag",
         description="Record every topic discovered (or the ones named) into a rosbag2 bag; Ctrl-C finishes it.",
     )  # fmt: skip
     p.add_argument("--out", required=True, metavar="BAG", help="bag directory to create")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="topic names or globs ('/robot_*/pose'); default: all")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S wall seconds")
+    p.add_argument("--duration", type=positive, metavar="S", help="stop after S wall seconds")
     p.set_defaults(func=_record)
 
     p = verbs.add_parser("bag", help="inspect or repair a bag", description="Inspect or repair a rosbag2 bag.")
@@ -218,17 +192,15 @@ def add_verbs(verbs) -> None:
         "robot's recorded inputs to another policy and report where its decisions differ (no world, no ROS).",
     )  # fmt: skip
     p.add_argument("bag", help="bag directory (or its .mcap file)")
-    p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast)")
+    p.add_argument("--rate", type=positive, default=1.0, help="speed factor (2 = twice as fast; default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="topic names or globs to replay; default: all")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+    p.add_argument("--wait-for-subscribers", type=positive, default=None, metavar="S",
                    help="wait up to S seconds for a subscriber on every replayed topic first")  # fmt: skip
     p.add_argument("--as", dest="as_robot", metavar="ROBOT", help="counterfactual: the robot whose inputs to replay")
-    p.add_argument("--policy", metavar="NAME", help="counterfactual: the policy to try instead")
-    p.add_argument("--checkpoint", metavar="PATH", help="counterfactual: checkpoint of a learned policy")
-    p.add_argument("--rho", type=float, help="counterfactual: Algorithm 1 neighbour radius (default the policy's)")
-    p.add_argument("--delta", type=float, help="counterfactual: Algorithm 1 distance floor")
+    p.add_argument("--policy", metavar="NAME", help="counterfactual: the policy to try instead (a name or module:Class)")
     p.add_argument("--json", metavar="PATH", help="write the result (per tick for --as) as JSON here")
+    add_policy_flags(p, "the counterfactual policy (--rho/--delta also set the affordance check)")
     p.set_defaults(func=_replay)
 
     p = verbs.add_parser(
@@ -241,5 +213,6 @@ def add_verbs(verbs) -> None:
     p.add_argument("--planner", default="affordance", help="scenario source without --team: one policy for all")
     p.add_argument("--episode", type=int, default=0, help="bag source: which episode (0 = first)")
     p.add_argument("--tick", type=int, help="end at this tick (the PNG shows it)")
-    p.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
+    p.add_argument("--fps", type=positive, default=10.0, help="animation frames per second (default 10)")
+    add_policy_flags(p, "--planner")
     p.set_defaults(func=_render)

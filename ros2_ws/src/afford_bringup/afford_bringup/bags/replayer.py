@@ -12,9 +12,10 @@ from __future__ import annotations
 import time
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
-from .bag_format import BagReader, message_class, qos_from_dicts
+from .format import BagReader, message_class, qos_from_dicts
 
 SETTLE_S = 0.5  # after creating publishers, let subscribers discover them
 ACK_TIMEOUT_S = 5.0
@@ -58,14 +59,26 @@ class Replayer(Node):
                 if wait <= 0:
                     break
                 time.sleep(min(wait, 0.1))
-            self.publishers_by_topic[m.topic].publish(m.data)
+            try:
+                self.publishers_by_topic[m.topic].publish(m.data)
+            except RCLError:
+                if rclpy.ok():
+                    raise
+                return k  # SIGINT shut the context down between the check and the publish
         return len(messages)
 
     def wait_acked(self) -> None:
         from rclpy.duration import Duration
 
         for pub in self.publishers_by_topic.values():
-            pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+            if not rclpy.ok():
+                return
+            try:
+                pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+            except RCLError:
+                if rclpy.ok():
+                    raise
+                return
 
 
 def replay(
@@ -76,7 +89,8 @@ def replay(
     wait_subscribers_s: float = 0.0,
     progress=None,
 ) -> dict:
-    """Replay a bag (selected topics) once, or until Ctrl-C with `loop`."""
+    """Replay a bag (selected topics) once, or until Ctrl-C (SIGINT or SIGTERM) with `loop`;
+    `interrupted` in the result says whether a signal ended it."""
     from sim_node.errors import ConfigError
 
     if not rate > 0:
@@ -86,7 +100,7 @@ def replay(
     reader.check_types(chosen)
     rclpy.init(args=["--ros-args", "--log-level", "warn"])
     node = None
-    published, rounds = 0, 0
+    published, rounds, interrupted = 0, 0, False
     started = time.monotonic()
     try:
         node = Replayer(reader, chosen)
@@ -100,6 +114,8 @@ def replay(
         try:
             while rclpy.ok():
                 published += node.play(rate)
+                if not rclpy.ok():
+                    break
                 rounds += 1
                 if progress:
                     progress(f"round {rounds}: {published} messages published")
@@ -107,7 +123,8 @@ def replay(
                     break
             node.wait_acked()
         except KeyboardInterrupt:
-            pass
+            interrupted = True
+        interrupted = interrupted or not rclpy.ok()
     finally:
         if node is not None:
             node.destroy_node()
@@ -121,4 +138,5 @@ def replay(
         "rate": rate,
         "wall_time_s": time.monotonic() - started,
         "bag_duration_s": reader.duration_ns / 1e9,
+        "interrupted": interrupted,
     }

@@ -1,0 +1,28 @@
+"""The robot node's settings: its own (teammate model, graph polling, the rho and delta of
+the affordance it publishes) and, through the registry, every built-in policy's options.
+One schema (policies.options.Option) for the team YAML keys, the node's ROS parameters
+and their checks. No ROS here.
+"""
+
+from __future__ import annotations
+
+from policies.options import DELTA_OPTION, RHO_OPTION, Option, non_negative, positive
+from policies.registry import builtin_options, options_of
+
+NODE_SETTINGS: tuple[Option, ...] = (
+    Option("stale_ticks", int, 3, "drop a teammate whose pose is older than this many ticks", check=non_negative),
+    Option("teammate_wait_s", float, 0.3, "longest wait for teammates' poses (wall seconds)", check=positive),
+    Option("graph_period_s", float, 0.2, "how often to look for teammates in the ROS graph (s)", check=positive),
+    RHO_OPTION,  # also the published /<r>/affordance's
+    DELTA_OPTION,
+)
+
+
+def robot_options(policy: str | None = None) -> dict[str, Option]:
+    """Everything a robot can be set with: its node settings, every built-in policy's
+    options (a robot can be switched to any of them live), and `policy`'s own."""
+    out = {o.name: o for o in NODE_SETTINGS}
+    out.update({k: v for k, v in builtin_options().items() if k not in out})
+    if policy is not None:
+        out.update({o.name: o for o in options_of(policy) if o.name not in out})
+    return out

@@ -1,0 +1,60 @@
+"""The `afford` command line: one entry point, a verb per task, `--help` on each.
+
+Each module of VERB_MODULES adds its verbs (add_verbs(subparsers)) and keeps their code
+beside them; this module only assembles the parser and turns errors into one line. Heavy
+imports (torch, rclpy) happen inside the verbs, so `afford --help` stays fast and the
+verbs without ROS run without rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+
+from sim_node.errors import AffordError
+
+VERB_MODULES = (
+    "afford_bringup.cli.team",
+    "afford_bringup.cli.world",
+    "afford_bringup.cli.learning",
+    "afford_bringup.cli.bags",
+    "afford_bringup.cli.bench",
+)
+
+
+class UsageError(AffordError):
+    """A command line argparse cannot parse (a missing argument, a wrong type)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: `afford: error: VERB: what is wrong` and exit 2."""
+
+    def error(self, message):
+        raise UsageError(f"{self.prog.removeprefix('afford').strip() or 'afford'}: {message} (see {self.prog} --help)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = Parser(prog="afford", description="Affordance-based heterogeneous multi-robot task allocation.")
+    verbs = ap.add_subparsers(dest="verb", required=True, metavar="VERB", parser_class=Parser)
+    for name in VERB_MODULES:
+        importlib.import_module(name).add_verbs(verbs)
+    return ap
+
+
+def main(argv=None) -> int:
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except AffordError as exc:
+        print(f"afford: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("afford: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

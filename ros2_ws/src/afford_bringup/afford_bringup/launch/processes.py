@@ -1,0 +1,148 @@
+"""Child processes of the launcher and recorder: the environment a ROS node process gets,
+process groups that die with their parent, orderly stops (SIGINT, then SIGKILL after a
+grace period), log tails for error messages, and the cleaning of the shared-memory files
+Fast DDS leaves in /dev/shm when a process is killed. No rclpy here.
+
+Fast DDS holds a lock (flock) on `<segment>_el` for as long as a segment is in use, so a
+segment whose lock can be taken belongs to nobody alive: the same test `fastdds shm clean`
+makes. Segments still in use by any process, ours or not, are left alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+SHM = Path("/dev/shm")
+GRACE_S = 5.0
+_PR_SET_PDEATHSIG = 1
+
+
+def ros_environment(python_path: list[str] | None = None) -> dict[str, str]:
+    """The environment of a node process: DDS discovery on this host unless set, Fast DDS,
+    unbuffered output, and `python_path` (users' policy modules) ahead of PYTHONPATH."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    if python_path:
+        parts = [*python_path, *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
+        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(parts))
+    return env
+
+
+def die_with_parent() -> None:
+    """preexec_fn of a child: its own process group, and SIGTERM when the parent dies."""
+    os.setpgrp()
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def stop_group(proc: subprocess.Popen, grace_s: float = GRACE_S) -> int:
+    """SIGINT to the child's process group, SIGKILL if it is not gone after grace_s."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    return proc.returncode
+
+
+class NodeProcesses:
+    """Named child processes, each logging into `log_dir/<name>.log` (or the terminal)."""
+
+    def __init__(self, log_dir: Path, verbose: bool = False, env: dict | None = None):
+        self.log_dir, self.verbose = Path(log_dir), verbose
+        self.env = env or ros_environment()
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        log = None if self.verbose else open(self.log_dir / f"{name}.log", "wb")
+        if log is not None:
+            self._logs.append(log)
+        self.procs[name] = subprocess.Popen(
+            argv, env=self.env, stdout=log, stderr=subprocess.STDOUT if log else None, preexec_fn=die_with_parent
+        )
+        return self.procs[name]
+
+    def start_module(self, name: str, module: str, args: list[str]) -> subprocess.Popen:
+        return self.start(name, [sys.executable, "-m", module, *args])
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        path = self.log_dir / f"{name}.log"
+        if not path.exists():
+            return ""
+        for log in self._logs:
+            log.flush()
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+
+    def stop(self) -> None:
+        """Stop every child (all interrupted at once, then each waited for)."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        for p in self.procs.values():
+            stop_group(p)
+        for log in self._logs:
+            log.close()
+        self._logs = []
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds a process has used so far (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _unused(lock_file: Path) -> bool:
+    try:
+        fd = os.open(lock_file, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return True
+    finally:
+        os.close(fd)
+
+
+def clean_stale_shm(root: Path = SHM) -> list[str]:
+    """Delete unused Fast DDS segments; returns the names removed."""
+    removed = []
+    for lock in sorted(root.glob("fastrtps_*_el")):
+        if not _unused(lock):
+            continue
+        base = lock.name[: -len("_el")]
+        for name in (base, lock.name, f"sem.{base}_mutex"):
+            try:
+                (root / name).unlink()
+                removed.append(name)
+            except FileNotFoundError:
+                pass
+    return removed

@@ -1,0 +1,89 @@
+"""How robots move and how far they are from targets: the Dynamics protocol that every
+world kind implements, and the continuous world's (MPE's simple_spread) dynamics.
+
+A Dynamics object (or class) answers four things, for the world step and for every
+policy that plans ahead:
+
+- integrate(pos, vel, command) -> (pos, vel): one tick of motion, batched [B, N, 2];
+- distances(positions, targets) -> [B, N, M]: the world's metric (Euclidean here, path
+  lengths on a grid);
+- steer(positions, prev_positions, goals, has_goal) -> [B, N]: the discrete action that
+  brings each robot closest to its goal;
+- rho_scale: how many of the world's distance units make one continuous-arena unit
+  (Algorithm 1's rho is given in arena units).
+
+Continuous dynamics are MPE's: velocity damped by 0.25 each step, force = 5 * command,
+unit mass, dt = 0.1, semi-implicit Euler. Two deliberate differences from MPE, both so
+the arena of the design is a real arena: positions are clamped to [-1, 1]^2 (the velocity
+component into the wall is zeroed), and robots are points without contact forces (the
+paper's rewards have no collision term, and its targets are visited, not pushed).
+
+A command is a vector in [-1, 1]^2 (what /<r>/cmd_vel carries); the five discrete actions
+are the commands in ACTIONS: stay, +x, -x, +y, -y.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+
+ARENA = 1.0  # the continuous arena is [-ARENA, ARENA]^2
+DT = 0.1
+DAMPING = 0.25
+SENSITIVITY = 5.0
+TICK_NS = 100_000_000  # sim time advances DT per tick; stamps carry tick * TICK_NS
+ACTIONS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+ACTION_NAMES = ("stay", "+x", "-x", "+y", "-y")
+
+
+class Dynamics(Protocol):
+    name: str
+    rho_scale: float
+
+    def integrate(self, pos: torch.Tensor, vel: torch.Tensor, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def distances(self, positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor: ...
+
+    def steer(self, positions, prev_positions, goals, has_goal) -> torch.Tensor: ...
+
+
+def action_of(vx: float, vy: float) -> int:
+    """The discrete action closest to a command (what a recorded cmd_vel chose)."""
+    return int((ACTIONS - torch.tensor([vx, vy])).norm(dim=-1).argmin())
+
+
+class ContinuousDynamics:
+    """Motion model shared by the world step and by policies that plan one step ahead."""
+
+    name = "continuous"
+    rho_scale = 1.0
+
+    @staticmethod
+    def integrate(pos: torch.Tensor, vel: torch.Tensor, command: torch.Tensor):
+        vel = vel * (1.0 - DAMPING) + (SENSITIVITY * command.clamp(-1.0, 1.0)) * DT
+        pos = pos + vel * DT
+        clamped = pos.clamp(-ARENA, ARENA)
+        vel = torch.where(clamped != pos, torch.zeros_like(vel), vel)
+        return clamped, vel
+
+    @staticmethod
+    def distances(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
+        """Euclidean robot-to-target distances [B, N, M]."""
+        return (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
+
+    @classmethod
+    def steer(cls, positions, prev_positions, goals, has_goal) -> torch.Tensor:
+        """The discrete action whose next position is closest to each robot's goal.
+
+        The velocity is estimated from the last displacement (exact for this integrator
+        away from the walls), so a robot brakes instead of overshooting. Robots without a
+        goal stay. positions, prev_positions, goals [B, N, 2]; has_goal [B, N] bool.
+        """
+        vel = (positions - prev_positions) / DT
+        actions = ACTIONS.to(positions.device)  # [A, 2]
+        nxt, _ = cls.integrate(
+            positions.unsqueeze(2), vel.unsqueeze(2), actions.view(1, 1, -1, 2).expand(*positions.shape[:2], -1, -1)
+        )
+        best = (nxt - goals.unsqueeze(2)).norm(dim=-1).argmin(dim=-1)
+        return torch.where(has_goal, best, torch.zeros_like(best))
