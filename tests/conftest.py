@@ -71,3 +71,40 @@ def afford(*args: str, env: dict, timeout: float = 240) -> subprocess.CompletedP
         timeout=timeout,
         cwd=REPO,
     )
+
+
+class Ran:
+    """What a command printed and returned (the fields of subprocess.CompletedProcess)."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def afford_here(*args: str) -> Ran:
+    """Run the `afford` command line in this process (fast: torch is imported already).
+    An uncaught exception fails the test, as a traceback would."""
+    import contextlib
+    import io
+
+    from afford_bringup.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    cwd = os.getcwd()
+    os.chdir(REPO)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(list(args))
+    finally:
+        os.chdir(cwd)
+    return Ran(code, out.getvalue(), err.getvalue())
+
+
+def one_error(proc, *fragments: str) -> str:
+    """Exit code 2, one line `afford: error: ...` naming every fragment, no traceback."""
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("afford: error: "), proc.stderr
+    for fragment in fragments:
+        assert fragment in proc.stderr, (fragment, proc.stderr)
+    return proc.stderr

@@ -11,20 +11,10 @@ import sys
 import pytest
 import yaml
 
-from conftest import REPO, afford
+from conftest import REPO, afford, afford_here, one_error
 from sim_node.scenario import generate_continuous, save
 
 ENV = dict(os.environ)
-
-
-def one_error(proc: subprocess.CompletedProcess, *fragments: str) -> str:
-    assert proc.returncode == 2, (proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert lines and lines[0].startswith("afford: error: "), proc.stderr
-    for fragment in fragments:
-        assert fragment in proc.stderr, (fragment, proc.stderr)
-    return proc.stderr
 
 
 def test_scenario_then_solve_round_trip(tmp_path):
@@ -66,14 +56,14 @@ def _team_file(tmp_path, config) -> str:
     ],
 )
 def test_bad_team_config(tmp_path, config, fragments):
-    one_error(afford("team", _team_file(tmp_path, config), env=ENV), *fragments)
+    one_error(afford_here("team", _team_file(tmp_path, config)), *fragments)
 
 
 def test_infeasible_scenario_in_a_team_config(tmp_path):
     data = generate_continuous(3, 3, seed=1).to_dict()
     data["targets"][1]["requirement"] = 1.5  # above every capability (<= 1.0)
     (tmp_path / "bad.json").write_text(json.dumps(data))
-    one_error(afford("team", _team_file(tmp_path, {"scenario": "bad.json"}), env=ENV), "targets[1].requirement", "no robot can afford")
+    one_error(afford_here("team", _team_file(tmp_path, {"scenario": "bad.json"})), "targets[1].requirement", "no robot can afford")
 
 
 @pytest.mark.parametrize(
@@ -91,19 +81,19 @@ def test_bad_scenario_file(tmp_path, mutate, fragments):
     mutate(data)
     path = tmp_path / "s.json"
     path.write_text(json.dumps(data))
-    one_error(afford("solve", str(path), env=ENV), str(path), *fragments)
+    one_error(afford_here("solve", str(path)), str(path), *fragments)
 
 
 def test_scenario_that_is_not_json(tmp_path):
     path = tmp_path / "s.json"
     path.write_text("{robots: oops")
-    one_error(afford("solve", str(path), env=ENV), "JSON")
+    one_error(afford_here("solve", str(path)), "JSON")
 
 
 def test_unknown_planner(tmp_path):
     path = tmp_path / "s.json"
     save(generate_continuous(2, 2, seed=0), path)
-    one_error(afford("solve", str(path), "--planner", "telepathy", env=ENV), "unknown policy 'telepathy'")
+    one_error(afford_here("solve", str(path), "--planner", "telepathy"), "unknown policy 'telepathy'")
 
 
 def test_policy_swap_with_nobody_running(ros_env):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
@@ -43,8 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _interrupt(*_):
+    raise KeyboardInterrupt()
+
+
 def main(argv=None) -> int:
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops a run like Ctrl-C
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
@@ -54,6 +59,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("afford: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `afford ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

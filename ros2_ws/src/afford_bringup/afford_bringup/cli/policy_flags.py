@@ -58,7 +58,7 @@ def policy_values(args, policy: str, extra: tuple[str, ...] = ()) -> dict:
         if name not in known:
             if name in extra:
                 continue
-            taken = ", ".join(o.flag for o in known.values()) or "none"
+            taken = ", ".join(known) or "none"
             if flag.startswith("--option"):
                 raise ConfigError(f"{flag}: policy {policy} has no option {name} (its options: {taken})")
             print(f"note: {flag} does not apply to policy {policy} (its options: {taken}); ignored", file=sys.stderr)

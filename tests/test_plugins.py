@@ -1,0 +1,123 @@
+"""Users' own policies (`module:Class`), with the example under examples/my_policies:
+in-process, on the command line, in a team YAML, as a ROS robot of a team, and every way
+a plugin can be wrong as one `afford: error:` line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from conftest import REPO, afford, afford_here, one_error
+from sim_node.scenario import generate_continuous, save
+
+EXAMPLES = REPO / "examples"
+STICKY = "my_policies.sticky:StickyAffordance"
+# Seed 7: robot_0 sticking to its goal (margin 3) changes the episode (found by a search over seeds).
+TEAM = {
+    "scenario": {"robots": 5, "targets": 8, "seed": 7},
+    "default": {"policy": "affordance"},
+    "robots": {"robot_0": {"policy": STICKY, "margin": 3.0}},
+}
+
+
+@pytest.fixture
+def examples_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+
+
+def test_plugin_builds_with_its_options_and_plays(examples_on_path):
+    from policies.registry import make_policy, options_of
+    from sim_node.episode import rollout
+
+    assert [o.name for o in options_of(STICKY)] == ["rho", "delta", "margin"]
+    same = different = 0
+    for seed in range(6):
+        s = generate_continuous(5, 8, seed=seed)
+        plain = rollout(s, make_policy("affordance").act)[0]
+        # margin 1: switch to any better target, which is the affordance heuristic itself
+        assert rollout(s, make_policy(STICKY, {"margin": 1.0}).act)[0].visits == plain.visits
+        sticky = rollout(s, make_policy(STICKY, {"margin": 4.0}).act)[0]
+        same += sticky.visits == plain.visits
+        different += sticky.visits != plain.visits
+    assert different > 0  # the option reaches the policy
+
+
+def test_plugin_on_the_command_line_and_in_a_team_yaml(tmp_path, examples_on_path):
+    path = tmp_path / "s.json"
+    save(generate_continuous(5, 8, seed=7), path)
+    out = {}
+    for label, args in (
+        ("plugin", ["--planner", STICKY, "--option", "margin=1"]),
+        ("affordance", ["--planner", "affordance"]),
+    ):
+        proc = afford_here("solve", str(path), *args, "--json", str(tmp_path / f"{label}.json"))
+        assert proc.returncode == 0, proc.stderr
+        out[label] = json.loads((tmp_path / f"{label}.json").read_text())
+    assert out["plugin"]["visits"] == out["affordance"]["visits"]
+    team = tmp_path / "team.yaml"
+    team.write_text(yaml.safe_dump({**TEAM, "scenario": "s.json"}))
+    proc = afford_here("solve", str(path), "--team", str(team), "--json", str(tmp_path / "team.json"))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "team.json").read_text())["visits"] != out["affordance"]["visits"]
+    ev = afford_here("eval", "--policy", STICKY, "--episodes", "20", "--json", str(tmp_path / "eval.json"))
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads((tmp_path / "eval.json").read_text())["target_rate"] > 0.9
+
+
+@pytest.mark.parametrize(
+    "spec, fragments",
+    [
+        ("no_such_module.anything:Policy", ["cannot import no_such_module.anything", "ModuleNotFoundError"]),
+        ("my_policies.sticky:Missing", ["module my_policies.sticky has no Missing"]),
+        ("my_policies.sticky:torch", ["torch is not a Policy"]),
+        ("my_policies.sticky:GoalPolicy", ["GoalPolicy does not implement goals"]),
+        ("my policies:X", ["expected module:Class"]),
+        ("nonsense", ["unknown policy 'nonsense'", "module:Class"]),
+    ],
+)
+def test_a_bad_plugin_is_one_line_everywhere(tmp_path, spec, fragments, examples_on_path):
+    path = tmp_path / "s.json"
+    save(generate_continuous(3, 3, seed=1), path)
+    one_error(afford_here("solve", str(path), "--planner", spec), *fragments)
+    one_error(afford_here("eval", "--policy", spec, "--episodes", "2"), *fragments)
+    team = tmp_path / "team.yaml"
+    team.write_text(yaml.safe_dump({"scenario": "s.json", "robots": {"robot_1": {"policy": spec}}}))
+    one_error(afford_here("team", str(team)), "robots.robot_1.policy", *fragments)
+
+
+def test_a_plugin_option_is_checked_like_a_built_in_one(tmp_path, examples_on_path):
+    path = tmp_path / "s.json"
+    save(generate_continuous(3, 3, seed=1), path)
+    one_error(afford_here("solve", str(path), "--planner", STICKY, "--option", "gain=2"), "has no option gain")
+    one_error(afford_here("solve", str(path), "--planner", STICKY, "--option", "margin=0.5"), "margin", "must be >= 1")
+    one_error(afford_here("solve", str(path), "--planner", STICKY, "--option", "margin=lots"), "expected a number")
+    team = tmp_path / "team.yaml"
+    for robot, fragments in (
+        ({"policy": STICKY, "gain": 2}, ["robots.robot_0.gain", "unknown key"]),
+        ({"policy": STICKY, "margin": 0.5}, ["robots.robot_0.margin", "must be >= 1"]),
+        ({"policy": "greedy", "margin": 2.0}, ["robots.robot_0.margin", "unknown key"]),  # greedy has no margin
+    ):
+        team.write_text(yaml.safe_dump({"scenario": "s.json", "robots": {"robot_0": robot}}))
+        one_error(afford_here("team", str(team)), *fragments)
+
+
+def test_plugin_robot_in_a_lockstep_team_equals_in_process(tmp_path, ros_env):
+    """robot_0's node imports the user's class from the team YAML's folder (no PYTHONPATH)."""
+    folder = tmp_path / "project"
+    (folder / "my_policies").mkdir(parents=True)
+    for f in ("__init__.py", "sticky.py"):
+        (folder / "my_policies" / f).write_text((EXAMPLES / "my_policies" / f).read_text())
+    team = folder / "team.yaml"
+    team.write_text(yaml.safe_dump(TEAM))
+    env = {k: v for k, v in ros_env.items() if k != "PYTHONPATH"}
+    ros = afford("team", str(team), "--json", str(tmp_path / "ros.json"), env=env)
+    assert ros.returncode == 0, ros.stderr
+    save(generate_continuous(5, 8, seed=7), tmp_path / "s.json")
+    ref = afford("solve", str(tmp_path / "s.json"), "--team", str(team), "--json", str(tmp_path / "ref.json"), env=env)
+    assert ref.returncode == 0, ref.stderr
+    got, want = (json.loads((tmp_path / f).read_text()) for f in ("ros.json", "ref.json"))
+    for key in ("visits", "steps", "makespan", "credit"):
+        assert got[key] == want[key], key
+    assert sum(got["missed_deadlines"].values()) == 0
