@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 from sim_node.errors import ConfigError
@@ -34,7 +35,7 @@ class Option:
     live: bool = False  # may be set on a running robot (its policy is rebuilt with it)
     check: Callable[[Any], str | None] | None = None  # returns what is wrong, or None
     choices: tuple = ()
-    path: bool = False  # a file: relative to the team YAML that names it, and must exist
+    path: bool = False  # a file that must exist (a team YAML's relative path: relative to the YAML)
 
     def __post_init__(self):
         if self.type not in _TYPE_WORDS:
@@ -60,6 +61,8 @@ class Option:
         problem = self.check(value) if self.check else None
         if problem:
             raise ConfigError(f"{at}: {problem}, got {value!r}")
+        if self.path and value and not Path(value).is_file():
+            raise ConfigError(f"{at}: no such file {value}")
         return value
 
     def parse(self, text: str, where: str = "") -> Any:

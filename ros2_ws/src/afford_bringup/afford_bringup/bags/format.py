@@ -1,28 +1,32 @@
-"""rosbag2 bags (metadata.yaml + one MCAP file) written and read without rosbag2.
+"""rosbag2 bags (metadata.yaml + one MCAP file) without rosbag2, on the rosbags library.
 
-Layout of a bag directory BAG/:
+Writing is rosbags' rosbag2 Writer (version 9, MCAP storage): metadata.yaml, ros2msg
+schemas, channels with their offered QoS, CDR messages stamped with their receive time.
+Message definitions and type hashes come from rosbags' Jazzy type store; a type it does
+not know (a user's message) is registered from this install's .msg files. Two things
+stay by hand here, because rosbags cannot do them:
 
-    BAG/metadata.yaml   rosbag2 version 9, storage_identifier mcap, one entry per topic
-                        (name, type, serialization_format cdr, offered_qos_profiles,
-                        type_description_hash) with its message count; written on close
-    BAG/BAG_0.mcap      MCAP, profile "ros2": one ros2msg schema per type (the .msg text
-                        with its dependencies, as rosbag2 writes it), one channel per topic
-                        (channel metadata: offered_qos_profiles, topic_type_hash), CDR
-                        messages with log_time = receive time (ns, system clock)
+- crash safety: rosbags' MCAP storage keeps the open chunk in memory until it reaches
+  1 MiB, so a recorder killed outright would lose everything since; flush_chunk() ends
+  the chunk (the storage's close_chunk) and hands it to the OS once a second. Schemas and
+  channels live inside the chunk before their first message, so every complete chunk of
+  a torn file is readable;
+- reading a torn file: rosbags' Reader needs metadata.yaml and the MCAP summary, which a
+  killed recorder never wrote; BagReader streams the file with the mcap library up to its
+  last complete chunk instead, and repair() rewrites it whole.
 
-The MCAP file is chunked and every chunk is flushed to the OS as soon as it is written
-(when it reaches CHUNK_BYTES or when the recorder's timer says so, once a second), so a
-recorder killed outright leaves a file whose complete chunks are readable; schemas and
-channels live inside the chunks before their first message. `repair` rewrites such a
-file with a summary and writes metadata.yaml; `BagReader` reads it directly too.
+The MCAP file is named BAG/BAG_0.mcap, as `ros2 bag record` names it (rosbags would name
+it BAG/BAG.mcap). Messages decode with rosbags too, so reading a bag needs no rclpy.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import os
 import re
+import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,18 +36,13 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.base import TypesysError
 
 from sim_node.errors import AffordError
-
-ROSBAG2_VERSION = 9
-ROS_DISTRO = "jazzy"
-CHUNK_BYTES = 256 * 1024
-_PRIMITIVES = {
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-    "int32", "uint32", "int64", "uint64", "string", "wstring",
-}  # fmt: skip
-_INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 
 
 class BagError(AffordError):
@@ -76,8 +75,12 @@ def split_type(msg_type: str) -> tuple[str, str, str]:
     return parts[0], parts[1], parts[2]
 
 
+def _full(msg_type: str) -> str:
+    return "/".join(split_type(msg_type))
+
+
 def message_class(msg_type: str):
-    """The Python class of `pkg/msg/Name`; a BagError when this install lacks it."""
+    """The rclpy-side Python class of `pkg/msg/Name`; a BagError when this install lacks it."""
     pkg, sub, name = split_type(msg_type)
     try:
         return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
@@ -85,91 +88,38 @@ def message_class(msg_type: str):
         raise BagError(f"unknown message type {msg_type}: this ROS install has no {pkg}.{sub}.{name}") from None
 
 
-def _field_types(text: str, pkg: str) -> list[str]:
-    """The non-primitive types (as pkg/Name) that a .msg text uses."""
-    found = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
-        kind = line.split()[0]  # constants are of primitive types, so they drop out below
-        base = re.sub(r"\[.*\]$", "", kind)
-        base = base.split("<=")[0]
-        if base in _PRIMITIVES:
-            continue
-        if "/" not in base:
-            base = "std_msgs/Header" if base == "Header" else f"{pkg}/{base}"
-        found.append(base.replace("/msg/", "/"))
-    return found
+@functools.lru_cache(maxsize=1)
+def typestore():
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _known(msg_type: str) -> str:
+    """The type's full name, registered in the type store (from the .msg files if need be)."""
+    store, name = typestore(), _full(msg_type)
+    for _ in range(64):  # one registration per missing dependency
+        try:
+            store.generate_msgdef(name, ros_version=2)
+            return name
+        except (TypesysError, KeyError) as exc:
+            missing = re.search(r"[\w]+/msg/[\w]+", str(exc))
+            dep = missing.group(0) if missing else name
+            store.register(get_types_from_msg(_interface_file(dep, ".msg").read_text(), dep))
+    raise BagError(f"message type {msg_type}: its definition does not resolve")
+
+
+def definition(msg_type: str) -> tuple[str, str]:
+    """(ros2msg definition text as rosbag2 stores it, RIHS01 type hash)."""
+    name = _known(msg_type)
+    return typestore().generate_msgdef(name, ros_version=2)[0], typestore().hash_rihs01(name)
 
 
 def message_definition(msg_type: str) -> str:
-    """The ros2msg schema text of a type: its .msg file, then each dependency once after a
-    line of 80 '=' and `MSG: pkg/Name`, the concatenation rosbag2 stores."""
-    pkg, _, name = split_type(msg_type)
-    main = _interface_file(msg_type, ".msg").read_text()
-    parts, seen, todo = [main], {f"{pkg}/{name}"}, list(_field_types(main, pkg))
-    while todo:
-        dep = todo.pop(0)
-        if dep in seen:
-            continue
-        seen.add(dep)
-        dep_pkg, dep_name = dep.split("/")
-        text = _interface_file(f"{dep_pkg}/msg/{dep_name}", ".msg").read_text()
-        parts.append(f"{'=' * 80}\nMSG: {dep}\n{text}")
-        todo.extend(_field_types(text, dep_pkg))
-    return "\n".join(p.rstrip("\n") for p in parts) + "\n"
+    return definition(msg_type)[0]
 
 
-def type_hash(msg_type: str) -> str:
-    """The RIHS01 type description hash from the type's generated .json (what the graph
-    reports for a publisher of this type)."""
-    data = json.loads(_interface_file(msg_type, ".json").read_text())
-    return data["type_hashes"][0]["hash_string"]
-
-
-# --------------------------------------------------------------------------- QoS
-
-
-def _duration(ns: int) -> dict:
-    return {"sec": int(ns) // 1_000_000_000, "nsec": int(ns) % 1_000_000_000}
-
-
-def qos_to_dict(qos) -> dict:
-    """An rclpy QoSProfile as a rosbag2 version 9 offered_qos_profiles entry."""
-
-    def ns(value) -> int:
-        return int(getattr(value, "nanoseconds", 0))
-
-    return {
-        "history": qos.history.name.lower(),
-        "depth": int(qos.depth),
-        "reliability": qos.reliability.name.lower(),
-        "durability": qos.durability.name.lower(),
-        "deadline": _duration(ns(qos.deadline)),
-        "lifespan": _duration(ns(qos.lifespan)),
-        "liveliness": qos.liveliness.name.lower(),
-        "liveliness_lease_duration": _duration(ns(qos.liveliness_lease_duration)),
-        "avoid_ros_namespace_conventions": bool(qos.avoid_ros_namespace_conventions),
-    }
-
-
-def qos_from_dicts(profiles: list[dict], depth_floor: int = 1):
-    """One QoSProfile that matches every offered profile: reliable only if all are,
-    transient_local only if all are (a latched topic stays latched), the largest depth."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    if not profiles:
-        return QoSProfile(depth=max(10, depth_floor))
-    reliable = all(str(p.get("reliability", "reliable")).lower() == "reliable" for p in profiles)
-    latched = all(str(p.get("durability", "volatile")).lower() == "transient_local" for p in profiles)
-    depth = max([int(p.get("depth", 1) or 1) for p in profiles] + [depth_floor])
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
+def deserialize(data: bytes, msg_type: str):
+    """A message from its CDR bytes (rosbags' classes: the same field names as rclpy's)."""
+    return typestore().deserialize_cdr(data, _known(msg_type))
 
 
 # --------------------------------------------------------------------------- writing
@@ -184,16 +134,24 @@ class TopicInfo:
     definition: str = ""
     count: int = 0
 
-    def channel_metadata(self) -> dict[str, str]:
-        return {"offered_qos_profiles": yaml.safe_dump(self.qos, sort_keys=False), "topic_type_hash": self.type_hash}
-
 
 def mcap_path(bag: Path) -> Path:
     return bag / f"{bag.name}_0.mcap"
 
 
+class _Rosbag2Mcap(McapWriter):
+    """rosbags' MCAP storage, its file named as rosbag2 names it (renamed once created;
+    the open file follows the rename)."""
+
+    def __init__(self, path: Path, compression):
+        super().__init__(path, compression)
+        target = mcap_path(path)
+        self.path.rename(target)
+        self.path = target
+
+
 class BagWriter:
-    """Writes one bag directory. add_topic once per topic, then write(); close() writes
+    """Writes one bag directory: add_topic once per topic, then write(); close() writes
     the MCAP summary and metadata.yaml. flush_chunk() ends the current chunk now."""
 
     def __init__(self, bag: str | Path, overwrite: bool = False):
@@ -201,121 +159,58 @@ class BagWriter:
         if self.path.exists():
             if not overwrite:
                 raise BagError(f"{self.path} already exists; choose a new --out path")
-        self.path.mkdir(parents=True, exist_ok=overwrite)
-        self.file = mcap_path(self.path)
-        self._stream = open(self.file, "wb")
-        self._writer = Writer(self._stream, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
-        self._writer.start(profile="ros2", library="afford_bringup")
+            shutil.rmtree(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.STORAGE_PLUGINS = {StoragePlugin.MCAP: _Rosbag2Mcap}
+        self._writer.set_custom_data("written_by", "afford_bringup")
+        self._writer.open()
+        self.file = self._writer.storage.path
         self.topics: dict[str, TopicInfo] = {}
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
-        self._sequence = 0
-        self.start_ns: int | None = None
-        self.end_ns = 0
+        self._connections = {}
+        self._chunks = 0
         self.closed = False
 
     def add_topic(self, info: TopicInfo) -> None:
-        if info.name in self._channels:
+        if info.name in self._connections:
             return
-        if not info.definition:
-            info.definition = message_definition(info.type)
-        if not info.type_hash:
-            info.type_hash = type_hash(info.type)
-        if info.type not in self._schemas:
-            self._schemas[info.type] = self._writer.register_schema(
-                name=info.type, encoding="ros2msg", data=info.definition.encode()
-            )
+        if not (info.definition and info.type_hash):
+            text, digest = definition(info.type)
+            info.definition, info.type_hash = info.definition or text, info.type_hash or digest
         info.count = 0
         self.topics[info.name] = info
-        self._channels[info.name] = self._writer.register_channel(
-            topic=info.name, message_encoding="cdr", schema_id=self._schemas[info.type],
-            metadata=info.channel_metadata(),
+        self._connections[info.name] = self._writer.add_connection(
+            info.name, _full(info.type), msgdef=info.definition, rihs01=info.type_hash,
+            offered_qos_profiles=parse_qos(info.qos),
         )  # fmt: skip
 
     def update_qos(self, name: str, qos: list[dict], type_hash_value: str = "") -> None:
-        """Offered QoS and hash learnt after the topic was added (they go to metadata.yaml)."""
-        info = self.topics[name]
+        """Offered QoS learnt after the topic was added (it goes to metadata.yaml)."""
         if qos:
-            info.qos = qos
-        if type_hash_value:
-            info.type_hash = type_hash_value
+            self.topics[name].qos = qos
+            self._connections[name].ext.offered_qos_profiles[:] = parse_qos(qos)
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
-        before = self._stream.tell()
-        self._writer.add_message(
-            channel_id=self._channels[topic], log_time=log_time_ns, data=data,
-            publish_time=publish_time_ns if publish_time_ns is not None else log_time_ns, sequence=self._sequence,
-        )  # fmt: skip
-        self._sequence += 1
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self._writer.write(self._connections[topic], log_time_ns, data)
         self.topics[topic].count += 1
-        self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
-        self.end_ns = max(self.end_ns, log_time_ns)
-        if self._stream.tell() != before:  # the writer just wrote a full chunk
-            self._stream.flush()
+        storage = self._writer.storage
+        if len(storage.chunks) != self._chunks:  # the storage just ended a full chunk
+            self._chunks = len(storage.chunks)
+            storage.bio.flush()
 
     def flush_chunk(self) -> None:
-        """End the open chunk and hand it to the OS, so a SIGKILL loses nothing before it.
-        mcap's Writer (pinned 1.6.0) ends chunks only by size; this calls its own method."""
-        self._writer._Writer__finalize_chunk()
-        self._stream.flush()
+        """End the open chunk and hand it to the OS, so a SIGKILL loses nothing before it."""
+        storage = self._writer.storage
+        if storage is not None and storage.chunk.bio.tell():
+            storage.close_chunk()
+            self._chunks = len(storage.chunks)
+            storage.bio.flush()
 
     def close(self) -> Path:
-        if self.closed:
-            return self.path
-        self.closed = True
-        meta = metadata_dict(self.path, list(self.topics.values()), self.start_ns or 0, self.end_ns)
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
-        self._writer.finish()
-        self._stream.close()
-        write_metadata(self.path, meta)
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
         return self.path
-
-
-def metadata_dict(bag: Path, topics: list[TopicInfo], start_ns: int, end_ns: int) -> dict:
-    count = sum(t.count for t in topics)
-    name = mcap_path(bag).name
-    duration = max(0, end_ns - start_ns) if count else 0
-    return {
-        "rosbag2_bagfile_information": {
-            "version": ROSBAG2_VERSION,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start_ns},
-            "message_count": count,
-            "topics_with_message_count": [
-                {
-                    "topic_metadata": {
-                        "name": t.name,
-                        "type": t.type,
-                        "serialization_format": "cdr",
-                        "offered_qos_profiles": t.qos,
-                        "type_description_hash": t.type_hash,
-                    },
-                    "message_count": t.count,
-                }
-                for t in topics
-            ],
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [name],
-            "files": [
-                {
-                    "path": name,
-                    "starting_time": {"nanoseconds_since_epoch": start_ns},
-                    "duration": {"nanoseconds": duration},
-                    "message_count": count,
-                }
-            ],
-            "custom_data": {"written_by": "afford_bringup"},
-            "ros_distro": ROS_DISTRO,
-        }
-    }
-
-
-def write_metadata(bag: Path, meta: dict) -> None:
-    tmp = bag / "metadata.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
-    tmp.replace(bag / "metadata.yaml")
 
 
 # --------------------------------------------------------------------------- reading
@@ -327,7 +222,6 @@ class BagMessage:
     type: str
     data: bytes
     log_time_ns: int
-    publish_time_ns: int
 
 
 class BagReader:
@@ -390,9 +284,8 @@ class BagReader:
                         if channel is None:
                             raise BagError(f"{self.file}: message on unknown channel {record.channel_id}")
                         self.messages.append(
-                            BagMessage(channel.topic, self.topics[channel.topic].type, bytes(record.data),
-                                       record.log_time, record.publish_time)
-                        )  # fmt: skip
+                            BagMessage(channel.topic, self.topics[channel.topic].type, bytes(record.data), record.log_time)
+                        )
                         self.topics[channel.topic].count += 1
                     elif isinstance(record, Metadata):
                         self.loaded_metadata.update(record.metadata)
@@ -424,6 +317,11 @@ class BagReader:
             name=channel.topic, type=schema.name, qos=qos if isinstance(qos, list) else [],
             type_hash=channel.metadata.get("topic_type_hash", ""), definition=schema.data.decode(errors="replace"),
         )  # fmt: skip
+        if not self.topics[channel.topic].type_hash:  # rosbags keeps it in metadata.yaml only
+            try:
+                self.topics[channel.topic].type_hash = definition(schema.name)[1]
+            except (AffordError, TypesysError):
+                pass
 
     # ------------------------------------------------------------------ views
 
@@ -453,11 +351,12 @@ class BagReader:
                 yield m
 
     def decoded(self, topic: str):
-        """(log_time_ns, message) of one topic, deserialised with this install's types."""
-        from rclpy.serialization import deserialize_message
-
-        cls = message_class(self.topics[topic].type)
-        return [(m.log_time_ns, deserialize_message(m.data, cls)) for m in self.iter([topic])]
+        """(log_time_ns, message) of one topic, deserialised (rosbags; no rclpy)."""
+        msg_type = self.topics[topic].type
+        try:
+            return [(m.log_time_ns, deserialize(m.data, msg_type)) for m in self.iter([topic])]
+        except (TypesysError, KeyError, ValueError, IndexError) as exc:
+            raise BagError(f"{self.path}: {topic}: cannot decode its {msg_type} messages ({exc})") from None
 
     def check_types(self, topics: list[str]) -> None:
         for name in topics:
@@ -470,15 +369,12 @@ def repair(bag: str | Path) -> tuple[Path, int, bool]:
     reader = BagReader(bag)
     bag_dir = reader.file.parent if reader.path.is_file() else reader.path
     tmp_dir = bag_dir.parent / f".{bag_dir.name}.repair"
-    if tmp_dir.exists():
-        for p in tmp_dir.iterdir():
-            p.unlink()
-        tmp_dir.rmdir()
+    shutil.rmtree(tmp_dir, ignore_errors=True)
     writer = BagWriter(tmp_dir)
     for info in reader.topics.values():
         writer.add_topic(TopicInfo(info.name, info.type, info.qos, info.type_hash, info.definition))
     for m in reader.messages:
-        writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+        writer.write(m.topic, m.data, m.log_time_ns)
     writer.close()
     target = mcap_path(bag_dir)
     mcap_path(tmp_dir).replace(target)
@@ -487,9 +383,10 @@ def repair(bag: str | Path) -> tuple[Path, int, bool]:
     meta = yaml.safe_load((tmp_dir / "metadata.yaml").read_text())
     meta["rosbag2_bagfile_information"]["relative_file_paths"] = [target.name]
     meta["rosbag2_bagfile_information"]["files"][0]["path"] = target.name
-    write_metadata(bag_dir, meta)
-    (tmp_dir / "metadata.yaml").unlink()
-    tmp_dir.rmdir()
+    tmp = bag_dir / "metadata.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
+    tmp.replace(bag_dir / "metadata.yaml")
+    shutil.rmtree(tmp_dir)
     return bag_dir, len(reader.messages), reader.complete
 
 

@@ -44,7 +44,7 @@ class FoxgloveSink:
         if qos:
             self.topics[name].qos = qos
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
         self._channels[topic].log(data, log_time=log_time_ns)
         self.topics[topic].count += 1
 

@@ -32,7 +32,8 @@ from sim_node.errors import AffordError
 
 from afford_bringup.launch.processes import cpu_seconds, die_with_parent, ros_environment, stop_group
 
-from .format import BagWriter, TopicInfo, message_class, qos_from_dicts, qos_to_dict
+from .format import BagWriter, TopicInfo, message_class
+from .qos import qos_from_dicts, qos_to_dict
 
 DISCOVERY_PERIOD_S = 0.1
 FLUSH_PERIOD_S = 1.0

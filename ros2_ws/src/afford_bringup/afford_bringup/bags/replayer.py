@@ -15,7 +15,8 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
-from .format import BagReader, message_class, qos_from_dicts
+from .format import BagReader, message_class
+from .qos import qos_from_dicts
 
 SETTLE_S = 0.5  # after creating publishers, let subscribers discover them
 ACK_TIMEOUT_S = 5.0

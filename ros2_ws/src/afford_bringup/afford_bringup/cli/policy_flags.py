@@ -64,13 +64,9 @@ def policy_values(args, policy: str, extra: tuple[str, ...] = ()) -> dict:
             print(f"note: {flag} does not apply to policy {policy} (its options: {taken}); ignored", file=sys.stderr)
             continue
         opt = known[name]
-        value = opt.validate(raw, flag) if isinstance(raw, bool) else opt.parse(str(raw), flag)
-        if opt.path and value:
-            path = Path(value).resolve()
-            if not path.is_file():
-                raise ConfigError(f"{flag}: no such file {path}")
-            value = str(path)
-        values[name] = value
+        if opt.path and raw:
+            raw = str(Path(raw).resolve())
+        values[name] = opt.validate(raw, flag) if isinstance(raw, bool) else opt.parse(str(raw), flag)
     return values
 
 

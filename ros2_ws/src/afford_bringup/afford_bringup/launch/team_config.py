@@ -114,13 +114,9 @@ def _robot_values(raw: Any, policy: str, where: str, relative_to: Path) -> dict:
         if key not in known:
             _fail(f"{where}.{key}", f"unknown key (allowed: policy, {', '.join(known)})")
         opt = known[key]
-        value = opt.validate(value, f"{where}.{key}")
-        if opt.path and value:
-            path = (relative_to / value).resolve()
-            if not path.is_file():
-                _fail(f"{where}.{key}", f"no such file {path}")
-            value = str(path)
-        values[key] = value
+        if opt.path and isinstance(value, str) and value:
+            value = str((relative_to / value).resolve())
+        values[key] = opt.validate(value, f"{where}.{key}")
     return values
 
 
