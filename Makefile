@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.dev-installed
 PACKAGES := sim_node policies afford_nodes ros2_ws/src/afford_bringup
 SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 
@@ -11,7 +12,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test bench bench-ros bench-env clean
+.PHONY: venv demo test lint colcon bench bench-ros bench-env clean
 
 venv: $(STAMP)
 
@@ -27,6 +28,20 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
+$(DEV_STAMP): $(STAMP) requirements-dev.txt
+	$(BIN)/python -m pip install --quiet -r requirements-dev.txt
+	touch $@
+
+lint: $(DEV_STAMP)
+	$(BIN)/ruff check .
+
+# Build the workspace as a ROS 2 user does, then use the installed `afford` from a
+# sourced shell, outside the checkout.
+colcon: $(DEV_STAMP)
+	cd ros2_ws && ../$(BIN)/colcon build --event-handlers console_direct- --base-paths src
+	. ros2_ws/install/setup.sh && cd /tmp && afford solve $(CURDIR)/ros2_ws/demo_scenario.json --planner greedy \
+	  && python -c "import afford_bringup, sys; sys.exit(0 if '/install/' in afford_bringup.__file__ else 'not the installed package')"
+
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
 
@@ -38,4 +53,4 @@ bench-env: $(STAMP)
 bench: bench-ros bench-env
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache ros2_ws/build ros2_ws/install ros2_ws/log

@@ -8,7 +8,12 @@
   <license>Apache-2.0</license>
 
   <exec_depend>sim_node</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <exec_depend>python3-pettingzoo-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

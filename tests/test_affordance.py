@@ -42,8 +42,8 @@ def close(actual, expected):
 
 def test_defaults():
     # rho defaults to the arena diagonal 2*sqrt(2), delta to the visit radius 0.1.
-    assert RHO == pytest.approx(2 * math.sqrt(2))
-    assert DELTA == pytest.approx(0.1)
+    assert pytest.approx(2 * math.sqrt(2)) == RHO
+    assert pytest.approx(0.1) == DELTA
 
 
 # --------------------------------------------------------------------------- ego terms

@@ -17,14 +17,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import REPO, afford
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.records import Message
 from mcap_ros2.decoder import DecoderFactory
-
-from conftest import REPO, afford
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -39,9 +37,9 @@ def independent_messages(mcap_file: Path) -> list[tuple[str, int, bytes, object]
 @pytest.fixture(scope="module")
 def team_bag(tmp_path_factory):
     """One recorded demo team run (processes), shared by the tests that only read it."""
-    from afford_bringup.launch.processes import clean_stale_shm
-
     from conftest import _domain_id
+
+    from afford_bringup.launch.processes import clean_stale_shm
 
     out = tmp_path_factory.mktemp("team_bag")
     shutil.copy(REPO / "ros2_ws" / "demo_scenario.json", out / "scenario.json")
@@ -159,8 +157,8 @@ def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp
 
 
 def test_recorded_inputs_replayed_through_the_world_reproduce_the_summary(team_bag):
-    from afford_bringup.bags.format import BagReader, episode_summaries
     from afford_bringup.bags.counterfactual import rescore
+    from afford_bringup.bags.format import BagReader, episode_summaries
 
     bag, _ = team_bag
     (recorded,) = episode_summaries(BagReader(bag))
@@ -344,10 +342,9 @@ def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
 def test_foxglove_live_view(tmp_path, ros_env):
     import socket
 
+    from foxglove_client import FoxgloveClient
     from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock
-
-    from foxglove_client import FoxgloveClient
 
     config = tmp_path / "live.yaml"
     config.write_text(yaml.safe_dump({

@@ -10,8 +10,8 @@ import sys
 
 import pytest
 import yaml
-
 from conftest import REPO, afford, afford_here, one_error
+
 from sim_node.scenario import generate_continuous, save
 
 ENV = dict(os.environ)

@@ -10,8 +10,8 @@ import json
 
 import pytest
 import yaml
-
 from conftest import REPO, afford_here, one_error
+
 from sim_node.grid_patterns import generate_grid, save_grid
 from sim_node.scenario import generate_continuous, save
 

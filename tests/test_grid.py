@@ -10,8 +10,8 @@ import networkx as nx
 import numpy as np
 import pytest
 import torch
-
 from conftest import REPO
+
 from sim_node.errors import MapError, ScenarioError
 from sim_node.grid import GridDynamics, from_obstacles, grid_graph, load_movingai, parse_movingai
 from sim_node.grid_patterns import PATTERNS, generate_grid, save_grid
@@ -141,8 +141,8 @@ def test_makespan_counts_moves_and_start_cell_targets_count_at_zero():
             [(0, 0, 0.9), (4, 3, 0.35)], [(4, 0, 0.8), (0, 3, 0.4), (4, 3, 0.3)], obstacles=WALL, max_steps=30
         )
     )
-    from sim_node.episode import rollout
     from policies.registry import make_policy
+    from sim_node.episode import rollout
 
     result, _ = rollout(s, make_policy("greedy").act)
     assert result.visits == [[0, 2, 1], [3, 1, 0], [10, 0, 0]]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import pytest
-
 from conftest import REPO, afford
 
 ENV = dict(os.environ)
@@ -25,7 +25,7 @@ def write_scenario(tmp_path, *extra: str) -> str:
 
 def test_scenario_then_every_planner_solves_it(tmp_path):
     scenario = write_scenario(tmp_path)
-    data = json.loads(open(scenario).read())
+    data = json.loads(Path(scenario).read_text())
     assert data["world"] == "grid" and data["grid"]["width"] == 10 and len(data["targets"]) == 5
     results = {}
     for planner in ("greedy", "affordance", "cbba", "sga", "exact"):

@@ -271,9 +271,8 @@ def test_train_refuses_an_impossible_config_before_any_work(tmp_path, args, mess
 
 
 def test_eval_json_matches_the_batched_rollout(tmp_path):
-    from sim_node.episode import rollout_batch
-
     from policies.heuristics import Greedy
+    from sim_node.episode import rollout_batch
 
     proc = _afford("eval", "--policy", "greedy", "--episodes", "30", "--seed", "5000", "--json", str(tmp_path / "e.json"))
     assert proc.returncode == 0, proc.stderr

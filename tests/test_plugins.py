@@ -8,8 +8,8 @@ import json
 
 import pytest
 import yaml
-
 from conftest import REPO, afford, afford_here, one_error
+
 from sim_node.scenario import generate_continuous, save
 
 EXAMPLES = REPO / "examples"

@@ -11,7 +11,10 @@ from sim_node.rewards import RewardConfig, visit_and_reward
 F64 = torch.float64
 
 
-def run(dist, cap, req, visited=None, credit=None, config=RewardConfig()):
+DEFAULT = RewardConfig()
+
+
+def run(dist, cap, req, visited=None, credit=None, config=DEFAULT):
     """Batch-1 call on python lists: dist [N][M]; returns (rewards, winner, visited, credit)
     as python lists of the single environment."""
     n, m = len(cap), len(req)

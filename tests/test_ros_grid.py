@@ -5,16 +5,12 @@ exactly the visits of the in-process rollout of the same team."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
+from conftest import afford
 
-from conftest import REPO, afford
 from policies.cbba import CBBASession, cbba
 from policies.plans import PathScore, instance_of
 from sim_node.grid_patterns import generate_grid, save_grid

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import REPO, afford
 
 from afford_bringup.launch.team_config import in_process_policy, load_team
-from conftest import REPO, afford
 from sim_node.episode import rollout
 
 MIXED_TEAM = {

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from conftest import REPO
 
 CKPT = str(REPO / "policies" / "checkpoints" / "affordance_mappo.pt")
@@ -234,3 +233,37 @@ def test_verbs_register_themselves_without_back_imports():
         text = path.read_text()
         assert "from afford_bringup.cli import" not in text and "from . import cli" not in text, path
         assert "sys.modules" not in text, path
+
+
+# How an imported module is named as a dependency in package.xml (rosdep keys; "-pip" for
+# those rosdep installs with pip). The peers of `afford bench env` (vmas, mpe2) are
+# benchmark-only (requirements-bench.txt) and not dependencies of the package.
+ROSDEP = {
+    "numpy": "python3-numpy", "scipy": "python3-scipy", "torch": "python3-torch", "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib", "imageio": "python3-imageio", "imageio_ffmpeg": "python3-imageio-ffmpeg-pip",
+    "tqdm": "python3-tqdm", "gymnasium": "python3-gymnasium-pip", "pettingzoo": "python3-pettingzoo-pip",
+    "mcap": "python3-mcap-pip", "rosbags": "python3-rosbags-pip", "foxglove": "python3-foxglove-sdk-pip",
+}  # fmt: skip
+BENCH_ONLY = {"vmas", "mpe2"}
+
+
+@pytest.mark.parametrize(
+    "package, folder",
+    [("sim_node", "sim_node"), ("policies", "policies"), ("afford_nodes", "afford_nodes"),
+     ("afford_bringup", "ros2_ws/src/afford_bringup")],
+)  # fmt: skip
+def test_package_xml_lists_every_import(package, folder):
+    import xml.etree.ElementTree as ET
+
+    root = REPO / folder
+    declared = {e.text for e in ET.parse(root / "package.xml").getroot() if e.tag in ("exec_depend", "depend")}
+    imported = set()
+    for path in (root / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                imported.add(node.module.split(".")[0])
+    needed = {ROSDEP.get(m, m) for m in imported - set(sys.stdlib_module_names) - BENCH_ONLY - {package}}
+    assert needed <= declared, sorted(needed - declared)
+    assert declared <= needed, f"declared but not imported: {sorted(declared - needed)}"

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sim_node.scenario import generate_continuous
 from sim_node.dynamics import ACTIONS, ContinuousDynamics
+from sim_node.scenario import generate_continuous
 from sim_node.world import World
 
 F32 = torch.float32

@@ -17,7 +17,7 @@ is dropped on arrival (the policy's check_payload). An exchange that hears from 
 from __future__ import annotations
 
 import json
-from typing import Callable
+from collections.abc import Callable
 
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import String

@@ -70,7 +70,7 @@ class TrainConfig:
     def rewards(self) -> RewardConfig:
         return RewardConfig(step_bonus=self.step_bonus, global_bonus=VARIANTS[self.variant][1], delta=self.delta)
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         if self.variant not in VARIANTS:
             raise ConfigError(f"unknown variant {self.variant!r}; known variants: {', '.join(VARIANTS)}")
         for name in ("robots", "targets", "max_steps", "envs", "rollout", "epochs", "minibatches", "hidden"):
@@ -97,6 +97,6 @@ class TrainConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})

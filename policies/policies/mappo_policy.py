@@ -12,9 +12,9 @@ import torch
 from sim_node.world import TeamView
 
 from .base import Policy
-from .options import CHECKPOINT_OPTION, SAMPLE_OPTION
 from .mappo_checkpoint import CheckpointError, load_actor
 from .observations import observe
+from .options import CHECKPOINT_OPTION, SAMPLE_OPTION
 
 
 class MappoPolicy(Policy):
@@ -39,9 +39,6 @@ class MappoPolicy(Policy):
         b, n = view.capabilities.shape
         obs = observe(view, self.config.layout, self.config.rho, self.config.delta).flat()
         logits = self.actor(obs)
-        if self.sample:
-            actions = torch.multinomial(logits.softmax(-1), 1, generator=self._generator).squeeze(-1)
-        else:
-            actions = logits.argmax(-1)
+        actions = torch.multinomial(logits.softmax(-1), 1, generator=self._generator).squeeze(-1) if self.sample else logits.argmax(-1)
         return actions.view(b, n)
 

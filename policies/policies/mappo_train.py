@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from sim_node.errors import ConfigError
 from sim_node.episode import rollout_batch
+from sim_node.errors import ConfigError
 from sim_node.scenario import generate_continuous, sample_continuous
 from sim_node.world import World
 

@@ -47,7 +47,7 @@ class Observation:
     targets: torch.Tensor  # [B, N, M, Ft]
     mates: torch.Tensor  # [B, N, N-1, Fm]
 
-    def flat(self) -> "Observation":
+    def flat(self) -> Observation:
         """Robots as batch rows: [B*N, ...], for the networks."""
         b, n = self.ego.shape[:2]
         return Observation(
@@ -56,7 +56,7 @@ class Observation:
             self.mates.reshape(b * n, *self.mates.shape[2:]),
         )
 
-    def index(self, rows) -> "Observation":
+    def index(self, rows) -> Observation:
         return Observation(self.ego[rows], self.targets[rows], self.mates[rows])
 
 
@@ -101,10 +101,7 @@ def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Obs
     dist = view.distances()
     dist = torch.where(able, dist, torch.full_like(dist, 4.0))
     others = _others(n)
-    if n > 1:
-        nearest_other = dist[:, others].min(dim=2).values  # [B, N, M]
-    else:
-        nearest_other = torch.full_like(dist, 4.0)
+    nearest_other = dist[:, others].min(dim=2).values if n > 1 else torch.full_like(dist, 4.0)  # [B, N, M]
     frac_able = able.float().mean(1, keepdim=True).expand_as(dist)
     targets = torch.cat([obs.targets, nearest_other.unsqueeze(-1), frac_able.unsqueeze(-1)], dim=-1)
     ego = torch.cat([obs.ego, elapsed.view(b, 1, 1).expand(b, n, 1).to(obs.ego.dtype)], dim=-1)

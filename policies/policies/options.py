@@ -15,9 +15,10 @@ defined once below and listed by each policy that takes them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from sim_node.errors import ConfigError
 

@@ -21,9 +21,9 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from sim_node.dynamics import ACTIONS
 from sim_node.rewards import RewardConfig
 from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, sample_continuous
-from sim_node.dynamics import ACTIONS
 from sim_node.world import World
 
 from .observations import EGO_FEATURES, LAYOUTS, MATE_FEATURES, observe, target_features
@@ -54,11 +54,11 @@ class AffordParallelEnv(ParallelEnv):
         self._gen = torch.Generator().manual_seed(0)
         self.world: World | None = None
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache  # noqa: B019  (PettingZoo's own pattern: one space object per agent)
     def observation_space(self, agent):
         return spaces.Box(-np.inf, np.inf, shape=(self._size,), dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache  # noqa: B019
     def action_space(self, agent):
         return spaces.Discrete(len(ACTIONS))
 

@@ -40,7 +40,7 @@ def is_builtin(name: str) -> bool:
     return name in BUILTIN
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def policy_class(name: str) -> type[Policy]:
     """The class of a policy name (built-in or `module:Class`)."""
     if name in BUILTIN:
@@ -83,7 +83,7 @@ def options_of(name: str) -> tuple[Option, ...]:
     return policy_class(name).options
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def builtin_options() -> dict[str, Option]:
     """Every option of the built-in policies, by name (shared ones listed once)."""
     out: dict[str, Option] = {}

@@ -10,8 +10,8 @@ the last visit, 0 if none), credit (targets completed per robot name), visits as
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import torch
 
@@ -34,7 +34,7 @@ class EpisodeResult:
     travel: float = 0.0  # distance moved by all robots (grid: moves)
 
     @classmethod
-    def from_world(cls, world: World, scenario: Scenario, env: int = 0, **extra) -> "EpisodeResult":
+    def from_world(cls, world: World, scenario: Scenario, env: int = 0, **extra) -> EpisodeResult:
         names = scenario.robot_names
         by, ticks = world.visited_by[env].tolist(), world.visit_tick[env].tolist()
         visits = sorted([t, j, r] for j, (r, t) in enumerate(zip(by, ticks)) if r >= 0)

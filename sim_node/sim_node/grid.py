@@ -33,8 +33,8 @@ import torch
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 
-from .errors import MapError
 from .dynamics import ACTIONS
+from .errors import MapError
 
 FREE_CHARS = ".GS"
 BLOCKED_CHARS = "@OTW"
@@ -55,7 +55,7 @@ class GridMap:
     def width(self) -> int:
         return int(self.blocked.shape[1])
 
-    def same_as(self, other: "GridMap") -> bool:
+    def same_as(self, other: GridMap) -> bool:
         return self.blocked.shape == other.blocked.shape and bool((self.blocked == other.blocked).all())
 
     def inside(self, x: int, y: int) -> bool:

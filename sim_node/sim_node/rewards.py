@@ -33,7 +33,7 @@ class RewardConfig:
     bonus: float = 5.0  # c_bonus
 
     @classmethod
-    def global_rewards(cls) -> "RewardConfig":
+    def global_rewards(cls) -> RewardConfig:
         """The paper's 'global team rewards' variant: step bonus plus global bonus."""
         return cls(step_bonus=True, global_bonus=True)
 

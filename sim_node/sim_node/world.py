@@ -75,7 +75,7 @@ class World:
         self._visit(torch.ones(b, dtype=torch.bool))
 
     @classmethod
-    def from_scenarios(cls, scenarios: list, rewards: RewardConfig | None = None) -> "World":
+    def from_scenarios(cls, scenarios: list, rewards: RewardConfig | None = None) -> World:
         """The batched world of these scenarios (one kind, team size and target count)."""
         shapes = {(len(s.robots), len(s.targets)) for s in scenarios}
         if len(shapes) != 1:
@@ -92,7 +92,7 @@ class World:
         )
 
     @classmethod
-    def from_view(cls, view: TeamView, max_steps, rewards: RewardConfig | None = None) -> "World":
+    def from_view(cls, view: TeamView, max_steps, rewards: RewardConfig | None = None) -> World:
         """A world whose tick 0 is what a view shows (replaying recorded inputs)."""
         return cls(
             positions=view.positions.clone(),

@@ -21,6 +21,7 @@ it BAG/BAG.mcap). Messages decode with rosbags too, so reading a bag needs no rc
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import json
@@ -28,9 +29,9 @@ import os
 import re
 import shutil
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import yaml
 from mcap.exceptions import McapError
@@ -318,10 +319,8 @@ class BagReader:
             type_hash=channel.metadata.get("topic_type_hash", ""), definition=schema.data.decode(errors="replace"),
         )  # fmt: skip
         if not self.topics[channel.topic].type_hash:  # rosbags keeps it in metadata.yaml only
-            try:
+            with contextlib.suppress(AffordError, TypesysError):
                 self.topics[channel.topic].type_hash = definition(schema.name)[1]
-            except (AffordError, TypesysError):
-                pass
 
     # ------------------------------------------------------------------ views
 

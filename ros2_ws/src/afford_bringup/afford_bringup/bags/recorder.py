@@ -16,6 +16,7 @@ FLUSH_PERIOD_S, so a SIGKILL loses at most that much.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -27,10 +28,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from afford_bringup.launch.processes import cpu_seconds, die_with_parent, ros_environment, stop_group
 from sim_node import ros_io, topics
 from sim_node.errors import AffordError
-
-from afford_bringup.launch.processes import cpu_seconds, die_with_parent, ros_environment, stop_group
 
 from .format import BagWriter, TopicInfo, message_class
 from .qos import qos_from_dicts, qos_to_dict
@@ -224,10 +224,8 @@ def record(
     try:
         node = Recorder(writer, patterns, known, status_file, node_name=node_name, optional=optional)
         end = time.monotonic() + duration_s if duration_s else None
-        try:
+        with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a recording ends
             ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)
-        except KeyboardInterrupt:
-            pass  # Ctrl-C is how a recording ends
     finally:
         if node is not None:
             node.destroy_node()
@@ -260,7 +258,7 @@ class TeamRecording:
         what = "recorder" if self.bag is not None else "foxglove"
         self.status = run_dir / f"{what}.status"
         self.log_path = run_dir / f"{what}.log"
-        self._log = open(self.log_path, "wb")
+        self._log = open(self.log_path, "wb")  # noqa: SIM115  (the recorder's log, open while it runs)
         sink = ["--out", str(self.bag)] if self.bag is not None else ["--foxglove-port", str(foxglove_port)]
         argv = [sys.executable, "-m", "afford_bringup.bags.recorder", *sink, "--status-file", str(self.status),
                 "--world", world, *(["--exchanges", *exchanges] if exchanges else []), "--team-robots", *robot_names]  # fmt: skip

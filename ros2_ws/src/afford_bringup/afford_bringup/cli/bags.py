@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sim_node.errors import ConfigError
-
 from afford_bringup.argtypes import positive
 from afford_bringup.report import check_out, write_json
+from sim_node.errors import ConfigError
 
 from .policy_flags import add_policy_flags, flag_value, given_flags, policy_values
 

@@ -8,10 +8,9 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from sim_node.errors import ConfigError
-
 from afford_bringup.argtypes import count
 from afford_bringup.report import check_out, write_json
+from sim_node.errors import ConfigError
 
 from .policy_flags import add_policy_flags, policy_values
 

@@ -9,10 +9,9 @@ makespan in ticks; in arena units in the continuous world, where it is not).
 
 from __future__ import annotations
 
-from sim_node.errors import ConfigError
-
 from afford_bringup.argtypes import count, fraction
 from afford_bringup.report import check_out, result_table, write_json
+from sim_node.errors import ConfigError
 
 from .policy_flags import add_policy_flags, policy_values, refuse_flags
 

@@ -10,6 +10,7 @@ makes. Segments still in use by any process, ours or not, are left alone.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import fcntl
 import os
@@ -39,26 +40,20 @@ def ros_environment(python_path: list[str] | None = None) -> dict[str, str]:
 def die_with_parent() -> None:
     """preexec_fn of a child: its own process group, and SIGTERM when the parent dies."""
     os.setpgrp()
-    try:
+    with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 def stop_group(proc: subprocess.Popen, grace_s: float = GRACE_S) -> int:
     """SIGINT to the child's process group, SIGKILL if it is not gone after grace_s."""
     if proc.poll() is None:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGINT)
-        except ProcessLookupError:
-            pass
         try:
             proc.wait(timeout=grace_s)
         except subprocess.TimeoutExpired:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
             proc.wait()
     return proc.returncode
 
@@ -73,7 +68,7 @@ class NodeProcesses:
         self._logs = []
 
     def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        log = None if self.verbose else open(self.log_dir / f"{name}.log", "wb")
+        log = None if self.verbose else open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115  (closed in stop())
         if log is not None:
             self._logs.append(log)
         self.procs[name] = subprocess.Popen(
@@ -96,10 +91,8 @@ class NodeProcesses:
         """Stop every child (all interrupted at once, then each waited for)."""
         for p in self.procs.values():
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
         for p in self.procs.values():
             stop_group(p)
         for log in self._logs:
