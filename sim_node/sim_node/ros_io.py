@@ -115,8 +115,8 @@ def wait_acked(node, timeout_s: float = 2.0) -> None:
 
 def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     """The main() of a node process: init, build, spin until done(node) or a signal, then
-    (once done) wait for subscribers' acks and shut down. A configuration error is one line
-    `<label>: error: ...` and exit code 2."""
+    (once done) wait for subscribers' acks and shut down. A configuration error, or a node
+    that stops with its `error` set, is one line `<label>: error: ...` and exit code 2."""
     import sys
 
     limit_torch_threads()
@@ -125,6 +125,8 @@ def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     try:
         node = make_node()
         spin_until([node], lambda: done(node))
+        if getattr(node, "error", None):
+            raise AffordError(node.error)
         if done(node):
             wait_acked(node)
     except AffordError as exc:

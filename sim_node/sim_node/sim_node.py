@@ -66,6 +66,7 @@ class SimNode(Node):
         self._result_file, self._markers_on = p["result_file"], p["markers"]
         self._await_subscribers = set(p["await_subscribers"])
         self.finished = False
+        self.error: str | None = None  # why the run stopped early (the node then exits with it)
         self.results: list[dict] = []
 
         names = self._scenarios[0].robot_names
@@ -179,9 +180,8 @@ class SimNode(Node):
                 return
             self._start_timer.cancel()
             if nodes:
-                raise AffordError(
-                    f"{', '.join(nodes)}: still missing after start_timeout_s = {self._start_timeout_s:g} s; not starting"
-                )
+                self.error = f"{', '.join(nodes)}: still missing after start_timeout_s = {self._start_timeout_s:g} s; not starting"
+                return
             self.get_logger().warning(
                 f"team incomplete after {waited:.0f} s ({', '.join(robots)}); starting with whoever is there"
             )
@@ -362,7 +362,7 @@ class SimNode(Node):
 
 def main(args=None) -> int:
     def done(node: SimNode) -> bool:
-        return node.finished and node.get_parameter("exit_when_done").value
+        return node.error is not None or (node.finished and node.get_parameter("exit_when_done").value)
 
     return ros_io.run_node("sim_node", SimNode, done, args=args)
 

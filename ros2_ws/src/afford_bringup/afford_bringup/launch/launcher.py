@@ -81,6 +81,9 @@ def _run_processes(config: TeamConfig, run_dir: Path, params_file: Path, verbose
                     print(f"warning: {name} exited with code {p.returncode}:\n{procs.log_tail(name)}", file=sys.stderr)
             time.sleep(0.05)
         if sim.returncode != 0:
+            said = [line for line in procs.log_tail("sim", 200).splitlines() if line.startswith("sim_node: error: ")]
+            if said:
+                raise AffordError(f"the simulator stopped: {said[-1].removeprefix('sim_node: error: ')}")
             raise AffordError(f"the simulator exited with code {sim.returncode}:\n{procs.log_tail('sim')}")
     finally:
         procs.stop()
@@ -108,7 +111,9 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
             values = dict(params[f"/{robot.name}/robot_node"])
             nodes.append(RobotNode(namespace=f"/{robot.name}", parameter_overrides=overrides(values)))
         deadline = time.monotonic() + timeout_s
-        spin_until(nodes, lambda: sim.finished or time.monotonic() > deadline)
+        spin_until(nodes, lambda: sim.finished or sim.error is not None or time.monotonic() > deadline)
+        if sim.error is not None:
+            raise AffordError(f"the simulator stopped: {sim.error}")
         if not sim.finished:
             raise AffordError(f"the team did not finish within {timeout_s:.0f} s")
         for node in nodes:
