@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import REPO, afford
+from conftest import REPO, afford, afford_here
 
 ENV = dict(os.environ)
 
@@ -68,7 +68,7 @@ def test_team_config_mixes_planners_in_solve(tmp_path):
     ],
 )
 def test_scenario_errors_are_one_line(tmp_path, args, message):
-    proc = afford("scenario", "--world", "grid", "--out", str(tmp_path / "x.json"), *args, env=ENV)
+    proc = afford_here("scenario", "--world", "grid", "--out", str(tmp_path / "x.json"), *args)
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
 
@@ -80,7 +80,7 @@ def test_solve_rejects_a_bad_grid_scenario(tmp_path):
         "robots": [{"name": "robot_0", "x": 1, "y": 1, "capability": 0.5}],
         "targets": [{"x": 0, "y": 0, "requirement": 0.4}],
     }))  # fmt: skip
-    proc = afford("solve", str(bad), "--planner", "greedy", env=ENV)
+    proc = afford_here("solve", str(bad), "--planner", "greedy")
     assert proc.returncode == 2 and "robots[0]: robot on blocked cell (1, 1)" in proc.stderr
     assert "Traceback" not in proc.stderr
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import afford_here
 
 from policies import mappo_checkpoint as ckpt
 from policies.affordance import affordance
@@ -265,7 +266,7 @@ def _afford(*args):
     ],
 )
 def test_train_refuses_an_impossible_config_before_any_work(tmp_path, args, message):
-    proc = _afford("train", *args, "--out", str(tmp_path / "x.pt"))
+    proc = afford_here("train", *args, "--out", str(tmp_path / "x.pt"))
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "x.pt").exists()
 
@@ -290,7 +291,7 @@ def test_eval_json_matches_the_batched_rollout(tmp_path):
 def test_eval_with_a_bad_checkpoint(tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_text("hello")
-    proc = _afford("eval", "--checkpoint", str(junk))
+    proc = afford_here("eval", "--checkpoint", str(junk))
     assert proc.returncode == 2 and "not a readable checkpoint" in proc.stderr and "Traceback" not in proc.stderr
 
 

@@ -135,3 +135,32 @@ def test_replay_stopped_by_a_signal_from_a_script(tmp_path, ros_env):
         assert replay.returncode == code, (extra, out, err)
         assert "Traceback" not in err and "RCLError" not in err, err
         assert "replayed" in out and "interrupted" in out
+
+
+def test_a_simulator_whose_robots_all_dropped_out_steps_on(ros_env, tmp_path):
+    """No robot ever answers: after max_missed deadlines each is no longer awaited, and the
+    episode steps on to its step limit through the executor (it used to recurse per tick
+    and die with RecursionError)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from sim_node import ros_io
+    from sim_node.scenario import generate_continuous, save
+    from sim_node.sim_node import SimNode
+
+    save(generate_continuous(3, 3, seed=5, max_steps=3000), tmp_path / "s.json")
+    rclpy.init(args=["--ros-args", "--log-level", "error"])
+    try:
+        sim = SimNode(parameter_overrides=[
+            Parameter("scenario_file", value=str(tmp_path / "s.json")), Parameter("start_timeout_s", value=0.2),
+            Parameter("deadline_s", value=0.05), Parameter("markers", value=False),
+        ])  # fmt: skip
+        deadline = time.monotonic() + 120
+        ros_io.spin_until([sim], lambda: sim.finished or time.monotonic() > deadline)
+        sim.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert sim.finished and sim.error is None
+    (result,) = sim.results
+    assert result["steps"] == 3000 and result["targets_completed"] < 3
+    assert result["missed_deadlines"] == {f"robot_{i}": 3 for i in range(3)}
