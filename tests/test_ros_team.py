@@ -148,11 +148,11 @@ def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
         refused = afford("policy", "robot_0", "nonsense", "--timeout", "30", env=ros_env, timeout=60)
         assert refused.returncode == 2
         assert "unknown policy 'nonsense'" in refused.stderr and "Traceback" not in refused.stderr
-        refused = afford("policy", "robot_0", "no_such_module:Planner", "--timeout", "30", env=ros_env, timeout=60)
-        assert refused.returncode == 2 and "cannot import no_such_module" in refused.stderr
         pid = _robot_pid(ros_env["ROS_DOMAIN_ID"], "robot_4")
         assert pid is not None
         subprocess.run(["kill", "-9", str(pid)], check=True)
+        refused = afford("policy", "robot_0", "no_such_module:Planner", "--timeout", "30", env=ros_env, timeout=60)
+        assert refused.returncode == 2 and "cannot import no_such_module" in refused.stderr
         out, err = team.communicate(timeout=120)
     finally:
         if team.poll() is None:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import sys
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -41,8 +40,6 @@ from .exchange_link import ExchangeLink
 from .settings import robot_options
 from .teammates import TeamModel
 from .view import team_view
-
-_DESCRIPTION_TYPES = {"nav_msgs/msg/OccupancyGrid": OccupancyGrid}
 
 
 class RobotNode(Node):
@@ -95,7 +92,7 @@ class RobotNode(Node):
             if kind.description_topic:
                 entry = topics.find(kind.description_topic)
                 self.create_subscription(
-                    _DESCRIPTION_TYPES[entry.type], entry.path(), lambda msg, k=kind: self._on_description(k, msg),
+                    messages.message_class(entry.type), entry.path(), lambda msg, k=kind: self._on_description(k, msg),
                     ros_io.reader_qos(entry),
                 )  # fmt: skip
         self._pub_cap.publish(messages.make_capability(self._capability))

@@ -8,6 +8,7 @@ drop the message and keep their last valid state.
 
 from __future__ import annotations
 
+import importlib
 import math
 from typing import NamedTuple
 
@@ -26,6 +27,15 @@ FRAME = "world"
 
 class MessageError(ValueError):
     """A message on a topic does not satisfy the contract."""
+
+
+def message_class(type_name: str):
+    """The Python class of `pkg/msg/Name` (the contract's types; LookupError if absent)."""
+    pkg, sub, name = type_name.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
+    except (ImportError, AttributeError):
+        raise LookupError(f"no message type {type_name} in this install") from None
 
 
 # --------------------------------------------------------------------------- time

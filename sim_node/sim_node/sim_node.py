@@ -32,7 +32,6 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from nav_msgs.msg import OccupancyGrid
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -50,7 +49,6 @@ from .world_kinds import kind_of
 
 STEPPING_MODES = ("lockstep", "realtime")
 WAIT_REPORT_S = 5.0  # how often to log whom the start still waits for
-_DESCRIPTION_TYPES = {"nav_msgs/msg/OccupancyGrid": OccupancyGrid}
 
 
 class SimNode(Node):
@@ -90,7 +88,7 @@ class SimNode(Node):
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
         if description is not None:
             entry = topics.find(self._kind.description_topic)
-            self._pub_description = pub(_DESCRIPTION_TYPES[entry.type], entry)
+            self._pub_description = pub(messages.message_class(entry.type), entry)
             self._pub_description.publish(description)
         self._pub_pose = [pub(PoseStamped, topics.POSE, n) for n in names]
         for i, n in enumerate(names):

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import importlib
 import json
 import os
 import re
@@ -82,10 +81,12 @@ def _full(msg_type: str) -> str:
 
 def message_class(msg_type: str):
     """The rclpy-side Python class of `pkg/msg/Name`; a BagError when this install lacks it."""
+    from sim_node.messages import message_class as lookup
+
     pkg, sub, name = split_type(msg_type)
     try:
-        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
-    except (ImportError, AttributeError):
+        return lookup(f"{pkg}/{sub}/{name}")
+    except LookupError:
         raise BagError(f"unknown message type {msg_type}: this ROS install has no {pkg}.{sub}.{name}") from None
 
 
