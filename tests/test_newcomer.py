@@ -129,7 +129,9 @@ def test_replay_stopped_by_a_signal_from_a_script(tmp_path, ros_env):
             [sys.executable, "-m", "afford_bringup.cli", "replay", str(bag), *extra], env=ros_env, cwd=REPO,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
         )  # fmt: skip
-        time.sleep(3.0)
+        started = replay.stderr.readline()  # said once its publishers are up
+        assert started.startswith("replaying "), started
+        time.sleep(1.0)
         replay.send_signal(signal.SIGINT)
         out, err = replay.communicate(timeout=30)
         assert replay.returncode == code, (extra, out, err)

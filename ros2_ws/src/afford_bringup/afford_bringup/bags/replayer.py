@@ -112,6 +112,9 @@ def replay(
             time.sleep(SETTLE_S)  # this side has matched them; give their side the same time
         if missing and progress:
             progress(f"warning: no subscriber on {', '.join(missing)}; publishing anyway")
+        if progress:
+            stop = "until Ctrl-C" if loop else "Ctrl-C stops it"
+            progress(f"replaying {sum(reader.topics[t].count for t in chosen)} messages on {len(chosen)} topics, {stop}")
         try:
             while rclpy.ok():
                 published += node.play(rate)
