@@ -15,9 +15,13 @@ published capability differs from the scenario's is reported in the log and on
 /diagnostics (status `afford/capability`). Each episode ends with a summary on
 /diagnostics and, when `result_file` is set, the result JSON of all episodes so far.
 
-Before tick 0 the simulator waits up to `start_timeout_s` for the whole team (every robot
-publishes cmd_vel and subscribes to its teammates' topics), logging whom it waits for;
-then it starts with whoever is there. Nodes named in `await_subscribers` (a recorder, a
+Before tick 0 the simulator waits up to `start_timeout_s` for the whole team, logging whom
+it waits for; then it starts with whoever is there. A robot is there when the contract's
+minimum holds: a node publishes its cmd_vel and subscribes to its own pose and to
+/world/targets. A robot node that listens to teammates (subscribes to any teammate's pose
+or capability) must listen to all of them first, so that it knows the whole team at
+tick 0 (what makes a lockstep episode deterministic); one that needs no teammates, like a
+greedy robot written from the contract alone, is not waited for beyond the minimum. Nodes named in `await_subscribers` (a recorder, a
 user's node) must subscribe to /clock, /world/targets and every pose first; if one never
 does, the simulator stops with an error instead of starting without it.
 """
@@ -33,6 +37,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
@@ -143,19 +148,32 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ start
 
+    @staticmethod
+    def _nodes(infos) -> set[tuple[str, str]]:
+        """(name, namespace) of endpoints' nodes, leaving out those whose node is not known
+        yet (an endpoint can be discovered before its node's name, "_NODE_NAME_UNKNOWN_")."""
+        return {(i.node_name, i.node_namespace) for i in infos if i.node_namespace.startswith("/")}
+
+    def _subscribers(self, topic: str) -> set[tuple[str, str]]:
+        return self._nodes(self.get_subscriptions_info_by_topic(topic))
+
     def _missing(self) -> tuple[list[str], list[str]]:
-        """What the start still waits for: (robots, awaited nodes), each with the reason."""
+        """What the start still waits for: (robots, awaited nodes), each with the reason.
+        About 3 graph queries per robot, so that a team of 100 checks cheaply."""
         robots, nodes = [], []
-        names = set(self._names)
+        hear_targets = self._subscribers(topics.TARGETS.path())
         for n in self._names:
-            if self.count_publishers(topics.CMD_VEL.path(n)) == 0:
+            commanders = self._nodes(self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)))
+            if not commanders:
                 robots.append(f"{n} (no cmd_vel publisher)")
                 continue
-            for topic in (topics.POSE.path(n), topics.CAPABILITY.path(n)):
-                subs = {i.node_namespace.strip("/") for i in self.get_subscriptions_info_by_topic(topic)}
-                if not (names - {n}) <= subs:
-                    robots.append(f"{sorted(names - {n} - subs)[0]} (not subscribed to {topic})")
-                    break
+            ready = commanders & self._subscribers(topics.POSE.path(n)) & hear_targets
+            if not ready:
+                robots.append(f"{n} (its node does not subscribe to {topics.POSE.path(n)} and {topics.TARGETS.path()} yet)")
+                continue
+            lacking = self._teammates_unheard(n, ready)
+            if lacking:
+                robots.append(f"{n} (listens to teammates, not yet to {lacking})")
         if self._await_subscribers:
             world = (topics.CLOCK.path(), topics.TARGETS.path(), *(topics.POSE.path(n) for n in self._names))
             for topic in world:
@@ -165,6 +183,20 @@ class SimNode(Node):
                 if nodes:
                     break
         return robots, nodes
+
+    def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]]) -> str | None:
+        """A teammate topic the robot's node does not subscribe to although it subscribes
+        to some (None: it hears them all, or needs none)."""
+        mates = {t.path(m) for m in self._names if m != robot for t in (topics.POSE, topics.CAPABILITY)}
+        for name, namespace in its_nodes:
+            try:
+                subscribed = {t for t, _ in self.get_subscriber_names_and_types_by_node(name, namespace)}
+            except (_rclpy.NodeNameNonExistentError, _rclpy.RCLError):  # not in the graph cache yet
+                return "its own topics (not discovered yet)"
+            heard = subscribed & mates
+            if heard and heard != mates:
+                return sorted(mates - heard)[0]
+        return None
 
     def _check_team_ready(self) -> None:
         now = time.monotonic()
@@ -196,6 +228,7 @@ class SimNode(Node):
         self._awaited = [True] * n
         self._missed = [0] * n  # in a row
         self._missed_total = [0] * n
+        self._events: list[list] = []  # [tick, robot, "lost" | "back"]
         self._started = time.perf_counter()
         self.get_logger().info(f"episode {self._episode}: {n} robots, {len(self._scenario.targets)} targets")
         if self._mode == "lockstep":
@@ -243,13 +276,38 @@ class SimNode(Node):
         if self._mode == "lockstep" and (tick != int(self._world.t[0]) or self._answered[i]):
             return  # a late answer to an earlier tick, or a second answer
         if self._missed[i] >= self._max_missed:
-            self.get_logger().info(f"{self._names[i]} answers again")
+            self._robot_event(i, "back")
         self._missed[i] = 0
         self._commands[0, i, 0], self._commands[0, i, 1] = vx, vy
         self._answered[i] = True
         if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
             self._advance()
+
+    def _missed_one(self, i: int) -> None:
+        """Robot i gave no command for this tick; after max_missed in a row it is lost."""
+        self._missed[i] += 1
+        self._missed_total[i] += 1
+        if self._missed[i] == self._max_missed:
+            self._robot_event(i, "lost")
+
+    def _robot_event(self, i: int, what: str) -> None:
+        """A robot lost (max_missed ticks without a command in a row) or back: logged, kept
+        for the result (robot_events) and said on /diagnostics (status `afford/robot`)."""
+        tick, name = int(self._world.t[0]), self._names[i]
+        self._events.append([tick, name, what])
+        if what == "lost":
+            text = f"{name} lost at tick {tick}: no command for {self._max_missed} ticks in a row; not waiting for it"
+            self.get_logger().warning(text)
+        else:
+            text = f"{name} back at tick {tick}: it answers again"
+            self.get_logger().info(text)
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if what == "lost" else DiagnosticStatus.OK, name="afford/robot", message=text,
+            hardware_id="sim", values=[KeyValue(key="robot", value=name), KeyValue(key="event", value=what),
+                                       KeyValue(key="tick", value=str(tick))],
+        )  # fmt: skip
+        self._pub_diag.publish(DiagnosticArray(status=[status]))
 
     def _on_capability(self, name: str, msg: Float32) -> None:
         try:
@@ -281,12 +339,7 @@ class SimNode(Node):
             return
         for i, (got, wait) in enumerate(zip(self._answered, self._awaited)):
             if wait and not got:
-                self._missed[i] += 1
-                self._missed_total[i] += 1
-                if self._missed[i] == self._max_missed:
-                    self.get_logger().warning(
-                        f"{self._names[i]} missed {self._max_missed} deadlines in a row; not waiting for it"
-                    )
+                self._missed_one(i)
         self._advance()
 
     def _on_rate(self) -> None:
@@ -294,7 +347,7 @@ class SimNode(Node):
             return
         for i, got in enumerate(self._answered):
             if not got:
-                self._missed_total[i] += 1
+                self._missed_one(i)
         self._advance()
         self._answered = [False] * len(self._names)
         self._commands.zero_()
@@ -316,6 +369,7 @@ class SimNode(Node):
             self._world,
             self._scenario,
             missed_deadlines=dict(zip(self._names, self._missed_total)),
+            robot_events=list(self._events),
             wall_time_s=time.perf_counter() - self._started,
         ).to_dict()
         self.results.append(result)
@@ -343,6 +397,7 @@ class SimNode(Node):
             "makespan": result["makespan"],
             "wall_time_s": round(result["wall_time_s"], 6),
             "visits": json.dumps(result["visits"]),
+            "robot_events": json.dumps(result["robot_events"]),
         }
         values.update({f"credit/{n}": c for n, c in result["credit"].items()})
         values.update({f"missed_deadlines/{n}": c for n, c in result["missed_deadlines"].items()})

@@ -20,16 +20,19 @@ import sys
 from pathlib import Path
 
 SHM = Path("/dev/shm")
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds.xml")  # a 5 s participant lease
 GRACE_S = 5.0
 _PR_SET_PDEATHSIG = 1
 
 
 def ros_environment(python_path: list[str] | None = None) -> dict[str, str]:
-    """The environment of a node process: DDS discovery on this host unless set, Fast DDS,
-    unbuffered output, and `python_path` (users' policy modules) ahead of PYTHONPATH."""
+    """The environment of a node process: DDS discovery on this host unless set, Fast DDS
+    with the project's participant profile (a dead process is noticed in 5 s) unless one is
+    named, unbuffered output, and `python_path` (users' policy modules) ahead of PYTHONPATH."""
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     env.setdefault("PYTHONUNBUFFERED", "1")
     if python_path:
         parts = [*python_path, *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]

@@ -1,0 +1,20 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!-- The Fast DDS profile of the node processes `afford team` starts (launch/processes.py sets
+     FASTRTPS_DEFAULT_PROFILES_FILE to this file unless the environment already names one).
+     A participant that stops announcing itself for 5 s is taken for dead: a robot whose
+     process was killed leaves its teammates' graph within about 5 s instead of Fast DDS's
+     default 20 s, and they drop it from their team (docs/faults.md). -->
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <participant profile_name="afford_node" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>5</sec></leaseDuration>
+            <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>

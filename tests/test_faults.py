@@ -1,0 +1,157 @@
+"""Faults a fleet meets (issue 9), each with a seeded test of the property itself."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from conftest import REPO
+
+SCENARIO = REPO / "ros2_ws" / "demo_scenario.json"
+
+
+def _contract_only_robot(name: str, capability: float):
+    """A robot node written from the topic contract alone: it hears its own pose and the
+    targets, never a teammate, and heads for the closest target it can afford."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import Float32
+
+    from sim_node import messages, ros_io, topics
+
+    node = rclpy.create_node("greedy_by_hand", namespace=f"/{name}")
+    cmd = node.create_publisher(TwistStamped, topics.CMD_VEL.path(name), ros_io.writer_qos(topics.CMD_VEL))
+    cap = node.create_publisher(Float32, topics.CAPABILITY.path(name), ros_io.writer_qos(topics.CAPABILITY))
+    cap.publish(Float32(data=capability))
+    state = {}
+
+    def act():
+        pose, targets = state.get("pose"), state.get("targets")
+        if pose is None or targets is None or pose[0] != targets.tick or state.get("acted") == pose[0]:
+            return
+        state["acted"] = pose[0]
+        best, vx, vy = math.inf, 0.0, 0.0
+        for (x, y), req, seen in zip(targets.positions, targets.requirements, targets.visited):
+            d = math.hypot(x - pose[1], y - pose[2])
+            if not seen and req <= capability and d < best:
+                best, vx, vy = d, (x - pose[1]) / max(d, 1e-9), (y - pose[2]) / max(d, 1e-9)
+        cmd.publish(messages.make_command(pose[0], vx, vy))
+
+    def on_pose(msg):
+        state["pose"] = messages.read_pose(msg)
+        act()
+
+    def on_targets(msg):
+        state["targets"] = messages.cloud_to_targets(msg)
+        act()
+
+    node.create_subscription(PoseStamped, topics.POSE.path(name), on_pose, ros_io.reader_qos(topics.POSE))
+    node.create_subscription(PointCloud2, topics.TARGETS.path(), on_targets, ros_io.reader_qos(topics.TARGETS))
+    return node
+
+
+def test_a_robot_from_the_contract_alone_does_not_hold_up_the_start(ros_env):
+    """It subscribes to its own pose and the targets only: the simulator starts as soon as
+    the team is there (not after start_timeout_s), and reports nobody missing."""
+    import json
+
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import ros_io
+    from sim_node.sim_node import SimNode
+
+    caps = {r["name"]: r["capability"] for r in json.loads(SCENARIO.read_text())["robots"]}
+    rclpy.init(args=["--ros-args", "--log-level", "error"])
+    nodes = []
+    try:
+        sim = SimNode(parameter_overrides=[Parameter("scenario_file", value=str(SCENARIO)),
+                                           Parameter("start_timeout_s", value=30.0)])  # fmt: skip
+        nodes.append(sim)
+        for name, cap in caps.items():
+            if name == "robot_4":
+                nodes.append(_contract_only_robot(name, cap))
+            else:
+                nodes.append(RobotNode(namespace=f"/{name}", parameter_overrides=[Parameter("capability", value=cap)]))
+        start = time.monotonic()
+        ros_io.spin_until(nodes, lambda: sim.finished or time.monotonic() > start + 60)
+        took = time.monotonic() - start
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown()
+    assert sim.finished and took < 15, took  # a 30 s start timeout would show
+    (result,) = sim.results
+    assert result["targets_completed"] == result["targets_total"]
+    assert sum(result["missed_deadlines"].values()) == 0 and result["robot_events"] == []
+
+
+def _tick_watch(env: dict, tick: int, timeout_s: float = 90.0):
+    """A child process that listens to /clock (this test's domain) and exits once it reaches
+    `tick`, printing it; it says "ready" on its first line once subscribed."""
+    import subprocess
+    import sys
+
+    code = f"""
+import rclpy, time
+from rosgraph_msgs.msg import Clock
+rclpy.init()
+node = rclpy.create_node("tick_watch")
+seen = []
+node.create_subscription(Clock, "/clock", lambda m: seen.append(m.clock.sec * 10 + m.clock.nanosec // 100_000_000), 10)
+print("ready", flush=True)
+end = time.monotonic() + {timeout_s}
+while rclpy.ok() and time.monotonic() < end and not (seen and seen[-1] >= {tick}):
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(seen[-1] if seen else -1, flush=True)
+"""
+    watch = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+    assert watch.stdout.readline().strip() == "ready"
+    return watch
+
+
+def test_a_robot_killed_mid_episode_is_dropped_and_the_team_finishes(tmp_path, ros_env):
+    """SIGKILL of robot_4's process at tick 5 of a realtime episode (5 Hz): the simulator
+    says it lost robot_4 and when (result and /diagnostics), teammates drop it when its
+    node leaves the graph (5 s participant lease) and complete every target that a live
+    robot can afford."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    import yaml
+    from test_ros_team import _robot_pid
+
+    from sim_node.scenario import generate_continuous
+
+    seed, targets = 12, 20
+    config = {"scenario": {"robots": 5, "targets": targets, "seed": seed, "max_steps": 400},
+              "stepping": {"mode": "realtime", "rate_hz": 5}}  # fmt: skip
+    (tmp_path / "team.yaml").write_text(yaml.safe_dump(config))
+    watch = _tick_watch(ros_env, 5)
+    team = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "team", str(tmp_path / "team.yaml"), "--json", str(tmp_path / "r.json")],
+        env=ros_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert int(watch.communicate(timeout=120)[0].strip()) >= 5
+        pid = _robot_pid(ros_env["ROS_DOMAIN_ID"], "robot_4")
+        assert pid is not None
+        subprocess.run(["kill", "-9", str(pid)], check=True)
+        out, err = team.communicate(timeout=120)
+    finally:
+        if team.poll() is None:
+            team.send_signal(signal.SIGINT)
+            team.communicate(timeout=30)
+    assert team.returncode == 0, err
+    result = json.loads((tmp_path / "r.json").read_text())
+    lost = [e for e in result["robot_events"] if e[1] == "robot_4" and e[2] == "lost"]
+    assert lost and lost[0][0] >= 5, {k: result[k] for k in ("robot_events", "steps", "missed_deadlines", "visits")}
+    scenario = generate_continuous(5, targets, seed=seed, max_steps=400)
+    live = max(r.capability for r in scenario.robots if r.name != "robot_4")
+    done = {target for _, target, _ in result["visits"]}
+    wanted = {j for j, t in enumerate(scenario.targets) if t.requirement <= live}
+    assert wanted <= done, (sorted(wanted - done), result)
