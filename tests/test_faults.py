@@ -155,3 +155,74 @@ def test_a_robot_killed_mid_episode_is_dropped_and_the_team_finishes(tmp_path, r
     done = {target for _, target, _ in result["visits"]}
     wanted = {j for j, t in enumerate(scenario.targets) if t.requirement <= live}
     assert wanted <= done, (sorted(wanted - done), result)
+
+
+LIAR_SCENARIO = {
+    # A grid, so that standing on a target is exact. robot_0 can afford 0.35 but will say
+    # 1.0; it starts on target 0 (0.8), which only robot_1 (0.9) can do; the two
+    # easy targets are for anyone.
+    "world": "grid",
+    "grid": {"width": 8, "height": 8, "obstacles": []},
+    "robots": [
+        {"name": "robot_0", "x": 4, "y": 3, "capability": 0.35},
+        {"name": "robot_1", "x": 0, "y": 0, "capability": 0.9},
+        {"name": "robot_2", "x": 7, "y": 7, "capability": 0.5},
+    ],
+    "targets": [
+        {"x": 4, "y": 3, "requirement": 0.8},
+        {"x": 6, "y": 6, "requirement": 0.4},
+        {"x": 1, "y": 2, "requirement": 0.3},
+    ],
+    "max_steps": 60,
+}
+
+
+def _liar_episode(tmp_path, evidence: bool) -> tuple[dict, list]:
+    import json
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import ros_io, topics
+    from sim_node.sim_node import SimNode
+
+    path = tmp_path / "liar.json"
+    path.write_text(json.dumps(LIAR_SCENARIO))
+    claims = {"robot_0": 1.0, "robot_1": 0.9, "robot_2": 0.5}
+    rclpy.init(args=["--ros-args", "--log-level", "error"])
+    nodes, statuses = [], []
+    try:
+        sim = SimNode(parameter_overrides=[Parameter("scenario_file", value=str(path))])
+        nodes.append(sim)
+        for name, cap in claims.items():
+            params = [Parameter("capability", value=cap), Parameter("evidence", value=evidence)]
+            nodes.append(RobotNode(namespace=f"/{name}", parameter_overrides=params))
+        listener = rclpy.create_node("listener")
+        listener.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.path(), lambda m: statuses.extend(m.status),
+                                     ros_io.reader_qos(topics.DIAGNOSTICS))  # fmt: skip
+        nodes.append(listener)
+        deadline = time.monotonic() + 120
+        ros_io.spin_until(nodes, lambda: sim.finished or time.monotonic() > deadline)
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown()
+    assert sim.finished
+    return sim.results[0], statuses
+
+
+def test_a_liar_is_never_credited_and_its_teammates_see_through_it(tmp_path, ros_env):
+    """robot_0 claims 1.0 (true 0.35) and stays on target 0, which it cannot complete.
+    Without the evidence rule its teammates never go there (Algorithm 1 zeroes their
+    affordance for a target a more capable teammate stands on); with it, robot_1 sees the
+    target stay unvisited under robot_0, believes robot_0 less and completes it."""
+    blind, _ = _liar_episode(tmp_path, evidence=False)
+    assert 0 not in {t for _, t, _ in blind["visits"]} and blind["steps"] == LIAR_SCENARIO["max_steps"]
+    seen, statuses = _liar_episode(tmp_path, evidence=True)
+    assert seen["targets_completed"] == 3 and seen["steps"] < LIAR_SCENARIO["max_steps"], seen
+    credited = {robot for _, t, robot in seen["visits"] if LIAR_SCENARIO["targets"][t]["requirement"] > 0.35}
+    assert 0 not in credited  # the liar: never credited beyond its true capability
+    warned = [s for s in statuses if s.name == "afford/capability"]
+    assert warned and {kv.key: kv.value for kv in warned[0].values}["robot"] == "robot_0"

@@ -34,6 +34,7 @@ from policies.registry import POLICY_NAMES, check_plays, make_policy, options_of
 from sim_node import messages, ros_io, topics
 from sim_node.dynamics import ACTIONS, ContinuousDynamics
 from sim_node.errors import AffordError, ConfigError
+from sim_node.rewards import VISIT_RADIUS
 from sim_node.world_kinds import KINDS
 
 from .exchange_link import ExchangeLink
@@ -63,6 +64,7 @@ class RobotNode(Node):
         self._policy_name, self._policy = policy, self._build(policy, {})
         self._published_affordance = (self._value("rho"), self._value("delta"))
         self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
+        self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
 
         self._targets: messages.Targets | None = None  # the last valid cloud
@@ -276,6 +278,11 @@ class RobotNode(Node):
         self._act(tick)
 
     def _act(self, tick: int) -> None:
+        for name, belief in self.model.observe(self._targets, VISIT_RADIUS) if self._evidence else ():
+            self.get_logger().warning(
+                f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
+                f" below {belief:.4g}"
+            )
         view, ego, names = team_view(
             self.robot, self._capability, self._pose, self._prev_pose, self.model.members(tick), self._targets,
             self._dynamics,

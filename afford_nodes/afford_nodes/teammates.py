@@ -7,12 +7,22 @@ most `stale_ticks` old. The robot *waits* at tick t for every teammate that is n
 pose of tick t or capability is still missing. Team order is natural name order
 (robot_2 before robot_10), the same order the in-process rollout uses for generated
 scenarios, so both compute bit-identical affordances.
+
+Evidence against a claim: a teammate that stands within the visit radius of its closest
+target, which it claims it can afford, while that target stays unvisited at the same
+tick, cannot afford it (Algorithm 2 would have had it complete its closest affordable
+target). observe() then lowers what this robot believes of it to just below that
+requirement, without any message: `believed` is the published capability capped by such
+evidence, and it is what the team view uses.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
+
+import numpy as np
 
 
 def natural_key(name: str):
@@ -23,13 +33,18 @@ def natural_key(name: str):
 class Teammate:
     name: str
     seen_at: int  # the ego's tick when this teammate was discovered
-    capability: float | None = None
+    capability: float | None = None  # as it publishes it
     pose_tick: int | None = None
     x: float = 0.0
     y: float = 0.0
+    bound: float = math.inf  # evidence: its true capability is below this
 
     def last_tick(self) -> int:
         return self.pose_tick if self.pose_tick is not None else self.seen_at
+
+    @property
+    def believed(self) -> float | None:
+        return None if self.capability is None else min(self.capability, self.bound)
 
 
 class TeamModel:
@@ -55,6 +70,21 @@ class TeamModel:
         mate = self.mates.get(name)
         if mate is not None:
             mate.pose_tick, mate.x, mate.y = tick, x, y
+
+    def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
+        """Weigh the evidence of one tick's targets (messages.Targets) against teammates'
+        poses of that tick; returns (name, new belief) for every teammate believed less."""
+        lowered = []
+        for m in self.mates.values():
+            if m.pose_tick != targets.tick or m.believed is None:
+                continue
+            d = np.hypot(targets.positions[:, 0] - m.x, targets.positions[:, 1] - m.y)
+            j = int(np.argmin(d))
+            requirement = np.float32(targets.requirements[j])
+            if d[j] < visit_radius and not targets.visited[j] and np.float32(m.believed) >= requirement:
+                m.bound = float(np.nextafter(requirement, np.float32(0)))
+                lowered.append((m.name, m.bound))
+        return lowered
 
     def new_episode(self, tick: int = 0) -> None:
         """Ticks restarted: forget poses of the old episode (those after `tick`), keep who

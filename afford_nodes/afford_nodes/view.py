@@ -25,11 +25,12 @@ def team_view(
     targets: Targets,
     dynamics: Dynamics = ContinuousDynamics,
 ) -> tuple[TeamView, int, list[str]]:
-    """(view, the ego's row, the robot names of the rows). Rows are in natural name order
+    """(view, the ego's row, the robot names of the rows). Teammates count with what the
+    ego believes of their capability (teammates.Teammate.believed). Rows are in natural name order
     (robot_2 before robot_10), the order of the in-process rollout, so both compute the
     same numbers. Teammates' velocities are unknown (prev = current); the ego's previous
     position counts when it is of the tick before."""
-    rows = [(m.name, m.x, m.y, m.capability) for m in mates] + [(ego, pose[1], pose[2], capability)]
+    rows = [(m.name, m.x, m.y, m.believed) for m in mates] + [(ego, pose[1], pose[2], capability)]
     rows.sort(key=lambda r: natural_key(r[0]))
     names = [r[0] for r in rows]
     row = names.index(ego)

@@ -20,13 +20,15 @@ from dataclasses import dataclass
 
 import torch
 
+VISIT_RADIUS = 0.1  # delta: a robot closer than this to its closest affordable target visits it
+
 
 @dataclass(frozen=True)
 class RewardConfig:
     step: float = -0.05  # c_step
     completion: float = 10.0  # c_completion
     revisit: float = -0.1  # c_revisit
-    delta: float = 0.1  # visit radius
+    delta: float = VISIT_RADIUS
     step_bonus: bool = False  # use_step_bonus_rewards (Appendix D.1.1)
     global_bonus: bool = False  # use_global_bonus_rewards
     team_coef: float = 0.2  # r_team = team_coef * rho

@@ -15,6 +15,8 @@ Rescore: play each recorded episode again in the world from its recorded inputs 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -22,6 +24,7 @@ from afford_nodes.teammates import TeamModel, natural_key
 from afford_nodes.view import team_view
 from sim_node import messages, topics
 from sim_node.dynamics import ACTION_NAMES, ContinuousDynamics, action_of
+from sim_node.rewards import VISIT_RADIUS
 from sim_node.world_kinds import KINDS
 
 from .format import BagError, BagReader
@@ -71,12 +74,23 @@ class _Recorded:
         self.caps = {r: messages.read_capability(reader.decoded(topics.CAPABILITY.path(r))[-1][1]) for r in self.robots}
         self.targets = by_tick(topics.TARGETS.path(), messages.cloud_to_targets)
         self.commands = {r: by_tick(topics.CMD_VEL.path(r), messages.read_command) for r in self.robots}
+        # What the world scores with: the scenario's capability, which the simulator reports
+        # for a robot whose published one differs (/diagnostics, afford/capability).
+        self.true_caps = dict(self.caps)
+        if topics.DIAGNOSTICS.path() in reader.topics:
+            for _, msg in reader.decoded(topics.DIAGNOSTICS.path()):
+                for status in msg.status:
+                    if status.name == "afford/capability":
+                        values = {kv.key: kv.value for kv in status.values}
+                        self.true_caps[values["robot"]] = float(values["scenario"])
 
     def at(self, series: list, episode: int) -> dict:
         return dict(series[episode]) if episode < len(series) else {}
 
-    def view(self, robot: str, episode: int, tick: int, poses: dict):
-        """The view robot `robot` had at `tick` (teammates: their latest pose up to tick)."""
+    def view(self, robot: str, episode: int, tick: int, poses: dict, bounds: dict | None = None):
+        """The view robot `robot` had at `tick` (teammates: their latest pose up to tick).
+        With `bounds` (teammate -> evidence bound, carried from tick to tick as the node
+        carries its model), this tick's evidence is weighed first, as the node does."""
         own = poses[robot]
         model = TeamModel(robot, stale_ticks=1 << 30)
         for mate, ticks in poses.items():
@@ -88,6 +102,10 @@ class _Recorded:
             if past:
                 model.set_pose(mate, *ticks[max(past)])
         targets = self.at(self.targets, episode)[tick]
+        if bounds is not None:
+            for name, bound in bounds.items():
+                model.mates[name].bound = bound
+            bounds.update(model.observe(targets, VISIT_RADIUS))
         return team_view(robot, self.caps[robot], own[tick], own.get(tick - 1), model.members(tick), targets, self.dynamics)
 
 
@@ -105,7 +123,7 @@ def counterfactual(bag: str, robot: str, policy, rho: float, delta: float, label
     aff_topic = topics.AFFORDANCE.path(robot)
     affordances = [msg.data for _, msg in reader.decoded(aff_topic)] if aff_topic in reader.topics else []
 
-    rows, aff_error, aff_index = [], 0.0, 0
+    rows, aff_error, aff_index, bounds = [], 0.0, 0, {}
     for episode, answered in enumerate(rec.commands[robot]):
         poses = {r: rec.at(rec.poses[r], episode) for r in rec.robots}
         targets = rec.at(rec.targets, episode)
@@ -114,7 +132,7 @@ def counterfactual(bag: str, robot: str, policy, rho: float, delta: float, label
             aff_index += 1  # the robot publishes one affordance right before each command
             if tick not in poses[robot] or tick not in targets:
                 continue  # the robot answered a tick that was not recorded
-            view, ego, _ = rec.view(robot, episode, tick, poses)
+            view, ego, _ = rec.view(robot, episode, tick, poses, bounds)
             chosen = int(policy.act(view)[0, ego])
             recorded = action_of(vx, vy)
             aff = team_affordance(view, rho, delta)[0, ego].numpy()
@@ -165,7 +183,8 @@ def counterfactual_table(result: dict) -> str:
 
 def rescore(bag: str) -> list[dict]:
     """Play each recorded episode again in the world from its recorded inputs alone: start
-    poses (tick 0), capabilities, targets and the world's description as recorded, each
+    poses (tick 0), capabilities (the scenario's, where the simulator reported a robot
+    claiming another), targets and the world's description as recorded, each
     tick every robot's recorded cmd_vel for that tick (none: stay), for as many ticks as
     were recorded. Returns the result fields (targets_completed, targets_total, steps,
     makespan, credit, visits) per episode, to hold against the recorded /diagnostics."""
@@ -182,7 +201,8 @@ def rescore(bag: str) -> list[dict]:
         last_tick = max(t for t, _ in episode)
         poses = {r: rec.at(rec.poses[r], k) for r in robots}
         start, _, names = rec.view(robots[0], k, 0, poses)
-        world = World.from_view(start, max_steps=torch.tensor([last_tick]))
+        truth = torch.tensor([[rec.true_caps[n] for n in names]], dtype=torch.float32)
+        world = World.from_view(replace(start, capabilities=truth), max_steps=torch.tensor([last_tick]))
         answers = [rec.at(rec.commands[r], k) for r in names]
 
         def recorded(view, world=world, answers=answers, names=names):
