@@ -12,7 +12,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test lint colcon bench bench-ros bench-env clean
+.PHONY: venv demo test lint colcon faults bench bench-ros bench-env clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,10 @@ colcon: $(DEV_STAMP)
 	cd ros2_ws && ../$(BIN)/colcon build --event-handlers console_direct- --base-paths src
 	. ros2_ws/install/setup.sh && cd /tmp && afford solve $(CURDIR)/ros2_ws/demo_scenario.json --planner greedy \
 	  && python -c "import afford_bringup, sys; sys.exit(0 if '/install/' in afford_bringup.__file__ else 'not the installed package')"
+
+# The team of ros2_ws/faults_team.yaml under every fault, two seeds (docs/faults.md).
+faults: $(STAMP)
+	$(BIN)/afford faults ros2_ws/faults_team.yaml --seeds 2 --json faults.json
 
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros

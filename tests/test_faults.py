@@ -226,3 +226,53 @@ def test_a_liar_is_never_credited_and_its_teammates_see_through_it(tmp_path, ros
     assert 0 not in credited  # the liar: never credited beyond its true capability
     warned = [s for s in statuses if s.name == "afford/capability"]
     assert warned and {kv.key: kv.value for kv in warned[0].values}["robot"] == "robot_0"
+
+
+def _team(seed: int, robots: int = 3, targets: int = 6, rate_hz: float = 5.0):
+    from afford_bringup.launch.team_config import parse
+
+    return parse(
+        {"scenario": {"robots": robots, "targets": targets, "seed": seed, "max_steps": 400},
+         "stepping": {"mode": "realtime", "rate_hz": rate_hz}},
+        source="faults test",
+    )  # fmt: skip
+
+
+def test_a_robot_that_restarts_rejoins_the_episode(ros_env):
+    """Killed at tick 5 and started again 10 ticks later with the same name: it is lost,
+    then back (answering the episode in progress), and the team completes every target."""
+    from afford_bringup.launch.faults import FAULTS, run_fault, victim
+
+    config = _team(seed=0, targets=12)
+    robot = victim(config, None)
+    row = run_fault(config, FAULTS["restart"], 0, robot, 5)
+    events = [(what, tick) for tick, who, what in row["robot_events"] if who == robot]
+    assert [what for what, _ in events] == ["lost", "back"], row
+    assert [a[1] for a in row["applied"]] == ["kill", "start"]
+    assert row["targets_completed"] == row["targets_total"] == row["targets_affordable_by_live"]
+
+
+def test_a_robot_that_joins_late_takes_up_targets(ros_env):
+    """The most capable robot starts only at tick 5 (the start does not wait for it); four
+    of the six targets of seed 0 need it, and the team completes all six."""
+    from afford_bringup.launch.faults import FAULTS, run_fault, victim
+
+    config = _team(seed=0, rate_hz=10.0)
+    robot = victim(config, None)
+    needed = [t for t in config.scenario.targets if t.requirement > sorted(r.capability for r in config.scenario.robots)[-2]]
+    assert len(needed) == 4
+    row = run_fault(config, FAULTS["late"], 0, robot, 5)
+    assert [what for _, who, what in row["robot_events"] if who == robot] == ["joined"], row
+    assert row["targets_completed"] == 6, row
+
+
+def test_robot_nodes_play_a_restarted_simulator_without_restarting(ros_env, capsys):
+    """The simulator is killed at tick 5 and a new one starts a second later: the same robot
+    processes play its run from tick 0 to the end."""
+    from afford_bringup.launch.faults import FAULTS, run_fault, victim
+
+    config = _team(seed=3, rate_hz=10.0)
+    row = run_fault(config, FAULTS["sim_restart"], 3, victim(config, None), 5)
+    assert [a[1] for a in row["applied"]] == ["kill_sim", "restart_sim"]
+    assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] == 0, row
+    assert "exited" not in capsys.readouterr().err  # no robot process died or was restarted

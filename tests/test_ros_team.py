@@ -86,7 +86,8 @@ def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):
     # starts after it may take longer than a whole lockstep episode of 0.1 s.
     config = write_config(tmp_path, {**MIXED_TEAM, "episodes": 10})
     garbage = subprocess.Popen(
-        [sys.executable, str(REPO / "tests" / "garbage_publisher.py"), "robot_0", "robot_2", ",".join(f"robot_{i}" for i in range(5))],
+        [sys.executable, "-m", "afford_bringup.launch.saboteurs", "garbage", "robot_0", "robot_2",
+         ",".join(f"robot_{i}" for i in range(5))],
         env=ros_env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

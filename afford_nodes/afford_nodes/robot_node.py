@@ -173,7 +173,7 @@ class RobotNode(Node):
             for sub in self._mate_subs.pop(name):
                 self.destroy_subscription(sub)
             self.model.forget(name)
-            self.get_logger().info(f"teammate {name} left")
+            self.get_logger().info(f"teammate {name} left at tick {tick}")
         self._refresh_world()
 
     def _refresh_world(self) -> None:
@@ -281,7 +281,7 @@ class RobotNode(Node):
         for name, belief in self.model.observe(self._targets, VISIT_RADIUS) if self._evidence else ():
             self.get_logger().warning(
                 f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
-                f" below {belief:.4g}"
+                f" below {belief:.4g} from tick {tick}"
             )
         view, ego, names = team_view(
             self.robot, self._capability, self._pose, self._prev_pose, self.model.members(tick), self._targets,

@@ -68,6 +68,7 @@ class SimNode(Node):
         self._max_missed, self._start_timeout_s = p["max_missed"], p["start_timeout_s"]
         self._result_file, self._markers_on = p["result_file"], p["markers"]
         self._await_subscribers = set(p["await_subscribers"])
+        self._late = set(p["late_robots"])
         self.finished = False
         self.error: str | None = None  # why the run stopped early (the node then exits with it)
         self.results: list[dict] = []
@@ -137,6 +138,7 @@ class SimNode(Node):
             "await_subscribers": [
                 n for n in declare("await_subscribers", [""], "nodes (a recorder) to subscribe to the world first") if n
             ],
+            "late_robots": [n for n in declare("late_robots", [""], "robots that join later: not waited for at the start") if n],
         }
         files = [f for f in files if f]
         if single:
@@ -163,6 +165,8 @@ class SimNode(Node):
         robots, nodes = [], []
         hear_targets = self._subscribers(topics.TARGETS.path())
         for n in self._names:
+            if n in self._late:
+                continue
             commanders = self._nodes(self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)))
             if not commanders:
                 robots.append(f"{n} (no cmd_vel publisher)")
@@ -187,7 +191,7 @@ class SimNode(Node):
     def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]]) -> str | None:
         """A teammate topic the robot's node does not subscribe to although it subscribes
         to some (None: it hears them all, or needs none)."""
-        mates = {t.path(m) for m in self._names if m != robot for t in (topics.POSE, topics.CAPABILITY)}
+        mates = {t.path(m) for m in self._names if m != robot and m not in self._late for t in (topics.POSE, topics.CAPABILITY)}
         for name, namespace in its_nodes:
             try:
                 subscribed = {t for t, _ in self.get_subscriber_names_and_types_by_node(name, namespace)}
@@ -226,7 +230,9 @@ class SimNode(Node):
         self._commands = torch.zeros(1, n, 2)
         self._answered = [False] * n
         self._awaited = [True] * n
-        self._missed = [0] * n  # in a row
+        # in a row; a robot that joins later is not awaited until it answers
+        late = self._episode == 0 and self._late
+        self._missed = [self._max_missed if late and name in self._late else 0 for name in self._names]
         self._missed_total = [0] * n
         self._events: list[list] = []  # [tick, robot, "lost" | "back"]
         self._started = time.perf_counter()
@@ -276,13 +282,16 @@ class SimNode(Node):
         if self._mode == "lockstep" and (tick != int(self._world.t[0]) or self._answered[i]):
             return  # a late answer to an earlier tick, or a second answer
         if self._missed[i] >= self._max_missed:
-            self._robot_event(i, "back")
+            self._robot_event(i, "joined" if self._names[i] in self._late and not self._has_events(i) else "back")
         self._missed[i] = 0
         self._commands[0, i, 0], self._commands[0, i, 1] = vx, vy
         self._answered[i] = True
         if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
             self._advance()
+
+    def _has_events(self, i: int) -> bool:
+        return any(e[1] == self._names[i] for e in self._events)
 
     def _missed_one(self, i: int) -> None:
         """Robot i gave no command for this tick; after max_missed in a row it is lost."""
@@ -292,15 +301,16 @@ class SimNode(Node):
             self._robot_event(i, "lost")
 
     def _robot_event(self, i: int, what: str) -> None:
-        """A robot lost (max_missed ticks without a command in a row) or back: logged, kept
-        for the result (robot_events) and said on /diagnostics (status `afford/robot`)."""
+        """A robot lost (max_missed ticks without a command in a row), back, or joined (a
+        late robot's first answer): logged, kept for the result (robot_events) and said on
+        /diagnostics (status `afford/robot`)."""
         tick, name = int(self._world.t[0]), self._names[i]
         self._events.append([tick, name, what])
         if what == "lost":
             text = f"{name} lost at tick {tick}: no command for {self._max_missed} ticks in a row; not waiting for it"
             self.get_logger().warning(text)
         else:
-            text = f"{name} back at tick {tick}: it answers again"
+            text = f"{name} {what} at tick {tick}: it answers" + (" again" if what == "back" else "")
             self.get_logger().info(text)
         status = DiagnosticStatus(
             level=DiagnosticStatus.WARN if what == "lost" else DiagnosticStatus.OK, name="afford/robot", message=text,

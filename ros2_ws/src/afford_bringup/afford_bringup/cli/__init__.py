@@ -22,6 +22,7 @@ VERB_MODULES = (
     "afford_bringup.cli.learning",
     "afford_bringup.cli.bags",
     "afford_bringup.cli.bench",
+    "afford_bringup.cli.faults",
 )
 
 

@@ -14,12 +14,15 @@ removed afterwards, unless `run_dir` names one to keep; a failed run keeps it an
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -31,6 +34,63 @@ from .processes import NodeProcesses, clean_stale_shm, ros_environment
 from .team_config import TeamConfig
 
 START_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class Action:
+    """Something done to a running team's processes once its tick reaches `tick`."""
+
+    tick: int
+    do: str  # "kill" (SIGKILL a robot's process), "start" (start a robot's node), "kill_sim", "restart_sim"
+    who: str = "sim"  # the robot, for kill and start
+    after_s: float = 0.0  # restart_sim: wall seconds after the action before it (ticks stop with the sim)
+
+
+@dataclass
+class Plan:
+    """What `afford faults` does to a team run (processes only): actions at ticks, robots
+    not started at first (they join by a "start" action), helper nodes started beside the
+    team (module, args), capabilities robots publish instead of the scenario's, parameters
+    laid over some nodes'. `applied` fills with [tick, do, who, wall seconds] as it runs."""
+
+    actions: list[Action] = field(default_factory=list)
+    late: set[str] = field(default_factory=set)
+    helpers: list[tuple[str, str, list[str]]] = field(default_factory=list)
+    capability: dict[str, float] = field(default_factory=dict)
+    params: dict[str, dict] = field(default_factory=dict)  # fully qualified node name -> overrides
+    applied: list[list] = field(default_factory=list)
+
+
+class _TickWatch:
+    """The simulator's /clock, heard by the launcher itself (its own rclpy context)."""
+
+    def __init__(self):
+        import rclpy
+        from rosgraph_msgs.msg import Clock
+
+        from sim_node import messages, ros_io, topics
+
+        self._rclpy, self.tick = rclpy, -1
+        self.context = rclpy.Context()
+        rclpy.init(args=["--ros-args", "--log-level", "warn"], context=self.context)
+        self.node = rclpy.create_node("afford_launcher", context=self.context)
+        self.node.create_subscription(
+            Clock, topics.CLOCK.path(), lambda m: setattr(self, "tick", messages.stamp_tick(m.clock)),
+            ros_io.reader_qos(topics.CLOCK),
+        )  # fmt: skip
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def poll(self, timeout_s: float) -> int:
+        self.executor.spin_once(timeout_sec=timeout_s)
+        return self.tick
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self._rclpy.shutdown(context=self.context)
 
 
 def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -> dict:
@@ -62,30 +122,71 @@ def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -
     return params
 
 
-def _run_processes(config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float) -> None:
+def _due(a: Action, tick: int, last: float) -> bool:
+    """An action is due at its tick; a restart_sim after_s after the action before it."""
+    return time.monotonic() - last >= a.after_s if a.do == "restart_sim" else tick >= a.tick
+
+
+def _run_processes(
+    config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None
+) -> None:
     procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path)))
     ros_args = ["--ros-args", "--params-file", str(params_file)]
+    plan = plan or Plan()
+    starts: dict[str, int] = {}
+
+    def start_robot(name: str) -> None:
+        starts[name] = starts.get(name, -1) + 1
+        log = name if not starts[name] else f"{name}.{starts[name]}"  # a restart logs anew
+        procs.start_module(log, "afford_nodes.robot_node", ["--ros-args", "-r", f"__ns:=/{name}", *ros_args[1:]])
+        procs.procs[name] = procs.procs[log]
+
+    watch = _TickWatch() if plan.actions else None
     try:
         procs.start_module("sim", "sim_node.sim_node", ros_args)
         for robot in config.scenario.robots:
-            procs.start_module(robot.name, "afford_nodes.robot_node", ["--ros-args", "-r", f"__ns:=/{robot.name}", *ros_args[1:]])
-        sim = procs.procs["sim"]
+            if robot.name not in plan.late:
+                start_robot(robot.name)
+        for name, module, args in plan.helpers:
+            procs.start_module(name, module, args)
         deadline = time.monotonic() + timeout_s
+        started = last = time.monotonic()
         reported = set()
-        while sim.poll() is None:
+        todo = list(plan.actions)  # in order; a restart_sim waits after_s after the one before it
+        while procs.procs["sim"].poll() is None or (todo and todo[0].do == "restart_sim"):
             if time.monotonic() > deadline:
                 raise AffordError(f"the team did not finish within {timeout_s:.0f} s (logs in {run_dir})")
+            tick = watch.poll(0.02) if watch else -1
+            while todo and _due(todo[0], tick, last):
+                a = todo.pop(0)
+                last = time.monotonic()
+                if a.do in ("kill", "kill_sim"):
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(procs.procs[a.who].pid, signal.SIGKILL)
+                    procs.procs[a.who].wait()
+                    reported.add(a.who)
+                elif a.do == "start":
+                    start_robot(a.who)
+                    reported.discard(a.who)
+                elif a.do == "restart_sim":
+                    procs.start_module("sim.1", "sim_node.sim_node", ros_args)
+                    procs.procs["sim"] = procs.procs["sim.1"]
+                plan.applied.append([tick, a.do, a.who, round(time.monotonic() - started, 3)])
             for name, p in procs.procs.items():
                 if name != "sim" and name not in reported and p.poll() not in (None, 0):
                     reported.add(name)
                     print(f"warning: {name} exited with code {p.returncode}:\n{procs.log_tail(name)}", file=sys.stderr)
-            time.sleep(0.05)
+            if watch is None:
+                time.sleep(0.05)
+        sim = procs.procs["sim"]
         if sim.returncode != 0:
             said = [line for line in procs.log_tail("sim", 200).splitlines() if line.startswith("sim_node: error: ")]
             if said:
                 raise AffordError(f"the simulator stopped: {said[-1].removeprefix('sim_node: error: ')}")
             raise AffordError(f"the simulator exited with code {sim.returncode}:\n{procs.log_tail('sim')}")
     finally:
+        if watch is not None:
+            watch.close()
         procs.stop()
         clean_stale_shm()
 
@@ -134,18 +235,20 @@ def run_team(
     record: str | Path | None = None,
     foxglove: int | None = None,
     await_nodes: tuple[str, ...] = (),
+    plan: Plan | None = None,
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
     `record`: a bag directory to record the run into from its first message (bags.recorder).
     `foxglove`: a port on localhost to serve the run to the Foxglove app (bags.foxglove).
     `await_nodes`: names of the user's own nodes that must subscribe to /clock,
     /world/targets and every pose before tick 0 (the simulator's await_subscribers; the
-    run fails if one has not after start_timeout_s)."""
+    run fails if one has not after start_timeout_s).
+    `plan`: faults to inject (afford faults); what was done lands in plan.applied."""
     keep = run_dir is not None
     run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
-        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes)
+        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan)
     except BaseException as exc:
         if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
             raise AffordError(f"{exc}\n(the run's logs are kept in {run_dir})") from None
@@ -159,8 +262,17 @@ def run_team(
     return result
 
 
-def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes) -> dict:
+def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None) -> dict:
     params = node_parameters(config, run_dir, start_timeout_s)
+    if plan is not None:
+        if single_process:
+            raise AffordError("faults are injected into teams of one process per node")
+        for robot, value in plan.capability.items():
+            params[f"/{robot}/robot_node"]["capability"] = float(value)
+        for node, values in plan.params.items():
+            params[node].update(values)
+        if plan.late:
+            params["/sim"]["late_robots"] = sorted(plan.late)
     awaited = list(await_nodes)
     recording = live = None
     names = [r.name for r in config.scenario.robots]
@@ -195,7 +307,7 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
             _run_single_process(config, params, timeout_s, verbose)
         else:
-            _run_processes(config, run_dir, params_file, verbose, timeout_s)
+            _run_processes(config, run_dir, params_file, verbose, timeout_s, plan)
     except BaseException:
         for helper in (recording, live):
             if helper is not None:
