@@ -276,3 +276,18 @@ def test_robot_nodes_play_a_restarted_simulator_without_restarting(ros_env, caps
     assert [a[1] for a in row["applied"]] == ["kill_sim", "restart_sim"]
     assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] == 0, row
     assert "exited" not in capsys.readouterr().err  # no robot process died or was restarted
+
+
+def test_an_impostor_on_a_robots_command_topic_is_reported(tmp_path, ros_env):
+    """A node that answers robot_0's pose on /robot_0/cmd_vel is reported by the simulator
+    (log and /diagnostics afford/intruder). It is not kept out yet: see docs/faults.md."""
+    from afford_bringup.launch.launcher import Plan, run_team
+    from afford_bringup.launch.team_config import parse
+
+    config = parse({"scenario": {"robots": 3, "targets": 6, "seed": 1, "max_steps": 100},
+                    "stepping": {"mode": "realtime", "rate_hz": 5}}, source="impostor test")  # fmt: skip
+    plan = Plan(helpers=[("impostor", "afford_bringup.launch.saboteurs", ["impostor", "robot_0"])])
+    run_team(config, run_dir=tmp_path / "run", plan=plan)
+    log = (tmp_path / "run" / "sim.log").read_text()
+    assert "/impostor publishes on /robot_0/cmd_vel, which robot_0's node /robot_0/robot_node commands" in log, log[-2000:]
+    assert "publishes on /robot_1/cmd_vel" not in log

@@ -110,6 +110,11 @@ class SimNode(Node):
         self._waiting_since = time.monotonic()
         self._last_wait_report = self._waiting_since
         self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=self._steady)
+        # Who commands each robot: its node as first seen; any other publisher of its cmd_vel
+        # is reported (afford/intruder). Node names are not authentication: see docs/faults.md.
+        self._commanders: dict[str, tuple[str, str]] = {}
+        self._intruders: set[tuple[str, str, str]] = set()
+        self.create_timer(1.0, self._check_commanders, clock=self._steady)
         self._deadline_timer = None
         self._rate_timer = None
         # Lockstep with nobody to wait for: the next tick comes from this timer, so ticks
@@ -187,6 +192,25 @@ class SimNode(Node):
                 if nodes:
                     break
         return robots, nodes
+
+    def _check_commanders(self) -> None:
+        for n in self._names:
+            found = self._nodes(self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)))
+            if not found:
+                continue
+            mine = self._commanders.setdefault(n, next(iter(sorted(found, key=lambda x: x[1] != f"/{n}"))))
+            for node in found - {mine}:
+                if (n, *node) in self._intruders:
+                    continue
+                self._intruders.add((n, *node))
+                who = f"{node[1].rstrip('/')}/{node[0]}"
+                text = f"{who} publishes on {topics.CMD_VEL.path(n)}, which {n}'s node {mine[1].rstrip('/')}/{mine[0]} commands"
+                self.get_logger().warning(text)
+                status = DiagnosticStatus(
+                    level=DiagnosticStatus.WARN, name="afford/intruder", message=text, hardware_id="sim",
+                    values=[KeyValue(key="robot", value=n), KeyValue(key="node", value=who)],
+                )  # fmt: skip
+                self._pub_diag.publish(DiagnosticArray(status=[status]))
 
     def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]]) -> str | None:
         """A teammate topic the robot's node does not subscribe to although it subscribes
