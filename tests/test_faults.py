@@ -291,3 +291,43 @@ def test_an_impostor_on_a_robots_command_topic_is_reported(tmp_path, ros_env):
     log = (tmp_path / "run" / "sim.log").read_text()
     assert "/impostor publishes on /robot_0/cmd_vel, which robot_0's node /robot_0/robot_node commands" in log, log[-2000:]
     assert "publishes on /robot_1/cmd_vel" not in log
+
+
+def test_injected_loss_and_delay_are_seeded_and_the_team_keeps_running():
+    """links.py on its own: the same seed drops the same messages; a delayed message comes
+    out once its tick has come, in order; a new episode forgets what was held."""
+    from sim_node.links import Link
+
+    def run(seed):
+        link, got = Link("r:/robot_0/pose", drop=0.3, seed=seed), []
+        for t in range(200):
+            link.send(t, lambda t=t: got.append(t), now=t)
+        return got
+
+    assert run(1) == run(1) and run(1) != run(2)
+    assert 0.6 < len(run(1)) / 200 < 0.8
+    late, got = Link("r:x", delay_ticks=2), []
+    for t in range(5):
+        late.send(t, lambda t=t: got.append(t), now=t)
+        late.release(t)
+    assert got == [0, 1, 2]  # tick t comes out at t + 2
+    late.reset()
+    late.release(100)
+    assert got == [0, 1, 2]
+
+
+def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
+    """10% of pose, capability and command messages lost: a lockstep team (a dropped command
+    costs a deadline) completes its episode; so does a realtime one with 20% lost and 2 ticks of delay on
+    top. (In lockstep any delay is the loss of every command: the simulator waits for tick
+    t's command and steps without it at the deadline, after which it is stale.)"""
+    from afford_bringup.launch.launcher import run_team
+    from afford_bringup.launch.team_config import parse
+
+    for stepping, links in (({"mode": "lockstep", "deadline_s": 0.3}, {"drop": 0.1, "seed": 4}),
+                            ({"mode": "realtime", "rate_hz": 10}, {"drop": 0.2, "delay_ticks": 2, "seed": 4})):  # fmt: skip
+        config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300}, "stepping": stepping,
+                        "links": links, "default": {"teammate_wait_s": 0.1}}, source="loss test")  # fmt: skip
+        result = run_team(config, run_dir=tmp_path / stepping["mode"])
+        assert result["targets_completed"] == result["targets_total"], (stepping, result)
+        assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks

@@ -34,6 +34,7 @@ from policies.registry import POLICY_NAMES, check_plays, make_policy, options_of
 from sim_node import messages, ros_io, topics
 from sim_node.dynamics import ACTIONS, ContinuousDynamics
 from sim_node.errors import AffordError, ConfigError
+from sim_node.links import Links
 from sim_node.rewards import VISIT_RADIUS
 from sim_node.world_kinds import KINDS
 
@@ -64,6 +65,8 @@ class RobotNode(Node):
         self._policy_name, self._policy = policy, self._build(policy, {})
         self._published_affordance = (self._value("rho"), self._value("delta"))
         self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
+        self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
+        self._now = 0
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
 
@@ -182,22 +185,40 @@ class RobotNode(Node):
             k.description_topic for k in KINDS.values() if k.description_topic and self.count_publishers(k.description_topic)
         }
 
+    def _via_radio(self, topic: str, tick: int, deliver) -> None:
+        """Hand a valid message on, through the injected loss and delay if any (links.py)."""
+        if self._radio.active:
+            self._radio[topic].send(tick, deliver, self._now)
+        else:
+            deliver()
+
     def _on_mate_capability(self, name: str, msg: Float32) -> None:
+        topic = topics.CAPABILITY.path(name)
         try:
-            self.model.set_capability(name, messages.read_capability(msg))
+            value = messages.read_capability(msg)
         except messages.MessageError as exc:
-            self._warn.drop(topics.CAPABILITY.path(name), str(exc))
+            self._warn.drop(topic, str(exc))
             return
-        self._try_act()
+
+        def deliver():
+            self.model.set_capability(name, value)
+            self._try_act()
+
+        self._via_radio(topic, self._now, deliver)  # no stamp: delayed from its arrival
 
     def _on_mate_pose(self, name: str, msg: PoseStamped) -> None:
+        topic = topics.POSE.path(name)
         try:
             tick, x, y = messages.read_pose(msg)
         except messages.MessageError as exc:
-            self._warn.drop(topics.POSE.path(name), str(exc))
+            self._warn.drop(topic, str(exc))
             return
-        self.model.set_pose(name, tick, x, y)
-        self._try_act()
+
+        def deliver():
+            self.model.set_pose(name, tick, x, y)
+            self._try_act()
+
+        self._via_radio(topic, tick, deliver)
 
     def _on_own_pose(self, msg: PoseStamped) -> None:
         try:
@@ -205,6 +226,9 @@ class RobotNode(Node):
         except messages.MessageError as exc:
             self._warn.drop(topics.POSE.path(self.robot), str(exc))
             return
+        self._via_radio(topics.POSE.path(self.robot), pose[0], lambda: self._take_own_pose(pose))
+
+    def _take_own_pose(self, pose) -> None:
         if self._pose is not None and pose[0] == 0 < self._pose[0]:
             self._new_episode(0)  # every episode starts at tick 0
         if self._pose is None or pose[0] > self._pose[0]:
@@ -219,6 +243,10 @@ class RobotNode(Node):
             self._warn.drop(topics.TARGETS.path(), str(exc))
             return
         self._targets = targets
+        if targets.tick < self._now:  # ticks start again: a new episode
+            self._radio.reset()
+        self._now = targets.tick  # the targets are not delayed: they say what time it is
+        self._radio.release(self._now)
         self._try_act()
 
     def _check_same_targets(self, targets: messages.Targets) -> None:
@@ -263,7 +291,7 @@ class RobotNode(Node):
         if self._pose is None or self._targets is None:
             return
         tick = self._pose[0]
-        if tick == self._acted_tick or self._targets.tick != tick:
+        if tick == self._acted_tick or self._targets.tick < tick:  # newer targets: a late own pose
             return
         if tick == 0:
             self._refresh_world()  # the graph may have changed since the last refresh

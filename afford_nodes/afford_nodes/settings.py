@@ -8,6 +8,13 @@ from __future__ import annotations
 
 from policies.options import DELTA_OPTION, RHO_OPTION, Option, non_negative, positive
 from policies.registry import builtin_options, options_of
+from sim_node import links
+
+# The injected link (sim_node/links.py), the simulator's commands taking the same settings.
+LINK_SETTINGS: tuple[Option, ...] = tuple(
+    Option(name, type(default), default, text, check=lambda v, n=name: links.problem(n, v))
+    for name, (default, text) in links.PARAMETERS.items()
+)
 
 NODE_SETTINGS: tuple[Option, ...] = (
     Option("stale_ticks", int, 3, "drop a teammate whose pose is older than this many ticks", check=non_negative),
@@ -16,6 +23,7 @@ NODE_SETTINGS: tuple[Option, ...] = (
     Option("evidence", bool, True, "believe a teammate less when it stands on a target it claims to afford and leaves it"),
     RHO_OPTION,  # also the published /<r>/affordance's
     DELTA_OPTION,
+    *LINK_SETTINGS,
 )
 
 

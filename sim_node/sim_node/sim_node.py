@@ -44,9 +44,10 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32
 from visualization_msgs.msg import MarkerArray
 
-from . import messages, ros_io, topics
+from . import links, messages, ros_io, topics
 from .episode import EpisodeResult, summarize
 from .errors import AffordError
+from .links import Links
 from .markers import world_markers
 from .scenario import load
 from .world import make_world
@@ -69,6 +70,7 @@ class SimNode(Node):
         self._result_file, self._markers_on = p["result_file"], p["markers"]
         self._await_subscribers = set(p["await_subscribers"])
         self._late = set(p["late_robots"])
+        self._radio = Links(p["link_drop"], p["link_delay_ticks"], p["link_seed"], "sim")
         self.finished = False
         self.error: str | None = None  # why the run stopped early (the node then exits with it)
         self.results: list[dict] = []
@@ -145,6 +147,11 @@ class SimNode(Node):
             ],
             "late_robots": [n for n in declare("late_robots", [""], "robots that join later: not waited for at the start") if n],
         }
+        for name, (default, text) in links.PARAMETERS.items():
+            values[name] = declare(name, default, text)
+            wrong = links.problem(name, values[name])
+            if wrong:
+                raise AffordError(f"parameter {name}: {wrong}, got {values[name]!r}")
         files = [f for f in files if f]
         if single:
             files += [single] * max(1, int(episodes))
@@ -248,6 +255,7 @@ class SimNode(Node):
 
     def _start_episode(self) -> None:
         self._episode += 1
+        self._radio.reset()
         self._scenario = self._scenarios[self._episode]
         self._world = make_world([self._scenario])
         n = len(self._names)
@@ -276,6 +284,7 @@ class SimNode(Node):
     def _publish_tick(self) -> None:
         w = self._world
         tick = int(w.t[0])
+        self._radio.release(tick)  # commands held by the injected delay whose tick has come
         stamp = messages.tick_stamp(tick)
         self._pub_clock.publish(ClockMsg(clock=stamp))
         self._pub_targets.publish(
@@ -296,12 +305,21 @@ class SimNode(Node):
                 self._step_soon.reset()
 
     def _on_command(self, i: int, msg: TwistStamped) -> None:
+        topic = topics.CMD_VEL.path(self._names[i])
         try:
             tick, vx, vy = messages.read_command(msg)
         except messages.MessageError as exc:
-            self._warn.drop(topics.CMD_VEL.path(self._names[i]), str(exc))
+            self._warn.drop(topic, str(exc))
             return
         if self._episode < 0 or self.finished or bool(self._world.done[0]):
+            return
+        if self._radio.active:
+            self._radio[topic].send(tick, lambda: self._take_command(i, tick, vx, vy), int(self._world.t[0]))
+        else:
+            self._take_command(i, tick, vx, vy)
+
+    def _take_command(self, i: int, tick: int, vx: float, vy: float) -> None:
+        if self.finished or bool(self._world.done[0]):
             return
         if self._mode == "lockstep" and (tick != int(self._world.t[0]) or self._answered[i]):
             return  # a late answer to an earlier tick, or a second answer

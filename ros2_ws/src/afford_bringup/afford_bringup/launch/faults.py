@@ -12,6 +12,8 @@ The faults (a victim robot: --robot, by default the most capable one; at --tick)
   liar         the victim publishes capability 1.0 instead of its own
   garbage      thousands of malformed messages per topic (saboteurs.Garbage, 100 a tick)
   impostor     a node answering the victim's pose with "stay" on its cmd_vel
+  dropP        every node drops P% of the pose, capability and command messages it receives
+  delayK       every node holds them K ticks (sim_node/links.py; `links:` in a team YAML)
 Process faults need one process per node; each run ends on its own and cleans up after
 itself (launcher: process groups, /dev/shm, the temporary run folder).
 """
@@ -36,6 +38,7 @@ GARBAGE_PER_TICK = 100
 class Fault:
     name: str
     text: str
+    link: dict | None = None  # loss and delay injected into every node (link_* parameters)
 
     def plan(self, config: TeamConfig, robot: str, tick: int) -> Plan:
         names = config.scenario.robot_names
@@ -56,6 +59,8 @@ class Fault:
             p.helpers = [("garbage", "afford_bringup.launch.saboteurs", args)]
         elif self.name == "impostor":
             p.helpers = [("impostor", "afford_bringup.launch.saboteurs", ["impostor", robot])]
+        if self.link:
+            p.params = {"/sim": dict(self.link), **{f"/{n}/robot_node": dict(self.link) for n in names}}
         return p
 
     def dead(self, robot: str) -> set[str]:
@@ -77,6 +82,8 @@ FAULTS = {
         Fault("liar", "the victim claims capability 1.0"),
         Fault("garbage", f"{GARBAGE_PER_TICK} malformed messages per topic and tick"),
         Fault("impostor", "another node commands the victim"),
+        *(Fault(f"drop{p}", f"{p}% of received messages lost", {"link_drop": p / 100}) for p in (5, 10, 20, 30)),
+        *(Fault(f"delay{k}", f"received messages {k} ticks late", {"link_delay_ticks": k}) for k in (1, 2, 3, 4, 5)),
     )
 }
 

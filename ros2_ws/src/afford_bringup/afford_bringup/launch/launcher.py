@@ -109,6 +109,7 @@ def node_parameters(config: TeamConfig, run_dir: Path, start_timeout_s: float) -
             "start_timeout_s": start_timeout_s,
             "result_file": str(run_dir / "result.json"),
             "exit_when_done": True,
+            **config.links,
         }
     }
     for robot in config.scenario.robots:

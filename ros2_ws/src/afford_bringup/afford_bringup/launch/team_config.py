@@ -39,7 +39,8 @@ from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, 
 
 DEFAULT_POLICY = "affordance"
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
-_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots"}
+_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots", "links"}
+_LINK_KEYS = {"drop": "link_drop", "delay_ticks": "link_delay_ticks", "seed": "link_seed"}
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,7 @@ class TeamConfig:
     robots: dict[str, RobotConfig] = field(default_factory=dict)  # every scenario robot
     source: str = "team config"
     python_path: tuple[str, ...] = ()  # where users' policy modules are looked up
+    links: dict = field(default_factory=dict)  # the injected link of every node: link_drop, ...
 
     @property
     def scenario(self) -> Scenario:
@@ -172,6 +174,27 @@ def _check_same_team(scenarios: tuple[Scenario, ...], files: list[str], where: s
             _fail(where, f"{name} has other robots (names or capabilities) than {files[0]}; one team plays all episodes")
 
 
+def _links(raw: Any, where: str) -> dict:
+    """`links: {drop: 0.1, delay_ticks: 2, seed: 0}`: loss and delay injected into every
+    node's receive path (sim_node/links.py), as their link_* parameters."""
+    from sim_node.links import PARAMETERS, problem
+
+    if not isinstance(raw, dict):
+        _fail(where, f"expected a mapping like {{drop: 0.1, delay_ticks: 2}}, got {raw!r}")
+    out = {}
+    for key, value in raw.items():
+        if key not in _LINK_KEYS:
+            _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(_LINK_KEYS)})")
+        name = _LINK_KEYS[key]
+        kind = type(PARAMETERS[name][0])
+        value = _check_type(value, kind, f"{where}.{key}")
+        wrong = problem(name, value)
+        if wrong:
+            _fail(f"{where}.{key}", f"{wrong}, got {value!r}")
+        out[name] = value
+    return out
+
+
 def _with_python_path(dirs: tuple[str, ...]) -> None:
     for d in dirs:
         if d not in sys.path:
@@ -205,6 +228,7 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
     if deadline <= 0 or rate <= 0:
         _fail(f"{source}: stepping", "deadline_s and rate_hz must be positive")
 
+    link_values = _links(data.get("links", {}) or {}, f"{source}: links")
     python_path = tuple(dict.fromkeys([str(Path.cwd()), str(relative_to.resolve())]))
     _with_python_path(python_path)
     scenarios = _scenarios(data["scenario"], episodes, f"{source}: scenario", relative_to)
@@ -225,8 +249,8 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
         own = _robot_values(overrides[n], policy, where, relative_to) if n in overrides else {}
         known = robot_options(policy)
         inherited = {k: v for k, v in default_values.items() if k in known}  # a user policy's own stay with it
-        robots[n] = RobotConfig(policy, {**inherited, **own})
-    config = TeamConfig(scenarios, mode, deadline, rate, robots, source, python_path)
+        robots[n] = RobotConfig(policy, {**link_values, **inherited, **own})
+    config = TeamConfig(scenarios, mode, deadline, rate, robots, source, python_path, link_values)
     _check_policies_build(config)
     return config
 
