@@ -331,3 +331,40 @@ def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
         result = run_team(config, run_dir=tmp_path / stepping["mode"])
         assert result["targets_completed"] == result["targets_total"], (stepping, result)
         assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks
+
+
+def test_poses_can_go_best_effort_as_a_radio_link_wants(ros_env, tmp_path):
+    """`links: {pose: best_effort}`: the simulator writes poses best-effort and the robots read
+    them so (a reliable reader would match no best-effort writer); the episode plays."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import ReliabilityPolicy
+
+    from afford_bringup.launch.launcher import node_parameters
+    from afford_bringup.launch.team_config import parse
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import ros_io
+    from sim_node.sim_node import SimNode
+
+    config = parse({"scenario": {"robots": 3, "targets": 4, "seed": 6}, "links": {"pose": "best_effort"}}, source="qos test")
+    params = node_parameters(config, tmp_path, 30.0)
+    assert params["/sim"]["pose_reliability"] == params["/robot_1/robot_node"]["pose_reliability"] == "best_effort"
+    rclpy.init(args=["--ros-args", "--log-level", "error"])
+    nodes = []
+    try:
+        sim = SimNode(parameter_overrides=[Parameter(k, value=v) for k, v in params["/sim"].items()])
+        nodes.append(sim)
+        for name in config.scenario.robot_names:
+            values = params[f"/{name}/robot_node"]
+            nodes.append(RobotNode(namespace=f"/{name}", parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]))
+        deadline = time.monotonic() + 60
+        ros_io.spin_until(nodes, lambda: sim.finished or time.monotonic() > deadline)
+        writers = sim.get_publishers_info_by_topic("/robot_0/pose")
+        readers = sim.get_subscriptions_info_by_topic("/robot_0/pose")
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown()
+    assert sim.finished and sim.results[0]["targets_completed"] == 4
+    assert {w.qos_profile.reliability for w in writers} == {ReliabilityPolicy.BEST_EFFORT}
+    assert readers and {r.qos_profile.reliability for r in readers} == {ReliabilityPolicy.BEST_EFFORT}

@@ -67,6 +67,7 @@ class RobotNode(Node):
         self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
         self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
         self._now = 0
+        self._pose_topic = topics.pose_topic(self._value("pose_reliability"))
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
 
@@ -86,7 +87,7 @@ class RobotNode(Node):
         self._pub_cmd = pub(TwistStamped, topics.CMD_VEL)
         self._pub_aff = pub(Float32MultiArray, topics.AFFORDANCE)
         self.create_subscription(
-            PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(topics.POSE)
+            PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic)
         )
         self.create_subscription(PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS))
         # What each world kind tells its robots (a grid's map); continuous until one arrives.
@@ -169,7 +170,7 @@ class RobotNode(Node):
                 ),
                 self.create_subscription(
                     PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
-                    ros_io.reader_qos(topics.POSE),
+                    ros_io.reader_qos(self._pose_topic),
                 ),
             ]  # fmt: skip
         for name in set(self._mate_subs) - present:

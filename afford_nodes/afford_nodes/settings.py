@@ -21,6 +21,8 @@ NODE_SETTINGS: tuple[Option, ...] = (
     Option("teammate_wait_s", float, 0.3, "longest wait for teammates' poses (wall seconds)", check=positive),
     Option("graph_period_s", float, 0.2, "how often to look for teammates in the ROS graph (s)", check=positive),
     Option("evidence", bool, True, "believe a teammate less when it stands on a target it claims to afford and leaves it"),
+    Option("pose_reliability", str, "reliable", "poses read reliable or best_effort (as the simulator writes them)",
+           choices=("reliable", "best_effort")),
     RHO_OPTION,  # also the published /<r>/affordance's
     DELTA_OPTION,
     *LINK_SETTINGS,

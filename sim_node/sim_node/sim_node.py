@@ -98,7 +98,7 @@ class SimNode(Node):
             entry = topics.find(self._kind.description_topic)
             self._pub_description = pub(messages.message_class(entry.type), entry)
             self._pub_description.publish(description)
-        self._pub_pose = [pub(PoseStamped, topics.POSE, n) for n in names]
+        self._pub_pose = [pub(PoseStamped, topics.pose_topic(p["pose_reliability"]), n) for n in names]
         for i, n in enumerate(names):
             self.create_subscription(
                 TwistStamped, topics.CMD_VEL.path(n), lambda msg, i=i: self._on_command(i, msg),
@@ -147,6 +147,9 @@ class SimNode(Node):
             ],
             "late_robots": [n for n in declare("late_robots", [""], "robots that join later: not waited for at the start") if n],
         }
+        values["pose_reliability"] = declare("pose_reliability", "reliable", "poses: reliable or best_effort")
+        if values["pose_reliability"] not in topics.RELIABILITY:
+            raise AffordError(f"parameter pose_reliability: expected reliable or best_effort, got {values['pose_reliability']!r}")
         for name, (default, text) in links.PARAMETERS.items():
             values[name] = declare(name, default, text)
             wrong = links.problem(name, values[name])

@@ -125,6 +125,21 @@ EXCHANGE_TYPE = BIDS.type
 CONTRACT: tuple[Topic, ...] = (CLOCK, TARGETS, POSE, CAPABILITY, CMD_VEL, AFFORDANCE, DIAGNOSTICS, MARKERS, MAP, BIDS)
 
 
+RELIABILITY = ("reliable", "best_effort")
+
+
+def pose_topic(reliability: str = "reliable") -> Topic:
+    """/<r>/pose with the chosen reliability (`links: {pose: best_effort}` in a team YAML):
+    best-effort suits a radio link, where a late pose is worth nothing and the next one
+    supersedes it; readers then read best-effort too (a reliable reader would not match)."""
+    if reliability not in RELIABILITY:
+        raise ValueError(f"pose reliability: expected reliable or best_effort, got {reliability!r}")
+    if reliability == "reliable":
+        return POSE
+    best = QoS(POSE.writer.depth, reliable=False)
+    return Topic(POSE.name, POSE.type, best, POSE.publisher, POSE.doc, reader=best)
+
+
 def team_topics(robots: list[str], world: str = "continuous") -> dict[str, Topic]:
     """Every contract topic a team of `robots` in `world` has from its start, by name
     (exchange topics are not here: their robots create them when they first talk)."""

@@ -40,7 +40,7 @@ from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, 
 DEFAULT_POLICY = "affordance"
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
 _TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots", "links"}
-_LINK_KEYS = {"drop": "link_drop", "delay_ticks": "link_delay_ticks", "seed": "link_seed"}
+_LINK_KEYS = {"drop": "link_drop", "delay_ticks": "link_delay_ticks", "seed": "link_seed", "pose": "pose_reliability"}
 
 
 @dataclass(frozen=True)
@@ -178,6 +178,7 @@ def _links(raw: Any, where: str) -> dict:
     """`links: {drop: 0.1, delay_ticks: 2, seed: 0}`: loss and delay injected into every
     node's receive path (sim_node/links.py), as their link_* parameters."""
     from sim_node.links import PARAMETERS, problem
+    from sim_node.topics import RELIABILITY
 
     if not isinstance(raw, dict):
         _fail(where, f"expected a mapping like {{drop: 0.1, delay_ticks: 2}}, got {raw!r}")
@@ -186,6 +187,11 @@ def _links(raw: Any, where: str) -> dict:
         if key not in _LINK_KEYS:
             _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(_LINK_KEYS)})")
         name = _LINK_KEYS[key]
+        if key == "pose":
+            if value not in RELIABILITY:
+                _fail(f"{where}.pose", f"expected reliable or best_effort, got {value!r}")
+            out[name] = value
+            continue
         kind = type(PARAMETERS[name][0])
         value = _check_type(value, kind, f"{where}.{key}")
         wrong = problem(name, value)
