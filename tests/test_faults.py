@@ -278,18 +278,29 @@ def test_robot_nodes_play_a_restarted_simulator_without_restarting(ros_env, caps
     assert "exited" not in capsys.readouterr().err  # no robot process died or was restarted
 
 
-def test_an_impostor_on_a_robots_command_topic_is_reported(tmp_path, ros_env):
-    """A node that answers robot_0's pose on /robot_0/cmd_vel is reported by the simulator
-    (log and /diagnostics afford/intruder). It is not kept out yet: see docs/faults.md."""
+def test_an_impostor_on_a_robots_command_topic_is_ignored_and_reported(tmp_path, ros_env):
+    """A node that answers robot_0's every pose with "stay" on /robot_0/cmd_vel (the issue's
+    new-user trial, which took robot_0 over): the simulator takes robot_0's commands only
+    from robot_0's own publisher, so the lockstep episode is the in-process one, visit for
+    visit; it counts the impostor's commands as ignored and reports it (log, afford/intruder)."""
     from afford_bringup.launch.launcher import Plan, run_team
     from afford_bringup.launch.team_config import parse
+    from sim_node.episode import rollout
 
     config = parse({"scenario": {"robots": 3, "targets": 6, "seed": 1, "max_steps": 100},
-                    "stepping": {"mode": "realtime", "rate_hz": 5}}, source="impostor test")  # fmt: skip
+                    "stepping": {"mode": "lockstep", "deadline_s": 2.0}}, source="impostor test")  # fmt: skip
     plan = Plan(helpers=[("impostor", "afford_bringup.launch.saboteurs", ["impostor", "robot_0"])])
-    run_team(config, run_dir=tmp_path / "run", plan=plan)
+    result = run_team(config, run_dir=tmp_path / "run", plan=plan)
+    policy = config.team_policy(config.scenario.robot_names)
+    policy.reset()
+    expected, _ = rollout(config.scenario, policy.act)
+    assert result["visits"] == expected.visits and result["steps"] == expected.steps, {
+        k: result[k] for k in ("visits", "missed_deadlines", "ignored_commands", "robot_events")
+    }
+    assert sum(result["missed_deadlines"].values()) == 0
+    assert result["ignored_commands"]["robot_0"] > 0 and set(result["ignored_commands"]) == {"robot_0"}
     log = (tmp_path / "run" / "sim.log").read_text()
-    assert "/impostor publishes on /robot_0/cmd_vel, which robot_0's node /robot_0/robot_node commands" in log, log[-2000:]
+    assert "/impostor publishes on /robot_0/cmd_vel, which robot_0's node /robot_0/robot_node commands: its commands are ignored" in log, log[-2000:]
     assert "publishes on /robot_1/cmd_vel" not in log
 
 

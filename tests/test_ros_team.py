@@ -107,7 +107,9 @@ def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):
     robot_logs = "".join(v for k, v in logs.items() if k.startswith("robot_"))
     for topic in ("/world/targets", "/robot_0/pose", "/robot_2/capability"):
         assert f"dropped a message on {topic}" in robot_logs, topic
-    assert "dropped a message on /robot_0/cmd_vel" in logs["sim"]
+    # its commands are not robot_0's node's: ignored unread, and reported
+    assert "/garbage publishes on /robot_0/cmd_vel, which robot_0's node /robot_0/robot_node commands" in logs["sim"]
+    assert sum(ep["ignored_commands"].get("robot_0", 0) for ep in result["episodes"]) > 0
     assert "Traceback" not in "".join(logs.values())
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import sys
 
+import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -32,7 +33,7 @@ from std_msgs.msg import Float32, Float32MultiArray
 from policies.base import team_affordance
 from policies.registry import POLICY_NAMES, check_plays, make_policy, options_of
 from sim_node import messages, ros_io, topics
-from sim_node.dynamics import ACTIONS, ContinuousDynamics
+from sim_node.dynamics import ACTIONS, DT, ContinuousDynamics
 from sim_node.errors import AffordError, ConfigError
 from sim_node.links import Links
 from sim_node.rewards import VISIT_RADIUS
@@ -67,6 +68,7 @@ class RobotNode(Node):
         self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
         self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
         self._now = 0
+        self._sent: dict[int, tuple[float, float]] = {}  # tick -> the command sent for it
         self._pose_topic = topics.pose_topic(self._value("pose_reliability"))
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
@@ -277,6 +279,7 @@ class RobotNode(Node):
             link.reset()
         self._pose = self._prev_pose = None
         self._acted_tick = self._wait_tick = -1
+        self._sent.clear()
         self.model.new_episode(tick)
         self._policy.reset()
 
@@ -312,23 +315,44 @@ class RobotNode(Node):
                 f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
                 f" below {belief:.4g} from tick {tick}"
             )
+        pose, prev, now = self._own_pose_now()
         view, ego, names = team_view(
-            self.robot, self._capability, self._pose, self._prev_pose, self.model.members(tick), self._targets,
-            self._dynamics,
+            self.robot, self._capability, pose, prev, self.model.members(tick), self._targets, self._dynamics,
         )  # fmt: skip
         link = self._links.get(self._policy.exchange_topic or "")
         if link is not None:
             exchange = self._policy.start_exchange(view, ego, names, link.talking())
             if exchange is not None:
-                link.run(tick, exchange, lambda: self._command(tick, view, ego))
+                link.run(now, exchange, lambda: self._command(now, view, ego))
                 return
-        self._command(tick, view, ego)
+        self._command(now, view, ego)
+
+    def _own_pose_now(self):
+        """(pose, previous pose, tick to answer). Its own pose is of the targets' tick,
+        except when it comes late (an injected or a real delay): then the robot carries
+        it forward to the targets' tick through the world's dynamics with the commands it
+        sent since (dead reckoning), and answers that tick; steering from a stale pose
+        would overshoot and circle its targets."""
+        tick, now = self._pose[0], self._targets.tick
+        if now <= tick:
+            return self._pose, self._prev_pose, tick
+        pos = torch.tensor([[[self._pose[1], self._pose[2]]]])
+        before = self._prev_pose if self._prev_pose is not None and self._prev_pose[0] == tick - 1 else self._pose
+        vel = (pos - torch.tensor([[[before[1], before[2]]]])) / DT
+        prev = pos
+        for t in range(tick, now):
+            prev = pos
+            pos, vel = self._dynamics.integrate(pos, vel, torch.tensor([[self._sent.get(t, (0.0, 0.0))]]))
+        (x, y), (px, py) = pos[0, 0].tolist(), prev[0, 0].tolist()
+        return (now, x, y), (now - 1, px, py), now
 
     def _command(self, tick: int, view, ego: int) -> None:
         action = int(self._policy.act(view)[0, ego])
         aff = team_affordance(view, *self._published_affordance)[0, ego]
         self._pub_aff.publish(Float32MultiArray(data=aff.tolist()))
         vx, vy = ACTIONS[action].tolist()
+        self._sent[tick] = (vx, vy)
+        self._sent.pop(tick - 64, None)  # a delay of more than 64 ticks is not carried forward
         self._pub_cmd.publish(messages.make_command(tick, vx, vy))
         self.decisions += 1
 

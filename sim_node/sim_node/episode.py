@@ -31,6 +31,7 @@ class EpisodeResult:
     visits: list[list[int]]
     missed_deadlines: dict[str, int] = field(default_factory=dict)
     robot_events: list[list] = field(default_factory=list)  # [tick, robot, "lost" | "back"] (ROS runs)
+    ignored_commands: dict[str, int] = field(default_factory=dict)  # from a publisher not the robot's (ROS runs)
     wall_time_s: float = 0.0
     travel: float = 0.0  # distance moved by all robots (grid: moves)
 

@@ -117,9 +117,14 @@ def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     """The main() of a node process: init, build, spin until done(node) or a signal, then
     (once done) wait for subscribers' acks and shut down. A configuration error, or a node
     that stops with its `error` set, is one line `<label>: error: ...` and exit code 2."""
+    import signal
     import sys
 
     limit_torch_threads()
+    # rclpy's handler shuts the context down (spin_until then returns) and chains to
+    # Python's, whose KeyboardInterrupt would be raised inside whatever callback runs;
+    # from the events executor's C++ loop that aborts the process instead of a clean stop.
+    signal.signal(signal.SIGINT, lambda *_: None)
     rclpy.init(args=args)
     node = None
     try:

@@ -50,6 +50,7 @@ from .errors import AffordError
 from .links import Links
 from .markers import world_markers
 from .scenario import load
+from .sender_subscription import SenderSubscription
 from .world import make_world
 from .world_kinds import kind_of
 
@@ -99,11 +100,21 @@ class SimNode(Node):
             self._pub_description = pub(messages.message_class(entry.type), entry)
             self._pub_description.publish(description)
         self._pub_pose = [pub(PoseStamped, topics.pose_topic(p["pose_reliability"]), n) for n in names]
-        for i, n in enumerate(names):
-            self.create_subscription(
-                TwistStamped, topics.CMD_VEL.path(n), lambda msg, i=i: self._on_command(i, msg),
-                ros_io.reader_qos(topics.CMD_VEL),
+        # Commands are read with their sender's GID: a robot is commanded only by the
+        # publisher its node owns (_commander); node names are not authentication (docs/faults.md).
+        self._owners: dict[str, bytes] = {}  # robot -> GID of its cmd_vel publisher
+        self._ignored: dict[str, int] = {n: 0 for n in names}  # commands from anyone else
+        self._intruders: set[tuple[str, str, str]] = set()
+        self._refused: dict[bytes, float] = {}  # sender -> when it was last refused
+        self._missed = [0] * len(names)  # ticks in a row without a command, per robot
+        self._cmd_subs = [
+            SenderSubscription(
+                self, TwistStamped, topics.CMD_VEL.path(n), ros_io.reader_qos(topics.CMD_VEL),
+                lambda msg, gid, i=i: self._on_command(i, msg, gid),
             )  # fmt: skip
+            for i, n in enumerate(names)
+        ]
+        for n in names:
             self.create_subscription(
                 Float32, topics.CAPABILITY.path(n), lambda msg, n=n: self._on_capability(n, msg),
                 ros_io.reader_qos(topics.CAPABILITY),
@@ -112,16 +123,17 @@ class SimNode(Node):
         self._waiting_since = time.monotonic()
         self._last_wait_report = self._waiting_since
         self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=self._steady)
-        # Who commands each robot: its node as first seen; any other publisher of its cmd_vel
-        # is reported (afford/intruder). Node names are not authentication: see docs/faults.md.
-        self._commanders: dict[str, tuple[str, str]] = {}
-        self._intruders: set[tuple[str, str, str]] = set()
         self.create_timer(1.0, self._check_commanders, clock=self._steady)
         self._deadline_timer = None
         self._rate_timer = None
         # Lockstep with nobody to wait for: the next tick comes from this timer, so ticks
         # follow one another through the executor (no recursion, commands still heard).
         self._step_soon = self.create_timer(0.0, self._on_step_soon, clock=self._steady, autostart=False)
+
+    def destroy_node(self) -> None:
+        for sub in self._cmd_subs:
+            sub.destroy()
+        super().destroy_node()
 
     def _publisher(self, msg_type, topic: topics.Topic, robot: str | None = None):
         return self.create_publisher(msg_type, topic.path(robot), ros_io.writer_qos(topic))
@@ -203,24 +215,76 @@ class SimNode(Node):
                     break
         return robots, nodes
 
+    def _commander(self, n: str, infos=None, sender: bytes | None = None) -> bytes | None:
+        """GID of the publisher that commands robot n (None while undecided). First: the
+        publisher of its cmd_vel whose node lives in the robot's namespace (else the only
+        publisher). It keeps the robot while it answers; once the robot is lost (it
+        stopped answering: killed, restarting), a publisher in the robot's namespace that
+        speaks takes over (the restarted node), and any publisher once the owner has left
+        the graph."""
+        owner = self._owners.get(n)
+        i = self._names.index(n)
+        if owner is not None and self._missed[i] < self._max_missed:
+            return owner
+        infos = self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)) if infos is None else infos
+        known = {bytes(e.endpoint_gid[:16]): e.node_namespace for e in infos}
+        own = [g for g, ns in known.items() if ns == f"/{n}"]
+        # "the only publisher" only once every publisher's node is known (an endpoint can be
+        # discovered before its node: "_NODE_NAMESPACE_UNKNOWN_")
+        alone = len(known) == 1 and all(ns.startswith("/") for ns in known.values())
+        if owner is None:
+            chosen = own[0] if len(own) == 1 else next(iter(known)) if alone else None
+        elif sender is not None and sender != owner and (sender in own or (owner not in known and alone)):
+            chosen = sender
+        else:
+            chosen = owner
+        if chosen is not None and chosen != owner:
+            if owner is not None:
+                self.get_logger().info(f"{n}: taking its commands from a new publisher in {known.get(chosen, '?')} (its node restarted?)")
+            self._owners[n] = chosen
+            self._intruders = {x for x in self._intruders if x[0] != n}  # a new owner: report the others again
+        return chosen
+
+    def _may_take_over(self, n: str, sender: bytes) -> bool:
+        """A command not from robot n's owner: does its sender now own n? (A graph query,
+        so a flood from one sender asks at most every half second.)"""
+        now = time.monotonic()
+        if now - self._refused.get(sender, -1.0) < 0.5 and n in self._owners:
+            return False
+        if self._commander(n, sender=sender) == sender:
+            return True
+        self._refused[sender] = now
+        self._report_intruders(n)
+        return False
+
     def _check_commanders(self) -> None:
+        if self._episode < 0:
+            return  # the team is still coming up
         for n in self._names:
-            found = self._nodes(self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)))
-            if not found:
-                continue
-            mine = self._commanders.setdefault(n, next(iter(sorted(found, key=lambda x: x[1] != f"/{n}"))))
-            for node in found - {mine}:
-                if (n, *node) in self._intruders:
-                    continue
-                self._intruders.add((n, *node))
-                who = f"{node[1].rstrip('/')}/{node[0]}"
-                text = f"{who} publishes on {topics.CMD_VEL.path(n)}, which {n}'s node {mine[1].rstrip('/')}/{mine[0]} commands"
-                self.get_logger().warning(text)
-                status = DiagnosticStatus(
-                    level=DiagnosticStatus.WARN, name="afford/intruder", message=text, hardware_id="sim",
-                    values=[KeyValue(key="robot", value=n), KeyValue(key="node", value=who)],
-                )  # fmt: skip
-                self._pub_diag.publish(DiagnosticArray(status=[status]))
+            self._report_intruders(n)
+
+    def _report_intruders(self, n: str) -> None:
+        """Report, once each, every publisher of robot n's cmd_vel other than its own
+        (afford/intruder on /diagnostics): its commands are ignored."""
+        infos = self.get_publishers_info_by_topic(topics.CMD_VEL.path(n))
+        owner = self._commander(n, infos)
+        if owner is None:
+            return
+        node_of = {bytes(i.endpoint_gid[:16]): f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos}
+        for gid, who in node_of.items():
+            if gid == owner or not who.startswith("/") or (n, who, gid.hex()) in self._intruders:
+                continue  # (who: "_NODE_NAME_UNKNOWN_/..." until its node is discovered)
+            self._intruders.add((n, who, gid.hex()))
+            text = (
+                f"{who} publishes on {topics.CMD_VEL.path(n)}, which {n}'s node {node_of.get(owner, '(gone)')} commands:"
+                " its commands are ignored"
+            )
+            self.get_logger().warning(text)
+            status = DiagnosticStatus(
+                level=DiagnosticStatus.WARN, name="afford/intruder", message=text, hardware_id="sim",
+                values=[KeyValue(key="robot", value=n), KeyValue(key="node", value=who)],
+            )  # fmt: skip
+            self._pub_diag.publish(DiagnosticArray(status=[status]))
 
     def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]]) -> str | None:
         """A teammate topic the robot's node does not subscribe to although it subscribes
@@ -267,6 +331,7 @@ class SimNode(Node):
         self._awaited = [True] * n
         # in a row; a robot that joins later is not awaited until it answers
         late = self._episode == 0 and self._late
+        self._ignored = dict.fromkeys(self._names, 0)
         self._missed = [self._max_missed if late and name in self._late else 0 for name in self._names]
         self._missed_total = [0] * n
         self._events: list[list] = []  # [tick, robot, "lost" | "back"]
@@ -307,14 +372,18 @@ class SimNode(Node):
             else:
                 self._step_soon.reset()
 
-    def _on_command(self, i: int, msg: TwistStamped) -> None:
-        topic = topics.CMD_VEL.path(self._names[i])
+    def _on_command(self, i: int, msg: TwistStamped, sender: bytes) -> None:
+        name = self._names[i]
+        if self._episode < 0 or self.finished or bool(self._world.done[0]):
+            return
+        if sender != self._owners.get(name) and not self._may_take_over(name, sender):
+            self._ignored[name] += 1
+            return
+        topic = topics.CMD_VEL.path(name)
         try:
             tick, vx, vy = messages.read_command(msg)
         except messages.MessageError as exc:
             self._warn.drop(topic, str(exc))
-            return
-        if self._episode < 0 or self.finished or bool(self._world.done[0]):
             return
         if self._radio.active:
             self._radio[topic].send(tick, lambda: self._take_command(i, tick, vx, vy), int(self._world.t[0]))
@@ -404,13 +473,14 @@ class SimNode(Node):
             if not got:
                 self._missed_one(i)
         self._advance()
-        self._answered = [False] * len(self._names)
-        self._commands.zero_()
 
     def _advance(self) -> None:
         """Step once and publish the new tick (the final state too, for viewers and
         recorders); the next step waits for its commands (lockstep) or the rate timer."""
         self._world.step(self._commands.clone())
+        if self._mode != "lockstep":  # before publishing: that releases commands an injected delay held
+            self._answered = [False] * len(self._names)
+            self._commands.zero_()
         self._publish_tick()
         if bool(self._world.done[0]):
             self._finish_episode()
@@ -425,6 +495,7 @@ class SimNode(Node):
             self._scenario,
             missed_deadlines=dict(zip(self._names, self._missed_total)),
             robot_events=list(self._events),
+            ignored_commands={n: c for n, c in self._ignored.items() if c},
             wall_time_s=time.perf_counter() - self._started,
         ).to_dict()
         self.results.append(result)
