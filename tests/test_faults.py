@@ -379,3 +379,55 @@ def test_poses_can_go_best_effort_as_a_radio_link_wants(ros_env, tmp_path):
     assert sim.finished and sim.results[0]["targets_completed"] == 4
     assert {w.qos_profile.reliability for w in writers} == {ReliabilityPolicy.BEST_EFFORT}
     assert readers and {r.qos_profile.reliability for r in readers} == {ReliabilityPolicy.BEST_EFFORT}
+
+
+def test_dead_reckoning_finds_the_command_latency_and_where_the_robot_will_be():
+    """A robot whose commands act 3 ticks after it sends them and whose own pose comes 2
+    ticks late (dead_reckoning.OwnMotion): from its poses and commands alone it finds the
+    latency, and predicts where it will be when the command it sends now acts, as the
+    world has it; with no latency it changes nothing."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pytest
+    import torch
+
+    from afford_nodes.dead_reckoning import OwnMotion
+    from sim_node.dynamics import ACTIONS, ContinuousDynamics
+
+    lag, late, ticks = 3, 2, 80
+    rng = torch.Generator().manual_seed(0)
+    sent = {t: ACTIONS[int(torch.randint(len(ACTIONS), (1,), generator=rng))].tolist() for t in range(ticks)}
+    pos, vel, truth = torch.zeros(1, 1, 2), torch.zeros(1, 1, 2), []
+    for t in range(ticks + lag + 1):  # the world applies at step t the command sent at t - lag
+        truth.append(tuple(pos[0, 0].tolist()))
+        pos, vel = ContinuousDynamics.integrate(pos, vel, torch.tensor([[sent.get(t - lag, [0.0, 0.0])]]))
+    motion = OwnMotion(ContinuousDynamics)
+    right = 0
+    for now in range(late, ticks):
+        motion.pose(now - late, *truth[now - late])  # what it hears at tick `now`
+        where, before, at, path = motion.predict(now - late, now)
+        if now > 30:
+            assert motion.lag == lag and at == now + lag
+            assert where == pytest.approx(truth[at], abs=1e-5) and before == pytest.approx(truth[at - 1], abs=1e-5)
+            assert torch.allclose(path, torch.tensor(truth[now - late + 1 : at + 1]), atol=1e-5)
+            right += 1
+        motion.command(now, *sent[now])
+    assert right == ticks - 31
+
+    still = OwnMotion(ContinuousDynamics)  # no latency: its own pose, as heard
+    for t in range(10):
+        still.pose(t, 0.1 * t, 0.0)
+        still.command(t, 1.0, 0.0)
+    where, before, at, path = still.predict(9, 9)
+    assert still.lag == 0 and (where, before, at, len(path)) == ((0.9, 0.0), (0.8, 0.0), 9, 0)
+
+    # the targets it will have visited on the way, by the world's rule (its closest
+    # affordable target within delta): the one on its path it can afford, not the other
+    targets = SimpleNamespace(
+        positions=np.array([[0.5, 0.0], [0.5, 0.05], [-0.5, 0.0]], dtype=np.float32),
+        requirements=np.array([0.4, 0.9, 0.1], dtype=np.float32), visited=np.array([False, False, False]),
+    )  # fmt: skip
+    line = torch.tensor([[0.1 * k, 0.0] for k in range(1, 8)])
+    assert still.visits_on(line, 0.5, targets).tolist() == [True, False, False]
+    assert still.visits_on(line[:3], 0.5, targets).tolist() == [False, False, False]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import sys
 
-import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -33,12 +32,13 @@ from std_msgs.msg import Float32, Float32MultiArray
 from policies.base import team_affordance
 from policies.registry import POLICY_NAMES, check_plays, make_policy, options_of
 from sim_node import messages, ros_io, topics
-from sim_node.dynamics import ACTIONS, DT, ContinuousDynamics
+from sim_node.dynamics import ACTIONS, ContinuousDynamics
 from sim_node.errors import AffordError, ConfigError
 from sim_node.links import Links
 from sim_node.rewards import VISIT_RADIUS
 from sim_node.world_kinds import KINDS
 
+from .dead_reckoning import OwnMotion
 from .exchange_link import ExchangeLink
 from .settings import robot_options
 from .teammates import TeamModel
@@ -68,7 +68,6 @@ class RobotNode(Node):
         self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
         self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
         self._now = 0
-        self._sent: dict[int, tuple[float, float]] = {}  # tick -> the command sent for it
         self._pose_topic = topics.pose_topic(self._value("pose_reliability"))
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
@@ -94,6 +93,7 @@ class RobotNode(Node):
         self.create_subscription(PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS))
         # What each world kind tells its robots (a grid's map); continuous until one arrives.
         self._dynamics = ContinuousDynamics
+        self._motion = OwnMotion(self._dynamics)  # its own motion over a slow link
         self._described: set[str] = set()  # description topics heard
         self._describing: set[str] = set()  # description topics with a publisher
         for kind in KINDS.values():
@@ -236,6 +236,7 @@ class RobotNode(Node):
             self._new_episode(0)  # every episode starts at tick 0
         if self._pose is None or pose[0] > self._pose[0]:
             self._prev_pose, self._pose = self._pose, pose
+            self._motion.pose(*pose)
         self._try_act()
 
     def _on_targets(self, msg: PointCloud2) -> None:
@@ -268,6 +269,7 @@ class RobotNode(Node):
     def _on_description(self, kind, msg) -> None:
         try:
             self._dynamics = kind.dynamics_from_description(msg, self._dynamics)
+            self._motion.dynamics = self._dynamics
         except messages.MessageError as exc:
             self._warn.drop(kind.description_topic, str(exc))
             return
@@ -279,7 +281,7 @@ class RobotNode(Node):
             link.reset()
         self._pose = self._prev_pose = None
         self._acted_tick = self._wait_tick = -1
-        self._sent.clear()
+        self._motion.reset()
         self.model.new_episode(tick)
         self._policy.reset()
 
@@ -315,9 +317,9 @@ class RobotNode(Node):
                 f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
                 f" below {belief:.4g} from tick {tick}"
             )
-        pose, prev, now = self._own_pose_now()
+        pose, prev, targets, now = self._own_pose_now()
         view, ego, names = team_view(
-            self.robot, self._capability, pose, prev, self.model.members(tick), self._targets, self._dynamics,
+            self.robot, self._capability, pose, prev, self.model.members(tick), targets, self._dynamics,
         )  # fmt: skip
         link = self._links.get(self._policy.exchange_topic or "")
         if link is not None:
@@ -328,31 +330,23 @@ class RobotNode(Node):
         self._command(now, view, ego)
 
     def _own_pose_now(self):
-        """(pose, previous pose, tick to answer). Its own pose is of the targets' tick,
-        except when it comes late (an injected or a real delay): then the robot carries
-        it forward to the targets' tick through the world's dynamics with the commands it
-        sent since (dead reckoning), and answers that tick; steering from a stale pose
-        would overshoot and circle its targets."""
+        """(pose, previous pose, targets, tick to answer). Its own pose is of the targets'
+        tick and its commands act at once, except over a slow link: then it answers the
+        targets' tick from where it will be when that command acts, with the targets it
+        will have visited by then (dead_reckoning.py)."""
         tick, now = self._pose[0], self._targets.tick
-        if now <= tick:
-            return self._pose, self._prev_pose, tick
-        pos = torch.tensor([[[self._pose[1], self._pose[2]]]])
-        before = self._prev_pose if self._prev_pose is not None and self._prev_pose[0] == tick - 1 else self._pose
-        vel = (pos - torch.tensor([[[before[1], before[2]]]])) / DT
-        prev = pos
-        for t in range(tick, now):
-            prev = pos
-            pos, vel = self._dynamics.integrate(pos, vel, torch.tensor([[self._sent.get(t, (0.0, 0.0))]]))
-        (x, y), (px, py) = pos[0, 0].tolist(), prev[0, 0].tolist()
-        return (now, x, y), (now - 1, px, py), now
+        if now <= tick and self._motion.lag == 0:
+            return self._pose, self._prev_pose, self._targets, tick
+        (x, y), (px, py), at, path = self._motion.predict(tick, now)
+        targets = self._targets._replace(visited=self._motion.visits_on(path, self._capability, self._targets))
+        return (at, x, y), (at - 1, px, py), targets, now
 
     def _command(self, tick: int, view, ego: int) -> None:
         action = int(self._policy.act(view)[0, ego])
         aff = team_affordance(view, *self._published_affordance)[0, ego]
         self._pub_aff.publish(Float32MultiArray(data=aff.tolist()))
         vx, vy = ACTIONS[action].tolist()
-        self._sent[tick] = (vx, vy)
-        self._sent.pop(tick - 64, None)  # a delay of more than 64 ticks is not carried forward
+        self._motion.command(tick, vx, vy)
         self._pub_cmd.publish(messages.make_command(tick, vx, vy))
         self.decisions += 1
 

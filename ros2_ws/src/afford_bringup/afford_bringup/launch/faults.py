@@ -10,6 +10,7 @@ The faults (a victim robot: --robot, by default the most capable one; at --tick)
   late         the victim's node starts only at the tick (the start does not wait for it)
   sim_restart  SIGKILL of the simulator; a new one plays the scenario again a second later
   liar         the victim publishes capability 1.0 instead of its own
+  liar_blind   the same, with its teammates' evidence rule off (what the correction saves)
   garbage      thousands of malformed messages per topic (saboteurs.Garbage, 100 a tick)
   impostor     a node answering the victim's pose with "stay" on its cmd_vel
   dropP        every node drops P% of the pose, capability and command messages it receives
@@ -39,6 +40,7 @@ class Fault:
     name: str
     text: str
     link: dict | None = None  # loss and delay injected into every node (link_* parameters)
+    robot_params: dict | None = None  # set on every robot node
 
     def plan(self, config: TeamConfig, robot: str, tick: int) -> Plan:
         names = config.scenario.robot_names
@@ -51,7 +53,7 @@ class Fault:
             p.late, p.actions = {robot}, [Action(tick, "start", robot)]
         elif self.name == "sim_restart":
             p.actions = [Action(tick, "kill_sim"), Action(tick, "restart_sim", after_s=1.0)]
-        elif self.name == "liar":
+        elif self.name.startswith("liar"):
             p.capability = {robot: 1.0}
         elif self.name == "garbage":
             mate = next(n for n in names if n != robot) if len(names) > 1 else robot
@@ -61,6 +63,8 @@ class Fault:
             p.helpers = [("impostor", "afford_bringup.launch.saboteurs", ["impostor", robot])]
         if self.link:
             p.params = {"/sim": dict(self.link), **{f"/{n}/robot_node": dict(self.link) for n in names}}
+        for n in names if self.robot_params else ():
+            p.params.setdefault(f"/{n}/robot_node", {}).update(self.robot_params)
         return p
 
     def dead(self, robot: str) -> set[str]:
@@ -68,7 +72,7 @@ class Fault:
         return {robot} if self.name == "die" else set()
 
     def dishonest(self, robot: str) -> set[str]:
-        return {robot} if self.name == "liar" else set()
+        return {robot} if self.name.startswith("liar") else set()
 
 
 FAULTS = {
@@ -80,6 +84,7 @@ FAULTS = {
         Fault("late", "the victim joins at the tick"),
         Fault("sim_restart", "the simulator is killed and started again"),
         Fault("liar", "the victim claims capability 1.0"),
+        Fault("liar_blind", "the same, teammates blind to the evidence", robot_params={"evidence": False}),
         Fault("garbage", f"{GARBAGE_PER_TICK} malformed messages per topic and tick"),
         Fault("impostor", "another node commands the victim"),
         *(Fault(f"drop{p}", f"{p}% of received messages lost", {"link_drop": p / 100}) for p in (5, 10, 20, 30)),

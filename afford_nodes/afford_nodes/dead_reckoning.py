@@ -1,0 +1,96 @@
+"""Where a robot is when its command takes effect, from poses that come late.
+
+A robot hears its own pose some ticks late (a slow link) and its commands reach the
+world some ticks late too. Steering from the stale pose overshoots and circles its
+targets; so the robot predicts (a Smith predictor): it carries its last pose forward
+through the world's own dynamics with the commands it sent, to the tick at which the
+command it sends now will act, and marks the targets it will have visited on the way
+(Algorithm 2, the world's own rule: rewards.visit_and_reward): otherwise, for the ticks
+the link holds, it would go on steering to a target it has already done.
+
+The command latency is not told to the robot; it is read off its own poses. The step
+from tick t-1 to t applied the command sent d ticks before, for the d the link has: each
+new pose is compared with the pose each hypothesis d = 0..MAX_LAG predicts, and the
+hypothesis with the least (decayed) error is the estimate. With no delay, d = 0 and a
+pose of the targets' tick, nothing changes: lockstep play is exactly as before.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sim_node.dynamics import DT
+from sim_node.rewards import visit_and_reward
+
+MAX_LAG = 8  # ticks of command latency it can find; a longer one is carried as 8
+KEEP = 64  # ticks of history kept
+DECAY = 0.8  # weight of the older errors
+
+
+class OwnMotion:
+    def __init__(self, dynamics):
+        self.dynamics = dynamics
+        self.poses: dict[int, tuple[float, float]] = {}  # tick -> own position heard
+        self.sent: dict[int, tuple[float, float]] = {}  # tick answered -> command sent
+        self.errors = torch.zeros(MAX_LAG + 1)
+        self.lag = 0  # estimated command latency (ticks)
+
+    def reset(self) -> None:
+        self.poses.clear()
+        self.sent.clear()
+        self.errors.zero_()
+        self.lag = 0
+
+    def command(self, tick: int, vx: float, vy: float) -> None:
+        self.sent[tick] = (vx, vy)
+        self.sent.pop(tick - KEEP, None)
+
+    def _commands(self, ticks) -> torch.Tensor:
+        return torch.tensor([[self.sent.get(t, (0.0, 0.0)) for t in ticks]])  # [1, H, 2]
+
+    def pose(self, tick: int, x: float, y: float) -> None:
+        """Its own pose of `tick`; with the two before it, it tells the latency."""
+        self.poses[tick] = (x, y)
+        self.poses.pop(tick - KEEP, None)
+        p1, p2 = self.poses.get(tick - 1), self.poses.get(tick - 2)
+        if p1 is None or p2 is None:
+            return
+        lags = range(MAX_LAG + 1)
+        start = torch.tensor([[p1] * len(lags)])
+        vel = (start - torch.tensor([[p2] * len(lags)])) / DT
+        predicted, _ = self.dynamics.integrate(start, vel, self._commands(tick - 1 - d for d in lags))
+        error = (predicted[0] - torch.tensor([x, y])).norm(dim=-1)
+        if float(error.max() - error.min()) < 1e-6:
+            return  # the commands did not differ: no evidence
+        self.errors.mul_(DECAY).add_(error)
+        self.lag = int(self.errors.argmin())
+
+    def predict(self, tick: int, now: int):
+        """(position, previous position, their tick, path) when a command sent at `now`
+        acts, from its pose of `tick` (and the one before, for its velocity); path: the
+        positions [K, 2] it passes after `tick`, up to that one."""
+        goal = now + self.lag
+        here = self.poses[tick]
+        before = self.poses.get(tick - 1, here)
+        if goal <= tick:
+            return here, before, tick, torch.zeros(0, 2)
+        pos = torch.tensor([[here]])
+        vel = (pos - torch.tensor([[before]])) / DT
+        path = []
+        for t in range(tick, goal):
+            pos, vel = self.dynamics.integrate(pos, vel, self._commands([t - self.lag]))
+            path.append(pos[0, 0])
+        prev = path[-2].tolist() if len(path) > 1 else here
+        return tuple(path[-1].tolist()), tuple(prev), goal, torch.stack(path)
+
+    def visits_on(self, path: torch.Tensor, capability: float, targets) -> np.ndarray:
+        """The targets' visited flags once this robot has gone along `path`."""
+        visited = torch.as_tensor(targets.visited).unsqueeze(0)
+        target_positions = torch.as_tensor(targets.positions).unsqueeze(0)
+        requirements = torch.as_tensor(targets.requirements).unsqueeze(0)
+        capabilities = torch.tensor([[capability]], dtype=requirements.dtype)
+        for p in path:
+            dist = self.dynamics.distances(p.view(1, 1, 2), target_positions)
+            _, _, visited, _ = visit_and_reward(dist, capabilities, requirements, visited, torch.zeros(1, 1))
+        return visited[0].numpy()
