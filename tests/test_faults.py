@@ -329,17 +329,18 @@ def test_injected_loss_and_delay_are_seeded_and_the_team_keeps_running():
 
 def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
     """10% of pose, capability and command messages lost: a lockstep team (a dropped command
-    costs a deadline) completes its episode; so does a realtime one with 20% lost and 2 ticks of delay on
-    top. (In lockstep any delay is the loss of every command: the simulator waits for tick
-    t's command and steps without it at the deadline, after which it is stale.)"""
+    costs a deadline) completes its episode; so do a lockstep team whose messages all come
+    2 ticks late (the answer at tick t is the one to t - 2) and a realtime one with 20% lost
+    and 2 ticks of delay on top."""
     from afford_bringup.launch.launcher import run_team
     from afford_bringup.launch.team_config import parse
 
     for stepping, links in (({"mode": "lockstep", "deadline_s": 0.3}, {"drop": 0.1, "seed": 4}),
+                            ({"mode": "lockstep", "deadline_s": 0.3}, {"delay_ticks": 2, "seed": 4}),
                             ({"mode": "realtime", "rate_hz": 10}, {"drop": 0.2, "delay_ticks": 2, "seed": 4})):  # fmt: skip
         config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300}, "stepping": stepping,
                         "links": links, "default": {"teammate_wait_s": 0.1}}, source="loss test")  # fmt: skip
-        result = run_team(config, run_dir=tmp_path / stepping["mode"])
+        result = run_team(config, run_dir=tmp_path / f"{stepping['mode']}{len(links)}")
         assert result["targets_completed"] == result["targets_total"], (stepping, result)
         assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks
 

@@ -129,6 +129,7 @@ class SimNode(Node):
         # Lockstep with nobody to wait for: the next tick comes from this timer, so ticks
         # follow one another through the executor (no recursion, commands still heard).
         self._step_soon = self.create_timer(0.0, self._on_step_soon, clock=self._steady, autostart=False)
+        self._releasing = False
 
     def destroy_node(self) -> None:
         for sub in self._cmd_subs:
@@ -352,7 +353,6 @@ class SimNode(Node):
     def _publish_tick(self) -> None:
         w = self._world
         tick = int(w.t[0])
-        self._radio.release(tick)  # commands held by the injected delay whose tick has come
         stamp = messages.tick_stamp(tick)
         self._pub_clock.publish(ClockMsg(clock=stamp))
         self._pub_targets.publish(
@@ -364,13 +364,17 @@ class SimNode(Node):
             self._pub_markers.publish(world_markers(w, self._names, stamp))
         if self._mode == "lockstep" and not bool(w.done[0]):
             n = len(self._names)
-            self._awaited = [self._missed[i] < self._max_missed for i in range(n)]
+            first = tick >= self._radio.delay_ticks  # no answer can have come through the delay yet
+            self._awaited = [first and self._missed[i] < self._max_missed for i in range(n)]
             self._answered = [False] * n
             self._commands.zero_()
             if any(self._awaited):
                 self._deadline_timer.reset()
             else:
                 self._step_soon.reset()
+        self._releasing = True  # commands held by the injected delay whose tick has come
+        self._radio.release(tick)
+        self._releasing = False
 
     def _on_command(self, i: int, msg: TwistStamped, sender: bytes) -> None:
         name = self._names[i]
@@ -393,7 +397,9 @@ class SimNode(Node):
     def _take_command(self, i: int, tick: int, vx: float, vy: float) -> None:
         if self.finished or bool(self._world.done[0]):
             return
-        if self._mode == "lockstep" and (tick != int(self._world.t[0]) or self._answered[i]):
+        # Lockstep over an injected delay of K ticks: the answer at tick t is the one to
+        # tick t - K, which the link hands on at t (so commands act K ticks late, as in realtime).
+        if self._mode == "lockstep" and (tick != int(self._world.t[0]) - self._radio.delay_ticks or self._answered[i]):
             return  # a late answer to an earlier tick, or a second answer
         if self._missed[i] >= self._max_missed:
             self._robot_event(i, "joined" if self._names[i] in self._late and not self._has_events(i) else "back")
@@ -402,7 +408,10 @@ class SimNode(Node):
         self._answered[i] = True
         if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
-            self._advance()
+            if self._releasing:
+                self._step_soon.reset()  # not from inside _publish_tick: no recursion, tick after tick
+            else:
+                self._advance()
 
     def _has_events(self, i: int) -> bool:
         return any(e[1] == self._names[i] for e in self._events)

@@ -50,7 +50,7 @@ def add_verbs(verbs) -> None:
     p.add_argument("--seeds", type=count, default=1, help="scenarios (seeds of a generated scenario) (default 1)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     p.add_argument("--faults", default=",".join(n for n in FAULTS if n != "none"), help="comma-separated faults (default: all)")
-    p.add_argument("--robot", help="the victim (default: the most capable robot)")
+    p.add_argument("--robot", help="the victim: a robot's name, or weakest (default: the most capable robot)")
     p.add_argument("--tick", type=at_least(0), default=5, help="when the fault strikes (default tick 5)")
     p.add_argument("--json", metavar="PATH", help="write one row per fault and seed here")
     p.set_defaults(func=_faults)

@@ -4,7 +4,7 @@ robot can still afford, steps, missed deadlines, and the time from the fault to 
 team's recovery (every live robot's model agrees with the truth again, read from their
 logs: "teammate X left at tick T", "... believing its capability below B from tick T").
 
-The faults (a victim robot: --robot, by default the most capable one; at --tick):
+The faults (a victim robot: --robot, by default the most capable one, or weakest; at --tick):
   die          SIGKILL of the victim's process
   restart      killed, started again 10 ticks later with the same name
   late         the victim's node starts only at the tick (the start does not wait for it)
@@ -157,8 +157,9 @@ def run_fault(config: TeamConfig, fault: Fault, seed: int, robot: str, tick: int
 
 def victim(config: TeamConfig, robot: str | None) -> str:
     names = config.scenario.robot_names
-    if robot is None:
-        return max(config.scenario.robots, key=lambda r: r.capability).name
+    if robot in (None, "weakest"):
+        pick = max if robot is None else min
+        return pick(config.scenario.robots, key=lambda r: r.capability).name
     if robot not in names:
         raise ConfigError(f"--robot {robot}: no robot of that name in the team (robots: {', '.join(names)})")
     return robot
