@@ -57,12 +57,15 @@ class OwnMotion:
         if p1 is None or p2 is None:
             return
         lags = range(MAX_LAG + 1)
+        commands = [self.sent.get(tick - 1 - d, (0.0, 0.0)) for d in lags]
+        if len(set(commands)) == 1:
+            return  # the same command whatever the latency: no evidence (and no tensor work)
         start = torch.tensor([[p1] * len(lags)])
         vel = (start - torch.tensor([[p2] * len(lags)])) / DT
-        predicted, _ = self.dynamics.integrate(start, vel, self._commands(tick - 1 - d for d in lags))
+        predicted, _ = self.dynamics.integrate(start, vel, torch.tensor([commands]))
         error = (predicted[0] - torch.tensor([x, y])).norm(dim=-1)
         if float(error.max() - error.min()) < 1e-6:
-            return  # the commands did not differ: no evidence
+            return  # the predictions did not differ (a wall): no evidence
         self.errors.mul_(DECAY).add_(error)
         self.lag = int(self.errors.argmin())
 
