@@ -40,14 +40,19 @@ from sim_node.world_kinds import KINDS
 
 from .dead_reckoning import OwnMotion
 from .exchange_link import ExchangeLink
+from .graph import publishing_robots
 from .settings import robot_options
+from .team_hub import TeamHub
 from .teammates import TeamModel
 from .view import team_view
 
 
 class RobotNode(Node):
-    def __init__(self, **kwargs):
+    def __init__(self, hub: TeamHub | None = None, **kwargs):
+        """`hub`: the TeamHub of the process when several robot nodes share it (a
+        container): teammates' topics are then heard through it."""
         super().__init__("robot_node", **kwargs)
+        self._hub = hub
         robot_name = ros_io.declare(self, "robot_name", "", "robot name when not run in a namespace", True)
         self.robot = self.get_namespace().strip("/") or robot_name
         if not self.robot:
@@ -87,8 +92,9 @@ class RobotNode(Node):
         self._pub_cap = pub(Float32, topics.CAPABILITY)
         self._pub_cmd = pub(TwistStamped, topics.CMD_VEL)
         self._pub_aff = pub(Float32MultiArray, topics.AFFORDANCE)
+        # Poses come raw and are read in place (ros_io.read_raw_pose): N^2 of them per tick.
         self.create_subscription(
-            PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic)
+            PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic), raw=True
         )
         self.create_subscription(PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS))
         # What each world kind tells its robots (a grid's map); continuous until one arrives.
@@ -105,11 +111,24 @@ class RobotNode(Node):
                 )  # fmt: skip
         self._pub_cap.publish(messages.make_capability(self._capability))
         self._wait_timer = self.create_timer(self._value("teammate_wait_s"), self._on_wait_over, clock=steady, autostart=False)
-        self.create_timer(self._value("graph_period_s"), self._refresh_team, clock=steady)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._refresh_team()
+        if hub is None:
+            self.create_timer(self._value("graph_period_s"), self.refresh_team, clock=steady)
+            self.refresh_team()
+        else:
+            hub.join(self)  # the hub looks for teammates for all its robots at once
+            hub.refresh()
         self._ensure_link()
+
+    def destroy_node(self) -> None:
+        if self._hub is not None:
+            self._hub.leave(self)
+        for unsubscribers in self._mate_subs.values():
+            for unsubscribe in unsubscribers:
+                unsubscribe()
+        self._mate_subs.clear()
+        super().destroy_node()
 
     def _publisher(self, msg_type, topic: topics.Topic):
         return self.create_publisher(msg_type, topic.path(self.robot), ros_io.writer_qos(topic))
@@ -156,31 +175,35 @@ class RobotNode(Node):
 
     # ------------------------------------------------------------------ topics
 
-    def _refresh_team(self) -> None:
+    def refresh_team(self) -> None:
         tick = self._pose[0] if self._pose else 0
-        present = set()
-        for topic, types in self.get_topic_names_and_types():
-            name = topics.CAPABILITY.robot_of(topic)
-            if name and name != self.robot and "std_msgs/msg/Float32" in types and self.count_publishers(topic) > 0:
-                present.add(name)
+        present = publishing_robots(self, self._value("graph_period_s") / 2) - {self.robot}
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             self._mate_subs[name] = [
-                self.create_subscription(
+                self._subscribe_mate(
                     Float32, topics.CAPABILITY.path(name), lambda msg, n=name: self._on_mate_capability(n, msg),
                     ros_io.reader_qos(topics.CAPABILITY),
                 ),
-                self.create_subscription(
+                self._subscribe_mate(
                     PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
-                    ros_io.reader_qos(self._pose_topic),
+                    ros_io.reader_qos(self._pose_topic), raw=True,
                 ),
             ]  # fmt: skip
         for name in set(self._mate_subs) - present:
-            for sub in self._mate_subs.pop(name):
-                self.destroy_subscription(sub)
+            for unsubscribe in self._mate_subs.pop(name):
+                unsubscribe()
             self.model.forget(name)
             self.get_logger().info(f"teammate {name} left at tick {tick}")
         self._refresh_world()
+
+    def _subscribe_mate(self, msg_type, topic: str, callback, qos, raw: bool = False):
+        """Subscribe to a teammate's topic, through the process's hub if it has one;
+        returns the function that unsubscribes."""
+        if self._hub is not None:
+            return self._hub.subscribe(msg_type, topic, callback, qos, raw=raw)
+        sub = self.create_subscription(msg_type, topic, callback, qos, raw=raw)
+        return lambda: self.destroy_subscription(sub)
 
     def _refresh_world(self) -> None:
         """Which world descriptions are published (so: to wait for before deciding)."""
@@ -209,13 +232,13 @@ class RobotNode(Node):
 
         self._via_radio(topic, self._now, deliver)  # no stamp: delayed from its arrival
 
-    def _on_mate_pose(self, name: str, msg: PoseStamped) -> None:
-        topic = topics.POSE.path(name)
+    def _on_mate_pose(self, name: str, data: bytes) -> None:
         try:
-            tick, x, y = messages.read_pose(msg)
+            tick, x, y = ros_io.read_raw_pose(data)
         except messages.MessageError as exc:
-            self._warn.drop(topic, str(exc))
+            self._warn.drop(topics.POSE.path(name), str(exc))
             return
+        topic = topics.POSE.path(name)
 
         def deliver():
             self.model.set_pose(name, tick, x, y)
@@ -223,9 +246,9 @@ class RobotNode(Node):
 
         self._via_radio(topic, tick, deliver)
 
-    def _on_own_pose(self, msg: PoseStamped) -> None:
+    def _on_own_pose(self, data: bytes) -> None:
         try:
-            pose = messages.read_pose(msg)
+            pose = ros_io.read_raw_pose(data)
         except messages.MessageError as exc:
             self._warn.drop(topics.POSE.path(self.robot), str(exc))
             return
@@ -303,7 +326,7 @@ class RobotNode(Node):
             self._refresh_world()  # the graph may have changed since the last refresh
         if self._describing - self._described:
             return  # e.g. a grid world: wait for its map (latched, it comes)
-        if self.model.waiting_for(tick) and self._wait_tick != tick:
+        if self._wait_tick != tick and self.model.waits(tick):
             if self._wait_timer.is_canceled():
                 self._wait_timer.reset()
             return
@@ -342,8 +365,8 @@ class RobotNode(Node):
         return (at, x, y), (at - 1, px, py), targets, now
 
     def _command(self, tick: int, view, ego: int) -> None:
-        action = int(self._policy.act(view)[0, ego])
-        aff = team_affordance(view, *self._published_affordance)[0, ego]
+        action = self._policy.act_one(view, ego)
+        aff = team_affordance(view, *self._published_affordance, ego=ego)[0, 0]
         self._pub_aff.publish(Float32MultiArray(data=aff.tolist()))
         vx, vy = ACTIONS[action].tolist()
         self._motion.command(tick, vx, vy)

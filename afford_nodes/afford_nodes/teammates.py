@@ -18,6 +18,7 @@ evidence, and it is what the team view uses.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -25,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def natural_key(name: str):
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+@functools.lru_cache(maxsize=4096)
+def natural_key(name: str) -> tuple:
+    return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name))
 
 
 @dataclass
@@ -74,14 +76,16 @@ class TeamModel:
     def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
         """Weigh the evidence of one tick's targets (messages.Targets) against teammates'
         poses of that tick; returns (name, new belief) for every teammate believed less."""
+        mates = [m for m in self.mates.values() if m.pose_tick == targets.tick and m.believed is not None]
+        if not mates:
+            return []
+        xy = np.array([(m.x, m.y) for m in mates], dtype=targets.positions.dtype)  # the float32 of before
+        d = np.hypot(targets.positions[None, :, 0] - xy[:, :1], targets.positions[None, :, 1] - xy[:, 1:])  # [K, M]
+        closest = d.argmin(axis=1)
         lowered = []
-        for m in self.mates.values():
-            if m.pose_tick != targets.tick or m.believed is None:
-                continue
-            d = np.hypot(targets.positions[:, 0] - m.x, targets.positions[:, 1] - m.y)
-            j = int(np.argmin(d))
+        for m, j, dist in zip(mates, closest.tolist(), d[np.arange(len(mates)), closest].tolist()):
             requirement = np.float32(targets.requirements[j])
-            if d[j] < visit_radius and not targets.visited[j] and np.float32(m.believed) >= requirement:
+            if dist < visit_radius and not targets.visited[j] and np.float32(m.believed) >= requirement:
                 m.bound = float(np.nextafter(requirement, np.float32(0)))
                 lowered.append((m.name, m.bound))
         return lowered
@@ -96,6 +100,10 @@ class TeamModel:
 
     def _fresh(self, mate: Teammate, tick: int) -> bool:
         return tick - mate.last_tick() <= self.stale_ticks
+
+    def waits(self, tick: int) -> bool:
+        """waiting_for(tick) is not empty; stops at the first (called on every message)."""
+        return any(self._fresh(m, tick) and (m.capability is None or m.pose_tick != tick) for m in self.mates.values())
 
     def waiting_for(self, tick: int) -> list[str]:
         return [

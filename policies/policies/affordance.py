@@ -37,12 +37,15 @@ def affordance(
     rho: float = RHO,
     delta: float = DELTA,
     distances: torch.Tensor | None = None,
+    egos: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Affordance vectors of every robot: [B, N, M], row i is ego i's (normalised) vector.
 
     positions [B, N, 2], capabilities [B, N], target_positions [B, M, 2],
     requirements [B, M] (> 0), visited [B, M] bool. `distances` [B, N, M] replaces the
-    Euclidean robot-to-target distances (the grid world passes path lengths).
+    Euclidean robot-to-target distances (the grid world passes path lengths). `egos` [K]
+    (row indices): only those robots' vectors, [B, K, M], the same numbers as their rows
+    of the full result at O(K N M) instead of O(N^2 M) (a robot node needs its own only).
     """
     if distances is None:
         distances = (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
@@ -51,18 +54,24 @@ def affordance(
     req = requirements.unsqueeze(1)  # [B, 1, M]
     able = cap >= req  # [B, N, M]
     beta = cap / req  # [B, N, M]
-    alpha = beta / distances.clamp(min=delta)
+    if egos is None:
+        beta_e, dist_e, able_e = beta, distances, able
+        itself = torch.eye(n, dtype=torch.bool, device=beta.device)  # [i, m]
+    else:
+        beta_e, dist_e, able_e = beta[:, egos], distances[:, egos], able[:, egos]
+        itself = egos.view(-1, 1) == torch.arange(n, device=egos.device).view(1, -1)
+    alpha = beta_e / dist_e.clamp(min=delta)
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M].
-    beta_i = beta.unsqueeze(2)
+    beta_i = beta_e.unsqueeze(2)
     beta_m = beta.unsqueeze(1)
     d_m = distances.unsqueeze(1)
     near = (d_m < rho) & able.unsqueeze(1)
-    near = near & ~torch.eye(n, dtype=torch.bool, device=near.device).view(1, n, n, 1)
+    near = near & ~itself.view(1, *itself.shape, 1)
     scale = d_m / rho
     factor = torch.where(beta_m > beta_i, scale * (beta_i / beta_m), scale * (1.0 + (beta_i - beta_m)))
     alpha = alpha * torch.where(near, factor, torch.ones_like(factor)).prod(dim=2)
 
-    alpha = torch.where(able & ~visited.unsqueeze(1), alpha, torch.zeros_like(alpha))
+    alpha = torch.where(able_e & ~visited.unsqueeze(1), alpha, torch.zeros_like(alpha))
     total = alpha.sum(dim=-1, keepdim=True)
     return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha)

@@ -67,6 +67,12 @@ class Policy(ABC):
     def act(self, view: TeamView) -> torch.Tensor:
         """One action index (see sim_node.dynamics.ACTIONS) per robot: [B, N] long."""
 
+    def act_one(self, view: TeamView, ego: int) -> int:
+        """The action of robot `ego` (its row) in a batch-1 view: what a robot node asks.
+        The same as act(view)[0, ego]; the built-in policies override it to compute one
+        robot's decision only (O(N) instead of O(N^2) per robot: teams of 50 and more)."""
+        return int(self.act(view)[0, ego])
+
     @staticmethod
     def check_payload(sender: str, payload: dict) -> None:
         """For a policy that talks: raise ValueError (naming what is wrong) when a payload
@@ -79,14 +85,19 @@ class Policy(ABC):
         return None
 
 
-def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False) -> torch.Tensor:
-    """Algorithm 1 for every robot of the view, computed once per view and (rho, delta).
+def team_affordance(
+    view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False, ego: int | None = None
+) -> torch.Tensor:
+    """Algorithm 1 for every robot of the view, computed once per view and (rho, delta):
+    [B, N, M]; for robot `ego` (its row) only: [B, 1, M].
 
     Distances are the world's (path lengths on a grid; `euclidean` forces straight-line
     ones, the paper's literal reading). rho is in continuous-arena units; a world scales
     it by its dynamics' rho_scale (a grid: cells per arena unit)."""
     cache = view.__dict__.setdefault("_affordance_cache", {})
-    key = (float(rho), float(delta), bool(euclidean))
+    key = (float(rho), float(delta), bool(euclidean), ego)
+    if ego is not None and key[:3] + (None,) in cache:
+        return cache[key[:3] + (None,)][:, ego : ego + 1]
     if key not in cache:
         cache[key] = affordance(
             view.positions,
@@ -97,5 +108,6 @@ def team_affordance(view: TeamView, rho: float = RHO, delta: float = DELTA, eucl
             rho=rho * view.dynamics.rho_scale,
             delta=delta,
             distances=None if euclidean else view.distances(),
+            egos=None if ego is None else torch.tensor([ego]),
         )
     return cache[key]

@@ -37,8 +37,15 @@ class MappoPolicy(Policy):
     @torch.no_grad()
     def act(self, view: TeamView) -> torch.Tensor:
         b, n = view.capabilities.shape
-        obs = observe(view, self.config.layout, self.config.rho, self.config.delta).flat()
-        logits = self.actor(obs)
-        actions = torch.multinomial(logits.softmax(-1), 1, generator=self._generator).squeeze(-1) if self.sample else logits.argmax(-1)
-        return actions.view(b, n)
+        return self._choose(observe(view, self.config.layout, self.config.rho, self.config.delta)).view(b, n)
+
+    @torch.no_grad()
+    def act_one(self, view: TeamView, ego: int) -> int:
+        return int(self._choose(observe(view, self.config.layout, self.config.rho, self.config.delta, ego))[0])
+
+    def _choose(self, obs) -> torch.Tensor:
+        logits = self.actor(obs.flat())
+        if self.sample:
+            return torch.multinomial(logits.softmax(-1), 1, generator=self._generator).squeeze(-1)
+        return logits.argmax(-1)
 

@@ -66,30 +66,32 @@ def _others(n: int) -> torch.Tensor:
     return k + (k >= torch.arange(n).unsqueeze(1)).long()  # skip the ego (no masking: compiles)
 
 
-def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA) -> Observation:
-    """The actor's observation of every robot of the view."""
+def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, ego: int | None = None) -> Observation:
+    """The actor's observation of every robot of the view ([B, N, ...]), or of robot
+    `ego` only ([B, 1, ...], the same numbers as its row: what a robot node needs)."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
-    pos, cap = view.positions, view.capabilities
+    rows = slice(None) if ego is None else slice(ego, ego + 1)
+    pos, cap = view.positions[:, rows], view.capabilities[:, rows]
     b, n, _ = pos.shape
     m = view.target_positions.shape[1]
-    vel = (pos - view.prev_positions) / DT
-    ego = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
+    vel = (pos - view.prev_positions[:, rows]) / DT
+    me = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
 
     rel = view.target_positions.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, M, 2]
-    dist = view.distances().unsqueeze(-1)
+    dist = view.distances()[:, rows].unsqueeze(-1)
     req = view.requirements.view(b, 1, m, 1).expand(b, n, m, 1)
     capm = cap.view(b, n, 1, 1).expand(b, n, m, 1)
     vis = view.visited.view(b, 1, m, 1).expand(b, n, m, 1).to(pos.dtype)
     parts = [rel, dist, req, capm, vis]
     if layout == "affordance":
-        parts.append(team_affordance(view, rho, delta).unsqueeze(-1))
+        parts.append(team_affordance(view, rho, delta, ego=ego).unsqueeze(-1))
     targets = torch.cat(parts, dim=-1)
 
-    others = _others(n)
-    mrel = pos[:, others] - pos.unsqueeze(2)  # [B, N, N-1, 2]
-    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), cap[:, others].unsqueeze(-1)], dim=-1)
-    return Observation(ego, targets, mates)
+    others = _others(view.positions.shape[1])[rows]
+    mrel = view.positions[:, others] - pos.unsqueeze(2)  # [B, N, N-1, 2]
+    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), view.capabilities[:, others].unsqueeze(-1)], dim=-1)
+    return Observation(me, targets, mates)
 
 
 def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Observation:

@@ -34,6 +34,12 @@ class EpisodeResult:
     ignored_commands: dict[str, int] = field(default_factory=dict)  # from a publisher not the robot's (ROS runs)
     wall_time_s: float = 0.0
     travel: float = 0.0  # distance moved by all robots (grid: moves)
+    # ROS runs: wall ms from a tick's publication to each command for it (p50, p99, count);
+    # DDS deliveries a tick (the simulator's messages times their readers, plus commands);
+    # time.monotonic() at tick 0 (one clock for every process of the machine)
+    latency_ms: dict = field(default_factory=dict)
+    messages_per_tick: float = 0.0
+    started_monotonic_s: float = 0.0
 
     @classmethod
     def from_world(cls, world: World, scenario: Scenario, env: int = 0, **extra) -> EpisodeResult:

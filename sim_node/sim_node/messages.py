@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -47,10 +48,13 @@ def tick_stamp(tick: int) -> Time:
 
 
 def stamp_tick(stamp) -> int:
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-    tick, rest = divmod(ns, TICK_NS)
+    return _tick(stamp.sec, stamp.nanosec)
+
+
+def _tick(sec: int, nanosec: int) -> int:
+    tick, rest = divmod(sec * 1_000_000_000 + nanosec, TICK_NS)
     if rest or tick < 0:
-        raise MessageError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not a tick of {TICK_NS} ns")
+        raise MessageError(f"stamp {sec}.{nanosec:09d} is not a tick of {TICK_NS} ns")
     return tick
 
 
@@ -149,6 +153,34 @@ def read_pose(msg) -> tuple[int, float, float]:
     if not (math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.z)):
         raise MessageError(f"non-finite position ({p.x}, {p.y}, {p.z})")
     return tick, p.x, p.y
+
+
+_CDR_LE = b"\x00\x01"  # encapsulation: plain CDR, little endian
+_HEAD = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, frame_id length (with its NUL)
+_POSITION = struct.Struct("<3d")
+_FRAME_BYTES = FRAME.encode() + b"\x00"
+
+
+def read_pose_cdr(data: bytes) -> tuple[int, float, float] | None:
+    """read_pose of a serialized PoseStamped (a raw subscription's bytes) without building
+    the message: a robot of a 50-robot team reads 2,500 poses a second, and rclpy's message
+    objects cost about 25 us each. Reads the usual layout (little-endian plain CDR, frame
+    "world"); None for anything else, which the caller deserializes and gives read_pose
+    (so every error is read_pose's)."""
+    if data[:2] != _CDR_LE or len(data) < 16:
+        return None
+    sec, nanosec, length = _HEAD.unpack_from(data, 4)
+    end = 16 + length
+    position = 4 + (end - 4 + 7) // 8 * 8  # the pose is 8-aligned after the frame's chars
+    if data[16:end] != _FRAME_BYTES or len(data) < position + _POSITION.size:
+        return None
+    x, y, z = _POSITION.unpack_from(data, position)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return None
+    try:
+        return _tick(sec, nanosec), x, y
+    except MessageError:
+        return None
 
 
 def make_capability(value: float) -> Float32:

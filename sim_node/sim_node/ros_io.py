@@ -11,8 +11,11 @@ import os
 import time
 
 import rclpy
+from geometry_msgs.msg import PoseStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
+from . import messages
 from .errors import AffordError
 from .topics import QoS, Topic
 
@@ -32,6 +35,20 @@ def writer_qos(topic: Topic) -> QoSProfile:
 
 def reader_qos(topic: Topic) -> QoSProfile:
     return qos_profile(topic.reader_qos)
+
+
+def read_raw_pose(data: bytes) -> tuple[int, float, float]:
+    """(tick, x, y) of a raw subscription's serialized PoseStamped: read in place when it
+    has the usual layout (messages.read_pose_cdr), else deserialized and read_pose'd.
+    MessageError when it breaks the contract or is no PoseStamped."""
+    pose = messages.read_pose_cdr(data)
+    if pose is not None:
+        return pose
+    try:
+        msg = deserialize_message(bytes(data), PoseStamped)
+    except Exception as exc:  # rclpy's own error types for bytes that are not the type
+        raise messages.MessageError(f"not a serialized PoseStamped ({exc})") from None
+    return messages.read_pose(msg)
 
 
 class RateLimitedWarnings:
@@ -117,6 +134,12 @@ def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     """The main() of a node process: init, build, spin until done(node) or a signal, then
     (once done) wait for subscribers' acks and shut down. A configuration error, or a node
     that stops with its `error` set, is one line `<label>: error: ...` and exit code 2."""
+    return run_nodes(label, lambda: [make_node()], lambda nodes: done(nodes[0]), args)
+
+
+def run_nodes(label: str, make_nodes, done=lambda nodes: False, args=None) -> int:
+    """run_node for several nodes on one executor (a container); they are destroyed in
+    the reverse order of the list make_nodes() returns."""
     import signal
     import sys
 
@@ -126,21 +149,23 @@ def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     # from the events executor's C++ loop that aborts the process instead of a clean stop.
     signal.signal(signal.SIGINT, lambda *_: None)
     rclpy.init(args=args)
-    node = None
+    nodes = []
     try:
-        node = make_node()
-        spin_until([node], lambda: done(node))
-        if getattr(node, "error", None):
-            raise AffordError(node.error)
-        if done(node):
-            wait_acked(node)
+        nodes = make_nodes()
+        spin_until(nodes, lambda: done(nodes))
+        for node in nodes:
+            if getattr(node, "error", None):
+                raise AffordError(node.error)
+        if done(nodes):
+            for node in nodes:
+                wait_acked(node)
     except AffordError as exc:
         print(f"{label}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         pass
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -106,6 +106,7 @@ class SimNode(Node):
         self._ignored: dict[str, int] = {n: 0 for n in names}  # commands from anyone else
         self._intruders: set[tuple[str, str, str]] = set()
         self._refused: dict[bytes, float] = {}  # sender -> when it was last refused
+        self._participants_of_topic: dict[str, set[bytes]] = {}
         self._missed = [0] * len(names)  # ticks in a row without a command, per robot
         self._cmd_subs = [
             SenderSubscription(
@@ -192,10 +193,12 @@ class SimNode(Node):
         About 3 graph queries per robot, so that a team of 100 checks cheaply."""
         robots, nodes = [], []
         hear_targets = self._subscribers(topics.TARGETS.path())
+        self._participants_of_topic = {}  # this check's cache (_participants)
         for n in self._names:
             if n in self._late:
                 continue
-            commanders = self._nodes(self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)))
+            infos = self.get_publishers_info_by_topic(topics.CMD_VEL.path(n))
+            commanders = self._nodes(infos)
             if not commanders:
                 robots.append(f"{n} (no cmd_vel publisher)")
                 continue
@@ -203,7 +206,8 @@ class SimNode(Node):
             if not ready:
                 robots.append(f"{n} (its node does not subscribe to {topics.POSE.path(n)} and {topics.TARGETS.path()} yet)")
                 continue
-            lacking = self._teammates_unheard(n, ready)
+            processes = {_participant(i.endpoint_gid) for i in infos if (i.node_name, i.node_namespace) in ready}
+            lacking = self._teammates_unheard(n, ready, processes)
             if lacking:
                 robots.append(f"{n} (listens to teammates, not yet to {lacking})")
         if self._await_subscribers:
@@ -287,19 +291,32 @@ class SimNode(Node):
             )  # fmt: skip
             self._pub_diag.publish(DiagnosticArray(status=[status]))
 
-    def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]]) -> str | None:
-        """A teammate topic the robot's node does not subscribe to although it subscribes
-        to some (None: it hears them all, or needs none)."""
+    def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]], processes: set[bytes]) -> str | None:
+        """A teammate topic the robot does not hear although it hears some (None: it hears
+        them all, or needs none). It hears a topic its node subscribes to, or the team hub
+        of its process (its DDS participant: a container's shared subscriptions, team_hub)."""
         mates = {t.path(m) for m in self._names if m != robot and m not in self._late for t in (topics.POSE, topics.CAPABILITY)}
+        heard = set()
         for name, namespace in its_nodes:
             try:
                 subscribed = {t for t, _ in self.get_subscriber_names_and_types_by_node(name, namespace)}
             except (_rclpy.NodeNameNonExistentError, _rclpy.RCLError):  # not in the graph cache yet
                 return "its own topics (not discovered yet)"
-            heard = subscribed & mates
-            if heard and heard != mates:
-                return sorted(mates - heard)[0]
+            heard |= subscribed & mates
+        if not heard and mates:
+            heard = {t for t in mates if processes & self._participants(t)}
+        if heard and heard != mates:
+            return sorted(mates - heard)[0]
         return None
+
+    def _participants(self, topic: str) -> set[bytes]:
+        """DDS participants (processes) whose team hub subscribes to `topic`, once per check."""
+        if topic not in self._participants_of_topic:
+            self._participants_of_topic[topic] = {
+                _participant(i.endpoint_gid) for i in self.get_subscriptions_info_by_topic(topic)
+                if i.node_namespace == topics.HUB_NAMESPACE and i.node_name.startswith(topics.HUB_PREFIX)
+            }  # fmt: skip
+        return self._participants_of_topic[topic]
 
     def _check_team_ready(self) -> None:
         now = time.monotonic()
@@ -337,6 +354,10 @@ class SimNode(Node):
         self._missed_total = [0] * n
         self._events: list[list] = []  # [tick, robot, "lost" | "back"]
         self._started = time.perf_counter()
+        self._started_monotonic = time.monotonic()
+        self._sent_at: dict[int, float] = {}  # tick -> when it was published (perf_counter)
+        self._latencies: list[float] = []
+        self._deliveries = 0
         self.get_logger().info(f"episode {self._episode}: {n} robots, {len(self._scenario.targets)} targets")
         if self._mode == "lockstep":
             self._deadline_timer = self._deadline_timer or self.create_timer(
@@ -354,14 +375,18 @@ class SimNode(Node):
         w = self._world
         tick = int(w.t[0])
         stamp = messages.tick_stamp(tick)
+        self._sent_at[tick] = time.perf_counter()
+        self._sent_at.pop(tick - 64, None)
         self._pub_clock.publish(ClockMsg(clock=stamp))
         self._pub_targets.publish(
             messages.targets_to_cloud(tick, w.target_positions[0], w.requirements[0], w.visited[0], w.visited_by[0])
         )
         for i, (x, y) in enumerate(w.positions[0].tolist()):
             self._pub_pose[i].publish(messages.make_pose(tick, x, y))
-        if self._markers_on:
+        viewers = self._pub_markers.get_subscription_count() if self._markers_on else 0
+        if viewers:  # 16 ms a tick at 50 robots: only for someone who looks
             self._pub_markers.publish(world_markers(w, self._names, stamp))
+        self._deliveries += viewers + sum(p.get_subscription_count() for p in (self._pub_clock, self._pub_targets, *self._pub_pose))
         if self._mode == "lockstep" and not bool(w.done[0]):
             n = len(self._names)
             first = tick >= self._radio.delay_ticks  # no answer can have come through the delay yet
@@ -380,6 +405,7 @@ class SimNode(Node):
         name = self._names[i]
         if self._episode < 0 or self.finished or bool(self._world.done[0]):
             return
+        self._deliveries += 1
         if sender != self._owners.get(name) and not self._may_take_over(name, sender):
             self._ignored[name] += 1
             return
@@ -401,6 +427,8 @@ class SimNode(Node):
         # tick t - K, which the link hands on at t (so commands act K ticks late, as in realtime).
         if self._mode == "lockstep" and (tick != int(self._world.t[0]) - self._radio.delay_ticks or self._answered[i]):
             return  # a late answer to an earlier tick, or a second answer
+        if tick in self._sent_at:
+            self._latencies.append(time.perf_counter() - self._sent_at[tick])
         if self._missed[i] >= self._max_missed:
             self._robot_event(i, "joined" if self._names[i] in self._late and not self._has_events(i) else "back")
         self._missed[i] = 0
@@ -506,6 +534,9 @@ class SimNode(Node):
             robot_events=list(self._events),
             ignored_commands={n: c for n, c in self._ignored.items() if c},
             wall_time_s=time.perf_counter() - self._started,
+            latency_ms=_percentiles(self._latencies),
+            messages_per_tick=round(self._deliveries / max(1, int(self._world.t[0])), 1),
+            started_monotonic_s=self._started_monotonic,
         ).to_dict()
         self.results.append(result)
         self._publish_summary(result)
@@ -546,6 +577,19 @@ class SimNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = messages.tick_stamp(result["steps"])
         self._pub_diag.publish(msg)
+
+
+def _percentiles(seconds: list[float]) -> dict:
+    if not seconds:
+        return {}
+    p50, p99 = np.percentile(np.asarray(seconds) * 1e3, [50, 99]).tolist()
+    return {"p50": round(p50, 3), "p99": round(p99, 3), "n": len(seconds)}
+
+
+def _participant(gid) -> bytes:
+    """The DDS participant of an endpoint: the GUID prefix, its GID's first 12 bytes (Fast
+    DDS: one participant per process and context)."""
+    return bytes(gid[:12])
 
 
 def main(args=None) -> int:

@@ -12,11 +12,18 @@ taken. Late joiners still get only the last latched sample, all a depth-1 writer
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
 ROBOT = "{robot}"  # the robot name in a per-robot topic pattern
 _NAME_TOKEN = r"[A-Za-z][A-Za-z0-9_]*"
+
+
+@functools.cache
+def _robot_pattern(pattern: str) -> re.Pattern:
+    head, _, tail = pattern.partition(ROBOT)
+    return re.compile(re.escape(head) + f"({_NAME_TOKEN})" + re.escape(tail))
 
 
 @dataclass(frozen=True)
@@ -62,8 +69,7 @@ class Topic:
         """The robot whose instance of this per-robot topic `name` is, or None."""
         if not self.per_robot:
             return None
-        head, _, tail = self.name.partition(ROBOT)
-        m = re.fullmatch(re.escape(head) + f"({_NAME_TOKEN})" + re.escape(tail), name)
+        m = _robot_pattern(self.name).fullmatch(name)
         return m.group(1) if m else None
 
     def short_type(self) -> str:
@@ -126,6 +132,10 @@ CONTRACT: tuple[Topic, ...] = (CLOCK, TARGETS, POSE, CAPABILITY, CMD_VEL, AFFORD
 
 
 RELIABILITY = ("reliable", "best_effort")
+
+# The node through which the robot nodes of one process (a container) hear their teammates
+# (afford_nodes.team_hub): /afford/team_hub_<pid>_<k>.
+HUB_NAMESPACE, HUB_PREFIX = "/afford", "team_hub_"
 
 
 def pose_topic(reliability: str = "reliable") -> Topic:

@@ -26,7 +26,8 @@ def _team(args) -> int:
         config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record,
         foxglove=args.foxglove, await_nodes=tuple(args.await_node or ()), start_timeout_s=args.start_timeout,
     )  # fmt: skip
-    mode = "single process" if args.single_process else "one process per node"
+    k = config.robots_per_process
+    mode = "single process" if args.single_process else "one process per node" if k == 1 else f"{k} robots per process"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
     if args.record:
         print(f"recorded into {args.record} (afford bag info {args.record})")

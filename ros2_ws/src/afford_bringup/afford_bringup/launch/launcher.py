@@ -142,10 +142,21 @@ def _run_processes(
         procs.start_module(log, "afford_nodes.robot_node", ["--ros-args", "-r", f"__ns:=/{name}", *ros_args[1:]])
         procs.procs[name] = procs.procs[log]
 
+    def start_container(names: list[str]) -> None:
+        log = f"container_{names[0]}" + (f"-{names[-1]}" if len(names) > 1 else "")
+        procs.start_module(log, "afford_nodes.container", [*names, *ros_args])
+        for name in names:
+            procs.procs[name] = procs.procs[log]
+            aliases.add(name)  # its robots' names: the container's process (its log is the container's)
+
+    aliases: set[str] = set()
     watch = _TickWatch() if plan.actions else None
     try:
         procs.start_module("sim", "sim_node.sim_node", ros_args)
-        for robot in config.scenario.robots:
+        if config.robots_per_process > 1:
+            for names in config.process_groups():
+                start_container(names)
+        for robot in config.scenario.robots if config.robots_per_process == 1 else ():
             if robot.name not in plan.late:
                 start_robot(robot.name)
         for name, module, args in plan.helpers:
@@ -174,7 +185,7 @@ def _run_processes(
                     procs.procs["sim"] = procs.procs["sim.1"]
                 plan.applied.append([tick, a.do, a.who, round(time.monotonic() - started, 3)])
             for name, p in procs.procs.items():
-                if name != "sim" and name not in reported and p.poll() not in (None, 0):
+                if name != "sim" and name not in reported and name not in aliases and p.poll() not in (None, 0):
                     reported.add(name)
                     print(f"warning: {name} exited with code {p.returncode}:\n{procs.log_tail(name)}", file=sys.stderr)
             if watch is None:
@@ -197,6 +208,7 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
     from rclpy.parameter import Parameter
 
     from afford_nodes.robot_node import RobotNode
+    from afford_nodes.team_hub import TeamHub
     from sim_node.ros_io import spin_until, wait_acked
     from sim_node.sim_node import SimNode
 
@@ -209,9 +221,11 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
     try:
         sim = SimNode(parameter_overrides=overrides(params["/sim"]))
         nodes.append(sim)
+        hub = TeamHub()  # the robots share one subscription per teammate topic (a container)
+        nodes.append(hub.node)
         for robot in config.scenario.robots:
             values = dict(params[f"/{robot.name}/robot_node"])
-            nodes.append(RobotNode(namespace=f"/{robot.name}", parameter_overrides=overrides(values)))
+            nodes.append(RobotNode(hub=hub, namespace=f"/{robot.name}", parameter_overrides=overrides(values)))
         deadline = time.monotonic() + timeout_s
         spin_until(nodes, lambda: sim.finished or sim.error is not None or time.monotonic() > deadline)
         if sim.error is not None:
@@ -221,7 +235,7 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
         for node in nodes:
             wait_acked(node)
     finally:
-        for node in nodes:
+        for node in reversed(nodes):  # the robots before the hub they use
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
@@ -266,8 +280,8 @@ def run_team(
 def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None) -> dict:
     params = node_parameters(config, run_dir, start_timeout_s)
     if plan is not None:
-        if single_process:
-            raise AffordError("faults are injected into teams of one process per node")
+        if single_process or config.robots_per_process > 1:
+            raise AffordError("faults are injected into teams of one process per node (no --single-process, no composition)")
         for robot, value in plan.capability.items():
             params[f"/{robot}/robot_node"]["capability"] = float(value)
         for node, values in plan.params.items():

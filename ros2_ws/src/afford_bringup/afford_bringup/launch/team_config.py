@@ -8,6 +8,7 @@
     robots:
       robot_3: {policy: greedy}
       robot_4: {policy: my_pkg.my_policy:MyPolicy, my_option: 2.0}
+    composition: {robots_per_process: 10}   # robot nodes per container process (default 1)
 
 With a scenario file every episode replays it; a generated scenario uses seed, seed + 1, ...
 for successive episodes, keeping the first episode's robot capabilities (the robots are the
@@ -39,7 +40,7 @@ from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, 
 
 DEFAULT_POLICY = "affordance"
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
-_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots", "links"}
+_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots", "links", "composition"}
 _LINK_KEYS = {"drop": "link_drop", "delay_ticks": "link_delay_ticks", "seed": "link_seed", "pose": "pose_reliability"}
 
 
@@ -70,6 +71,13 @@ class TeamConfig:
     source: str = "team config"
     python_path: tuple[str, ...] = ()  # where users' policy modules are looked up
     links: dict = field(default_factory=dict)  # the injected link of every node: link_drop, ...
+    robots_per_process: int = 1  # robot nodes composed in one container process (team_hub)
+
+    def process_groups(self, names: list[str] | None = None) -> list[list[str]]:
+        """The robots (of `names`, default all) of each robot process, in team order."""
+        names = list(self.scenario.robot_names if names is None else names)
+        k = self.robots_per_process
+        return [names[i : i + k] for i in range(0, len(names), k)]
 
     @property
     def scenario(self) -> Scenario:
@@ -207,6 +215,18 @@ def _with_python_path(dirs: tuple[str, ...]) -> None:
             sys.path.append(d)
 
 
+def _composition(raw: Any, where: str) -> int:
+    if not isinstance(raw, dict):
+        _fail(where, f"expected a mapping like {{robots_per_process: 10}}, got {raw!r}")
+    for key in raw:
+        if key != "robots_per_process":
+            _fail(f"{where}.{key}", "unknown key (allowed: robots_per_process)")
+    k = _check_type(raw.get("robots_per_process", 1), int, f"{where}.robots_per_process")
+    if k < 1:
+        _fail(f"{where}.robots_per_process", f"must be at least 1, got {k}")
+    return k
+
+
 def parse(data: Any, source: str = "team config", relative_to: Path = Path(".")) -> TeamConfig:
     if not isinstance(data, dict):
         _fail(source, "expected a mapping at the top level")
@@ -235,6 +255,7 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
         _fail(f"{source}: stepping", "deadline_s and rate_hz must be positive")
 
     link_values = _links(data.get("links", {}) or {}, f"{source}: links")
+    per_process = _composition(data.get("composition", {}) or {}, f"{source}: composition")
     python_path = tuple(dict.fromkeys([str(Path.cwd()), str(relative_to.resolve())]))
     _with_python_path(python_path)
     scenarios = _scenarios(data["scenario"], episodes, f"{source}: scenario", relative_to)
@@ -256,7 +277,7 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
         known = robot_options(policy)
         inherited = {k: v for k, v in default_values.items() if k in known}  # a user policy's own stay with it
         robots[n] = RobotConfig(policy, {**link_values, **inherited, **own})
-    config = TeamConfig(scenarios, mode, deadline, rate, robots, source, python_path, link_values)
+    config = TeamConfig(scenarios, mode, deadline, rate, robots, source, python_path, link_values, per_process)
     _check_policies_build(config)
     return config
 

@@ -1,0 +1,94 @@
+"""One subscription per teammate topic for all the robot nodes of a process.
+
+Each robot hears every teammate, so a process that hosts K robots of an N-robot team
+would hold K x 2N subscriptions and take K x N pose messages a tick (2,500 at 50
+robots in one process: most of a core). A component container of robot nodes shares
+them instead: the hub holds one subscription per teammate topic (on its own node,
+/afford/team_hub_<pid>) and hands each message to every robot node of the process that
+asked for the topic, in the order they asked. The robots still hear only what the
+contract gives them: their teammates' pose and capability topics.
+
+The hub also looks for teammates for all its robots at once (one graph look, then every
+robot's refresh in the same callback), so when the hub subscribes to a teammate every
+robot of the process has taken it into its team: the simulator's start check, which
+counts a robot as listening to its teammates when the hub of its process (the same DDS
+participant) subscribes to them, then holds for each of its robots, and a lockstep
+episode starts with every robot knowing the whole team, as with a node per process.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+from rclpy.qos import DurabilityPolicy
+
+from sim_node import topics
+
+_names = itertools.count()
+
+
+class TeamHub:
+    def __init__(self, context=None, graph_period_s: float = 0.2):
+        import rclpy
+        from rclpy.clock import Clock, ClockType
+
+        name = f"{topics.HUB_PREFIX}{os.getpid()}_{next(_names)}"
+        self.node = rclpy.create_node(name, namespace=topics.HUB_NAMESPACE, context=context)
+        self._robots: list = []  # robot nodes, in the order they joined
+        self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
+        self._latched: dict[tuple, object] = {}  # latched topics: the last message, for robots that ask later
+
+    def join(self, robot) -> None:
+        """A robot node of this process: its teammates are looked for with the others'."""
+        self._robots.append(robot)
+
+    def leave(self, robot) -> None:
+        if robot in self._robots:
+            self._robots.remove(robot)
+
+    def refresh(self) -> None:
+        for robot in tuple(self._robots):
+            robot.refresh_team()
+
+    def subscribe(self, msg_type, topic: str, callback, qos, raw: bool = False):
+        """Have callback(msg) called for every message on `topic`; returns the function
+        that stops it (the subscription goes when its last user does)."""
+        key = (topic, msg_type, _qos_key(qos), raw)
+        if key not in self._topics:
+            callbacks: list = []
+            latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            sub = self.node.create_subscription(msg_type, topic, lambda msg: self._fan_out(key, msg, latched), qos, raw=raw)
+            self._topics[key] = (sub, callbacks)
+        callbacks = self._topics[key][1]
+        callbacks.append(callback)
+        if key in self._latched:  # what a subscription of its own would have been sent on joining
+            callback(self._latched[key])
+
+        def unsubscribe():
+            if callback in callbacks:
+                callbacks.remove(callback)
+            if not callbacks and key in self._topics:
+                self.node.destroy_subscription(self._topics.pop(key)[0])
+                self._latched.pop(key, None)
+
+        return unsubscribe
+
+    def _fan_out(self, key: tuple, msg, latched: bool) -> None:
+        if latched:
+            self._latched[key] = msg
+        for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
+            callback(msg)
+
+    def subscriptions(self) -> int:
+        return len(self._topics)
+
+    def destroy(self) -> None:
+        self._topics.clear()
+        self._latched.clear()
+        self.node.destroy_node()
+
+
+def _qos_key(qos) -> tuple:
+    return (qos.history, qos.depth, qos.reliability, qos.durability)

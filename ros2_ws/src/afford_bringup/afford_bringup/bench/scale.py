@@ -1,0 +1,134 @@
+"""`afford bench scale`: how a team's costs grow with its size, and where real time ends.
+
+For each team size (targets twice the robots), policy and mode (`single-process`: every
+node composed in one process; `processes`: one process per node; `hosts`: the team split
+over simulated hosts, `afford team --hosts`) it runs one lockstep episode (ticks per
+second) and one realtime episode at --rate-hz (missed deadlines, decision latency,
+achieved rate, messages and CPU per tick, memory, start-up). CPU and memory are sampled
+from /proc over the launcher and every process it started (process_sampler); CPU per
+tick is taken over the realtime episode's window only (start-up excluded), memory is
+the peak PSS summed over the processes.
+"""
+
+from __future__ import annotations
+
+import time
+
+MODES = ("single-process", "processes", "hosts")
+PSS_PER_PROCESS_MB = 160  # a robot node process (rclpy + torch), for the "memory allows" check
+
+
+def add_options(parser) -> None:
+    from afford_bringup.argtypes import count, positive
+
+    parser.add_argument("--robots", type=count, nargs="+", default=[5, 15, 30, 50, 100], help="team sizes (default 5 15 30 50 100)")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=["single-process", "processes"], help="default single-process processes")
+    parser.add_argument("--policies", nargs="+", choices=("affordance", "mappo"), default=["affordance", "mappo"])
+    parser.add_argument("--steps", type=count, default=60, help="max ticks of each episode (default 60)")
+    parser.add_argument("--rate-hz", type=positive, default=10.0, help="realtime rate (default 10)")
+    parser.add_argument("--hosts", type=count, default=4, help="simulated hosts of the hosts mode (default 4)")
+    parser.add_argument(
+        "--checkpoint", default="policies/checkpoints/affordance_mappo.pt", help="the mappo robots' actor (default: the shipped one)"
+    )
+    parser.add_argument("--start-timeout", type=positive, default=120.0, help="seconds to wait for a team (default 120)")
+
+
+def run(args) -> dict:
+    from pathlib import Path
+
+    from afford_bringup.launch.hosts import hosts_refused
+    from sim_node.errors import ConfigError
+
+    rows = []
+    header = (f"{'robots':>6} {'mode':>14} {'policy':>10} {'lock t/s':>8} {'rt Hz':>6} {'missed':>7} {'p50 ms':>7}"
+              f" {'p99 ms':>7} {'msg/tick':>8} {'cpu s/t':>7} {'PSS MB':>7} {'start s':>7}")  # fmt: skip
+    print(header, flush=True)
+    checkpoint = Path(args.checkpoint).resolve()
+    if "mappo" in args.policies and not checkpoint.is_file():
+        raise ConfigError(f"--checkpoint {args.checkpoint}: no such file (run from the repository, or name the actor)")
+    for n in args.robots:
+        for mode in args.modes:
+            why = _cannot(mode, n, args, hosts_refused)
+            if why:
+                print(f"{n:>6} {mode:>14} skipped: {why}", flush=True)
+                rows.append({"robots": n, "mode": mode, "skipped": why})
+                continue
+            for policy in args.policies:
+                row = measure(n, mode, policy, args, checkpoint)
+                rows.append(row)
+                print(_line(row), flush=True)
+    return {"scale": rows, "rate_hz": args.rate_hz, "steps": args.steps}
+
+
+def _cannot(mode: str, n: int, args, hosts_refused) -> str | None:
+    if mode == "processes":
+        need = (n + 2) * PSS_PER_PROCESS_MB
+        avail = _mem_available_mb()
+        if need > 0.8 * avail:
+            return f"about {need / 1024:.1f} GB for {n + 1} processes, {avail / 1024:.1f} GB available"
+    if mode == "hosts":
+        return hosts_refused()
+    return None
+
+
+def _config(n: int, policy: str, args, checkpoint, stepping: dict):
+    from afford_bringup.launch.team_config import parse
+
+    default = {"policy": policy} if policy != "mappo" else {"policy": "mappo", "checkpoint": str(checkpoint)}
+    return parse(
+        {"scenario": {"robots": n, "targets": 2 * n, "seed": 1000, "max_steps": args.steps}, "stepping": stepping, "default": default},
+        source="bench scale",
+    )
+
+
+def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
+    from afford_bringup.launch.launcher import run_team
+    from afford_bringup.launch.process_sampler import ProcessSampler
+
+    kwargs = {"single_process": mode == "single-process", "start_timeout_s": args.start_timeout}
+    if mode == "hosts":
+        kwargs["hosts"] = args.hosts
+    lock = run_team(_config(n, policy, args, checkpoint, {"mode": "lockstep"}), **kwargs)
+    launched = time.monotonic()
+    with ProcessSampler() as sampler:
+        rt = run_team(_config(n, policy, args, checkpoint, {"mode": "realtime", "rate_hz": args.rate_hz}), **kwargs)
+    start, wall = rt["started_monotonic_s"], rt["wall_time_s"]
+    missed = sum(rt["missed_deadlines"].values())
+    return {
+        "robots": n,
+        "mode": mode,
+        "policy": policy,
+        "targets": 2 * n,
+        "lockstep_ticks_per_s": round(lock["steps"] / lock["wall_time_s"], 2),
+        "realtime_hz": round(rt["steps"] / wall, 2),
+        "ticks": rt["steps"],
+        "missed_share": round(missed / max(1, rt["steps"] * n), 4),
+        "latency_ms_p50": rt["latency_ms"].get("p50"),
+        "latency_ms_p99": rt["latency_ms"].get("p99"),
+        "messages_per_tick": rt["messages_per_tick"],
+        "cpu_s_per_tick": round(sampler.cpu_between(start, start + wall) / max(1, rt["steps"]), 4),
+        "pss_mb": round(sampler.peak_pss_mb, 1),
+        "pss_mb_per_robot": round(sampler.peak_pss_mb / n, 1),
+        "processes": sampler.peak_processes,
+        "startup_s": round(start - launched, 2),
+    }
+
+
+def _line(r: dict) -> str:
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    return (
+        f"{r['robots']:>6} {r['mode']:>14} {r['policy']:>10} {f(r['lockstep_ticks_per_s'], '8.1f')} {f(r['realtime_hz'], '6.2f')}"
+        f" {100 * r['missed_share']:>6.2f}% {f(r['latency_ms_p50'], '7.1f')} {f(r['latency_ms_p99'], '7.1f')}"
+        f" {r['messages_per_tick']:>8.0f} {r['cpu_s_per_tick']:>7.3f} {r['pss_mb']:>7.0f} {r['startup_s']:>7.1f}"
+    )
+
+
+def _mem_available_mb() -> float:
+    from pathlib import Path
+
+    for line in Path("/proc/meminfo").read_text().splitlines():
+        if line.startswith("MemAvailable:"):
+            return int(line.split()[1]) / 1024
+    return float("inf")
