@@ -2,7 +2,7 @@
 
 For each team size (targets twice the robots), policy and mode (`single-process`: every
 node composed in one process; `processes`: one process per node; `hosts`: the team split
-over simulated hosts, `afford team --hosts`) it runs one lockstep episode (ticks per
+over --hosts simulated hosts, `afford team --hosts`, each host's robots in one container) it runs one lockstep episode (ticks per
 second) and one realtime episode at --rate-hz (missed deadlines, decision latency,
 achieved rate, messages and CPU per tick, memory, start-up). CPU and memory are sampled
 from /proc over the launcher and every process it started (process_sampler); CPU per
@@ -23,7 +23,10 @@ def add_options(parser) -> None:
 
     parser.add_argument("--robots", type=count, nargs="+", default=[5, 15, 30, 50, 100], help="team sizes (default 5 15 30 50 100)")
     parser.add_argument("--modes", nargs="+", choices=MODES, default=["single-process", "processes"], help="default single-process processes")
-    parser.add_argument("--policies", nargs="+", choices=("affordance", "mappo"), default=["affordance", "mappo"])
+    parser.add_argument(
+        "--policies", nargs="+", choices=("affordance", "mappo"), default=["affordance", "mappo"],
+        help="the robots' policy: the affordance heuristic, the shipped affordance MAPPO actor (default both)",
+    )  # fmt: skip
     parser.add_argument("--steps", type=count, default=60, help="max ticks of each episode (default 60)")
     parser.add_argument("--rate-hz", type=positive, default=10.0, help="realtime rate (default 10)")
     parser.add_argument("--hosts", type=count, default=4, help="simulated hosts of the hosts mode (default 4)")
@@ -71,14 +74,15 @@ def _cannot(mode: str, n: int, args, hosts_refused) -> str | None:
     return None
 
 
-def _config(n: int, policy: str, args, checkpoint, stepping: dict):
+def _config(n: int, policy: str, args, checkpoint, stepping: dict, per_process: int = 1):
     from afford_bringup.launch.team_config import parse
 
     default = {"policy": policy} if policy != "mappo" else {"policy": "mappo", "checkpoint": str(checkpoint)}
     return parse(
-        {"scenario": {"robots": n, "targets": 2 * n, "seed": 1000, "max_steps": args.steps}, "stepping": stepping, "default": default},
+        {"scenario": {"robots": n, "targets": 2 * n, "seed": 1000, "max_steps": args.steps}, "stepping": stepping,
+         "default": default, "composition": {"robots_per_process": per_process}},
         source="bench scale",
-    )
+    )  # fmt: skip
 
 
 def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
@@ -86,12 +90,14 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     from afford_bringup.launch.process_sampler import ProcessSampler
 
     kwargs = {"single_process": mode == "single-process", "start_timeout_s": args.start_timeout}
-    if mode == "hosts":
-        kwargs["hosts"] = args.hosts
-    lock = run_team(_config(n, policy, args, checkpoint, {"mode": "lockstep"}), **kwargs)
+    per_process = 1
+    if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
+        kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
+    lock = run_team(_config(n, policy, args, checkpoint, {"mode": "lockstep"}, per_process), **kwargs)
     launched = time.monotonic()
     with ProcessSampler() as sampler:
-        rt = run_team(_config(n, policy, args, checkpoint, {"mode": "realtime", "rate_hz": args.rate_hz}), **kwargs)
+        realtime = {"mode": "realtime", "rate_hz": args.rate_hz}
+        rt = run_team(_config(n, policy, args, checkpoint, realtime, per_process), **kwargs)
     start, wall = rt["started_monotonic_s"], rt["wall_time_s"]
     missed = sum(rt["missed_deadlines"].values())
     return {

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from afford_bringup.argtypes import port, positive
+from afford_bringup.argtypes import count, port, positive
 from afford_bringup.report import check_out, result_table, write_json
 
 
@@ -25,9 +25,12 @@ def _team(args) -> int:
     result = run_team(
         config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record,
         foxglove=args.foxglove, await_nodes=tuple(args.await_node or ()), start_timeout_s=args.start_timeout,
+        hosts=args.hosts or 0, discovery=args.discovery,
     )  # fmt: skip
     k = config.robots_per_process
     mode = "single process" if args.single_process else "one process per node" if k == 1 else f"{k} robots per process"
+    if args.hosts:
+        mode += f", on {args.hosts} simulated hosts ({args.discovery} discovery)"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
     if args.record:
         print(f"recorded into {args.record} (afford bag info {args.record})")
@@ -63,6 +66,12 @@ def add_verbs(verbs) -> None:
     p.add_argument("--record", metavar="BAG", help="record the run from its first message into this rosbag2 bag")
     p.add_argument("--foxglove", type=port, nargs="?", const=8765, metavar="PORT",
                    help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765)")  # fmt: skip
+    p.add_argument(
+        "--hosts", type=count, metavar="K",
+        help="run the simulator and the robots on K simulated hosts (network namespaces on one bridge, DDS over UDP; root)",
+    )  # fmt: skip
+    p.add_argument("--discovery", choices=("multicast", "peers"), default="multicast",
+                   help="--hosts: DDS discovery by multicast (default) or unicast to every host (a network without multicast)")  # fmt: skip
     p.set_defaults(func=_team)
 
     p = verbs.add_parser(

@@ -30,6 +30,7 @@ import yaml
 from sim_node.errors import AffordError
 from sim_node.scenario import save
 
+from .hosts import SimulatedHosts
 from .processes import NodeProcesses, clean_stale_shm, ros_environment
 from .team_config import TeamConfig
 
@@ -129,33 +130,41 @@ def _due(a: Action, tick: int, last: float) -> bool:
 
 
 def _run_processes(
-    config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None
-) -> None:
+    config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None,
+    hosts: SimulatedHosts | None = None,
+) -> None:  # fmt: skip
     procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path)))
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     plan = plan or Plan()
     starts: dict[str, int] = {}
+    names = config.scenario.robot_names
+    host_of = hosts.host_of(names) if hosts else {}
+
+    def on_host(name: str):
+        return (hosts, host_of[name]) if hosts else None
 
     def start_robot(name: str) -> None:
         starts[name] = starts.get(name, -1) + 1
         log = name if not starts[name] else f"{name}.{starts[name]}"  # a restart logs anew
-        procs.start_module(log, "afford_nodes.robot_node", ["--ros-args", "-r", f"__ns:=/{name}", *ros_args[1:]])
+        args = ["--ros-args", "-r", f"__ns:=/{name}", *ros_args[1:]]
+        procs.start_module(log, "afford_nodes.robot_node", args, host=on_host(name))
         procs.procs[name] = procs.procs[log]
 
-    def start_container(names: list[str]) -> None:
-        log = f"container_{names[0]}" + (f"-{names[-1]}" if len(names) > 1 else "")
-        procs.start_module(log, "afford_nodes.container", [*names, *ros_args])
-        for name in names:
+    def start_container(group: list[str]) -> None:
+        log = f"container_{group[0]}" + (f"-{group[-1]}" if len(group) > 1 else "")
+        procs.start_module(log, "afford_nodes.container", [*group, *ros_args], host=on_host(group[0]))
+        for name in group:
             procs.procs[name] = procs.procs[log]
             aliases.add(name)  # its robots' names: the container's process (its log is the container's)
 
     aliases: set[str] = set()
     watch = _TickWatch() if plan.actions else None
     try:
-        procs.start_module("sim", "sim_node.sim_node", ros_args)
+        procs.start_module("sim", "sim_node.sim_node", ros_args, host=(hosts, 0) if hosts else None)
         if config.robots_per_process > 1:
-            for names in config.process_groups():
-                start_container(names)
+            by_host = [[n for n in names if host_of.get(n, 0) == k] for k in range(hosts.k if hosts else 1)]
+            for group in (g for on in by_host for g in config.process_groups(on)):
+                start_container(group)
         for robot in config.scenario.robots if config.robots_per_process == 1 else ():
             if robot.name not in plan.late:
                 start_robot(robot.name)
@@ -251,6 +260,8 @@ def run_team(
     foxglove: int | None = None,
     await_nodes: tuple[str, ...] = (),
     plan: Plan | None = None,
+    hosts: int = 0,
+    discovery: str = "multicast",
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
     `record`: a bag directory to record the run into from its first message (bags.recorder).
@@ -258,12 +269,16 @@ def run_team(
     `await_nodes`: names of the user's own nodes that must subscribe to /clock,
     /world/targets and every pose before tick 0 (the simulator's await_subscribers; the
     run fails if one has not after start_timeout_s).
-    `plan`: faults to inject (afford faults); what was done lands in plan.applied."""
+    `plan`: faults to inject (afford faults); what was done lands in plan.applied.
+    `hosts`: K > 0 runs the team on K simulated hosts (hosts.py; the simulator on host 0,
+    the robots in K contiguous blocks), discovering each other by `discovery`
+    (multicast, or peers: unicast to every host's address)."""
     keep = run_dir is not None
     run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
-        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan)
+        where = _Hosts(hosts, discovery)
+        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where)
     except BaseException as exc:
         if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
             raise AffordError(f"{exc}\n(the run's logs are kept in {run_dir})") from None
@@ -277,8 +292,19 @@ def run_team(
     return result
 
 
-def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None) -> dict:
+@dataclass(frozen=True)
+class _Hosts:
+    k: int = 0
+    discovery: str = "multicast"
+
+
+def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None, where=_Hosts()) -> dict:
     params = node_parameters(config, run_dir, start_timeout_s)
+    if where.k:
+        clash = [what for what, on in (("--single-process", single_process), ("--record", record), ("--foxglove", foxglove is not None),
+                                       ("--await", bool(await_nodes)), ("faults", plan is not None)) if on]  # fmt: skip
+        if clash:
+            raise AffordError(f"--hosts runs every node on simulated hosts; {clash[0]} needs them on this one")
     if plan is not None:
         if single_process or config.robots_per_process > 1:
             raise AffordError("faults are injected into teams of one process per node (no --single-process, no composition)")
@@ -322,7 +348,15 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
             _run_single_process(config, params, timeout_s, verbose)
         else:
-            _run_processes(config, run_dir, params_file, verbose, timeout_s, plan)
+            hosts = None
+            try:
+                hosts = SimulatedHosts(where.k, run_dir, where.discovery) if where.k else None
+                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts)
+            except OSError as exc:
+                raise AffordError(f"simulated hosts: {exc}") from None
+            finally:
+                if hosts is not None:
+                    hosts.close()
     except BaseException:
         for helper in (recording, live):
             if helper is not None:

@@ -70,17 +70,22 @@ class NodeProcesses:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs = []
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
         log = None if self.verbose else open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115  (closed in stop())
         if log is not None:
             self._logs.append(log)
         self.procs[name] = subprocess.Popen(
-            argv, env=self.env, stdout=log, stderr=subprocess.STDOUT if log else None, preexec_fn=die_with_parent
+            argv, env=env or self.env, stdout=log, stderr=subprocess.STDOUT if log else None, preexec_fn=die_with_parent
         )
         return self.procs[name]
 
-    def start_module(self, name: str, module: str, args: list[str]) -> subprocess.Popen:
-        return self.start(name, [sys.executable, "-m", module, *args])
+    def start_module(self, name: str, module: str, args: list[str], host=None) -> subprocess.Popen:
+        """`python -m module args`; on a simulated host, `host` = (SimulatedHosts, k)."""
+        argv = [sys.executable, "-m", module, *args]
+        if host is None:
+            return self.start(name, argv)
+        hosts, k = host
+        return self.start(name, hosts.command(k, argv), env=hosts.environment(k, self.env))
 
     def log_tail(self, name: str, lines: int = 15) -> str:
         path = self.log_dir / f"{name}.log"

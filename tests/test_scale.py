@@ -1,0 +1,203 @@
+"""Scale: what lets a team of 50 play in one process (one robot's decision, raw poses, the
+team hub), component containers, and `afford bench scale`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from conftest import REPO, afford
+from test_ros_team import in_process_episodes, run_team, write_config
+
+from policies.affordance import affordance
+from policies.registry import make_policy
+from sim_node import messages
+from sim_node.dynamics import ContinuousDynamics
+from sim_node.world import TeamView
+
+CKPT = str(REPO / "policies" / "checkpoints" / "affordance_mappo.pt")
+
+
+def random_view(n: int, m: int, seed: int) -> TeamView:
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.rand(1, n, 2, generator=g) * 2 - 1
+    return TeamView(
+        positions=pos,
+        prev_positions=pos - 0.05 * torch.rand(1, n, 2, generator=g),
+        capabilities=torch.rand(1, n, generator=g),
+        target_positions=torch.rand(1, m, 2, generator=g) * 2 - 1,
+        requirements=torch.rand(1, m, generator=g) * 0.9 + 0.05,
+        visited=torch.rand(1, m, generator=g) < 0.3,
+        dynamics=ContinuousDynamics,
+    )
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_one_robots_affordance_is_its_row_of_the_teams(seed):
+    v = random_view(9, 14, seed)
+    full = affordance(v.positions, v.capabilities, v.target_positions, v.requirements, v.visited)
+    for ego in range(9):
+        one = affordance(v.positions, v.capabilities, v.target_positions, v.requirements, v.visited, egos=torch.tensor([ego]))
+        assert torch.equal(one[:, 0], full[:, ego])
+    some = affordance(v.positions, v.capabilities, v.target_positions, v.requirements, v.visited, egos=torch.tensor([7, 2]))
+    assert torch.equal(some, full[:, [7, 2]])
+
+
+@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
+def test_act_one_is_the_robots_action_of_act(policy):
+    p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
+    for seed in range(6):
+        v = random_view(7, 12, 100 + seed)
+        team = p.act(v)[0].tolist()
+        mine = [p.act_one(random_view(7, 12, 100 + seed), ego) for ego in range(7)]  # a fresh view: no shared cache
+        assert mine == team
+
+
+def test_poses_read_in_place_equal_the_deserialized_ones():
+    from rclpy.serialization import serialize_message
+
+    from sim_node import ros_io
+
+    for tick, x, y in [(0, 0.0, 0.0), (1234, 0.25, -0.75), (10**7, -1.0, 1e-9)]:
+        data = serialize_message(messages.make_pose(tick, x, y))
+        assert messages.read_pose_cdr(data) == (tick, x, y) == ros_io.read_raw_pose(data)
+    # Another frame is not read in place; the deserialized message then fails read_pose's check.
+    other = messages.make_pose(3, 0.1, 0.2)
+    other.header.frame_id = "map"
+    data = serialize_message(other)
+    assert messages.read_pose_cdr(data) is None
+    with pytest.raises(messages.MessageError, match="frame_id is 'map'"):
+        ros_io.read_raw_pose(data)
+    for junk in (b"", b"\x00\x01\x00\x00garbage", b"\x07" * 90):
+        with pytest.raises(messages.MessageError):
+            ros_io.read_raw_pose(junk)
+
+
+def test_process_sampler_counts_a_childs_cpu():
+    from afford_bringup.launch.process_sampler import ProcessSampler
+
+    with ProcessSampler(period_s=0.05, pss_every=1) as sampler:
+        start = time.monotonic()
+        subprocess.run([sys.executable, "-c", "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.6: pass"])
+        end = time.monotonic()
+        time.sleep(0.1)
+    assert 0.4 < sampler.cpu_between(start, end) < 0.6 + (end - start)
+    assert sampler.peak_processes >= 2 and sampler.peak_pss_mb > 5
+
+
+def test_composition_is_checked():
+    from afford_bringup.launch.team_config import parse
+    from sim_node.errors import ConfigError
+
+    base = {"scenario": {"robots": 3, "targets": 3, "seed": 1}}
+    assert parse({**base, "composition": {"robots_per_process": 2}}).process_groups() == [["robot_0", "robot_1"], ["robot_2"]]
+    for bad, text in [({"robots_per_process": 0}, "at least 1"), ({"per": 2}, "unknown key"), (3, "expected a mapping")]:
+        with pytest.raises(ConfigError, match=text):
+            parse({**base, "composition": bad})
+
+
+def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
+    config = write_config(tmp_path, {
+        "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21}, "episodes": 2,
+        "stepping": {"mode": "lockstep", "deadline_s": 2.0}, "robots": {"robot_1": {"policy": "greedy"}},
+        "composition": {"robots_per_process": 2},
+    })  # fmt: skip
+    result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(tmp_path / "run"))
+    for ros, ref in zip(result["episodes"], in_process_episodes(config)):
+        assert (ros["visits"], ros["steps"]) == (ref["visits"], ref["steps"])
+        assert sum(ros["missed_deadlines"].values()) == 0
+    logs = sorted(p.name for p in (tmp_path / "run").glob("*.log"))
+    assert logs == ["container_robot_0-robot_1.log", "container_robot_2-robot_3.log", "container_robot_4.log", "sim.log"]
+
+
+def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
+    out = tmp_path / "scale.json"
+    ran = afford(
+        "bench", "scale", "--robots", "3", "6", "--modes", "single-process", "processes", "--policies", "affordance",
+        "--steps", "15", "--json", str(out), env=ros_env, timeout=600,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    rows = json.loads(out.read_text())["scale"]
+    assert [(r["robots"], r["mode"]) for r in rows] == [(3, "single-process"), (3, "processes"), (6, "single-process"), (6, "processes")]
+    for r in rows:
+        assert r["lockstep_ticks_per_s"] > 0 and 0 <= r["missed_share"] <= 1
+        assert 0 < r["latency_ms_p50"] <= r["latency_ms_p99"]
+        assert r["cpu_s_per_tick"] > 0 and r["pss_mb"] > 50 and r["startup_s"] > 0
+        # every pose goes at least to its robot and to each process that hosts a teammate
+        assert r["messages_per_tick"] >= 2 * r["robots"]
+    by = {(r["robots"], r["mode"]): r for r in rows}
+    assert by[(6, "processes")]["processes"] >= 8  # the launcher, the simulator and six robots
+    assert by[(6, "processes")]["messages_per_tick"] > by[(6, "single-process")]["messages_per_tick"]
+
+
+def _netns() -> list[str]:
+    return subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+
+
+def _hosts_refused():
+    from afford_bringup.launch.hosts import hosts_refused
+
+    return hosts_refused()
+
+
+needs_hosts = pytest.mark.skipif(_hosts_refused() is not None, reason=f"simulated hosts: {_hosts_refused()}")
+HOSTS_TEAM = {
+    "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21},
+    "stepping": {"mode": "lockstep", "deadline_s": 2.0},
+    "robots": {"robot_3": {"policy": "greedy"}},
+}
+
+
+@needs_hosts
+def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
+    import json as _json
+
+    from afford_bringup.launch.hosts import SimulatedHosts
+
+    hosts = SimulatedHosts(3, tmp_path)
+    try:
+        assert set(hosts.namespaces) <= set(_netns())
+        bridge = _json.loads(subprocess.run(["ip", "-j", "addr", "show", "dev", hosts.bridge], capture_output=True, text=True).stdout)
+        assert bridge[0]["addr_info"] == []  # nothing of it is reachable from this machine's own namespace
+        ports = subprocess.run(["ip", "-o", "link", "show", "master", hosts.bridge], capture_output=True, text=True).stdout
+        assert len(ports.splitlines()) == 3 and all(f"afv{os.getpid()}_" in line for line in ports.splitlines())
+        for ns, address in zip(hosts.namespaces, hosts.addresses):
+            links = subprocess.run(["ip", "-n", ns, "-o", "link"], capture_output=True, text=True).stdout
+            assert [line.split(":")[1].strip().split("@")[0] for line in links.splitlines()] == ["lo", "eth0"]
+            routes = subprocess.run(["ip", "-n", ns, "route"], capture_output=True, text=True).stdout
+            assert "default" not in routes and address in subprocess.run(["ip", "-n", ns, "addr"], capture_output=True, text=True).stdout
+    finally:
+        hosts.close()
+    assert not set(hosts.namespaces) & set(_netns())
+    assert subprocess.run(["ip", "link", "show", hosts.bridge], capture_output=True).returncode != 0
+
+
+@needs_hosts
+@pytest.mark.parametrize("discovery", ["multicast", "peers"])
+def test_a_lockstep_episode_across_hosts_equals_the_single_host_one(discovery, tmp_path, ros_env):
+    config = write_config(tmp_path, HOSTS_TEAM)
+    result = run_team(config, tmp_path / "result.json", ros_env, "--hosts", "3", "--discovery", discovery)
+    ref = in_process_episodes(config)[0]
+    assert (result["visits"], result["steps"], result["credit"]) == (ref["visits"], ref["steps"], ref["credit"])
+    assert sum(result["missed_deadlines"].values()) == 0
+    assert not [ns for ns in _netns() if ns.startswith("afh")]
+
+
+@needs_hosts
+def test_ctrl_c_takes_the_hosts_down(tmp_path, ros_env):
+    config = write_config(tmp_path, {**HOSTS_TEAM, "stepping": {"mode": "realtime", "rate_hz": 2.0}, "episodes": 3})
+    proc = subprocess.Popen([sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--hosts", "2"], env=ros_env,
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not [ns for ns in _netns() if ns.startswith(f"afh{proc.pid}_")] and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(4)  # the team is up and playing
+    proc.send_signal(subprocess.signal.SIGINT)
+    proc.communicate(timeout=60)
+    assert not [ns for ns in _netns() if ns.startswith(f"afh{proc.pid}_")]
+    assert subprocess.run(["ip", "link", "show", f"afbr{proc.pid}"], capture_output=True).returncode != 0
