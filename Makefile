@@ -12,7 +12,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test lint colcon faults bench bench-ros bench-env clean
+.PHONY: venv demo test lint colcon faults bench bench-ros bench-env bench-scale clean
 
 venv: $(STAMP)
 
@@ -48,6 +48,10 @@ faults: $(STAMP)
 
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
+
+# Team sizes against real time, every mode (hosts need root); figures in docs/scale.md.
+bench-scale: $(STAMP)
+	$(BIN)/afford bench scale --modes single-process processes hosts --json bench_scale.json --png bench_scale.png
 
 # The peers of `afford bench env` (VMAS, mpe2) are benchmark-only: requirements-bench.txt.
 bench-env: $(STAMP)

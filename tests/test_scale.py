@@ -201,3 +201,23 @@ def test_ctrl_c_takes_the_hosts_down(tmp_path, ros_env):
     proc.communicate(timeout=60)
     assert not [ns for ns in _netns() if ns.startswith(f"afh{proc.pid}_")]
     assert subprocess.run(["ip", "link", "show", f"afbr{proc.pid}"], capture_output=True).returncode != 0
+
+
+@needs_hosts
+def test_a_cut_host_drops_out_and_its_robots_come_back_when_the_link_returns(tmp_path, ros_env):
+    config = write_config(tmp_path, {
+        "scenario": {"world": "continuous", "robots": 6, "targets": 40, "seed": 5, "max_steps": 70},
+        "stepping": {"mode": "realtime", "rate_hz": 5.0},
+    })  # fmt: skip
+    result = run_team(config, tmp_path / "result.json", ros_env, "--hosts", "2", "--partition", "1:10:30")
+    assert [(do, host) for _, do, host in result["partitions"]] == [("cut", 1), ("restore", 1)]
+    cut, restored = result["partitions"][0][0], result["partitions"][1][0]
+    assert 10 <= cut <= 13 and 30 <= restored <= 33
+    far, near = ["robot_3", "robot_4", "robot_5"], ["robot_0", "robot_1", "robot_2"]
+    events = {(robot, what): tick for tick, robot, what in result["robot_events"]}
+    for robot in far:  # lost while cut off, back once the link returns
+        assert cut <= events[(robot, "lost")] <= cut + 6
+        assert restored <= events[(robot, "back")] <= restored + 15
+    assert not any(robot in near for _, robot, _ in result["robot_events"])  # the simulator's side played on
+    assert sum(result["missed_deadlines"][r] for r in near) <= 3
+    assert min(result["missed_deadlines"][r] for r in far) >= restored - cut - 5

@@ -48,3 +48,14 @@ def port(text: str) -> int:
     if value > 65535:
         raise argparse.ArgumentTypeError(f"expected a port number up to 65535, got {value}")
     return value
+
+
+def partition(text: str) -> tuple[int, int, int]:
+    """HOST:FROM:TO, three whole numbers >= 0 with FROM < TO."""
+    parts = text.split(":")
+    if len(parts) != 3 or not all(p.isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected HOST:FROM:TO (three whole numbers), got {text!r}")
+    host, start, end = map(int, parts)
+    if start >= end:
+        raise argparse.ArgumentTypeError(f"the cut must end after it starts (FROM < TO), got {text!r}")
+    return host, start, end

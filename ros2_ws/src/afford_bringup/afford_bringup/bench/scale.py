@@ -33,6 +33,7 @@ def add_options(parser) -> None:
     parser.add_argument(
         "--checkpoint", default="policies/checkpoints/affordance_mappo.pt", help="the mappo robots' actor (default: the shipped one)"
     )
+    parser.add_argument("--png", metavar="FILE", help="plot latency, CPU and messages per tick against robots here")
     parser.add_argument("--start-timeout", type=positive, default=120.0, help="seconds to wait for a team (default 120)")
 
 
@@ -40,8 +41,10 @@ def run(args) -> dict:
     from pathlib import Path
 
     from afford_bringup.launch.hosts import hosts_refused
+    from afford_bringup.report import check_out
     from sim_node.errors import ConfigError
 
+    check_out(args.png, "--png")
     rows = []
     header = (f"{'robots':>6} {'mode':>14} {'policy':>10} {'lock t/s':>8} {'rt Hz':>6} {'missed':>7} {'p50 ms':>7}"
               f" {'p99 ms':>7} {'msg/tick':>8} {'cpu s/t':>7} {'PSS MB':>7} {'start s':>7}")  # fmt: skip
@@ -60,7 +63,45 @@ def run(args) -> dict:
                 row = measure(n, mode, policy, args, checkpoint)
                 rows.append(row)
                 print(_line(row), flush=True)
+    if args.png:
+        plot(rows, args.png)
+        print(f"plot written to {args.png}")
     return {"scale": rows, "rate_hz": args.rate_hz, "steps": args.steps}
+
+
+def plot(rows: list[dict], path: str) -> None:
+    """Decision latency (p50, p99), CPU seconds and messages per tick against team size,
+    one line per mode and policy; the N^2 law beside the messages."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    done = [r for r in rows if "skipped" not in r]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    for key in sorted({(r["mode"], r["policy"]) for r in done}):
+        mine = sorted((r for r in done if (r["mode"], r["policy"]) == key), key=lambda r: r["robots"])
+        n = [r["robots"] for r in mine]
+        label = f"{key[0]}, {key[1]}"
+        line = axes[0].plot(n, [r["latency_ms_p50"] for r in mine], "o-", label=f"{label} p50")[0]
+        axes[0].plot(n, [r["latency_ms_p99"] for r in mine], "x--", color=line.get_color(), label=f"{label} p99")
+        axes[1].plot(n, [r["cpu_s_per_tick"] for r in mine], "o-", label=label)
+        axes[2].plot(n, [r["messages_per_tick"] for r in mine], "o-", label=label)
+    if done:
+        big = max(done, key=lambda r: (r["mode"] == "processes", r["robots"]))
+        ns = sorted({r["robots"] for r in done})
+        axes[2].plot(ns, [big["messages_per_tick"] * (x / big["robots"]) ** 2 for x in ns], "k:", label="~ N^2")
+    for ax, title in zip(axes, ("decision latency (ms)", "CPU seconds per tick", "messages per tick")):
+        ax.set_xlabel("robots")
+        ax.set_title(title)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    axes[0].axhline(100, color="grey", lw=0.8)  # one tick at 10 Hz
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _cannot(mode: str, n: int, args, hosts_refused) -> str | None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from afford_bringup.argtypes import count, port, positive
+from afford_bringup.argtypes import count, partition, port, positive
 from afford_bringup.report import check_out, result_table, write_json
 
 
@@ -25,13 +25,15 @@ def _team(args) -> int:
     result = run_team(
         config, single_process=args.single_process, run_dir=args.run_dir, verbose=args.verbose, record=args.record,
         foxglove=args.foxglove, await_nodes=tuple(args.await_node or ()), start_timeout_s=args.start_timeout,
-        hosts=args.hosts or 0, discovery=args.discovery,
+        hosts=args.hosts or 0, discovery=args.discovery, partitions=tuple(args.partition or ()),
     )  # fmt: skip
     k = config.robots_per_process
     mode = "single process" if args.single_process else "one process per node" if k == 1 else f"{k} robots per process"
     if args.hosts:
         mode += f", on {args.hosts} simulated hosts ({args.discovery} discovery)"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
+    for tick, do, host in result.get("partitions", ()):
+        print(f"tick {tick}: host {host}'s link {'cut' if do == 'cut' else 'restored'}")
     if args.record:
         print(f"recorded into {args.record} (afford bag info {args.record})")
     if args.run_dir:
@@ -72,6 +74,10 @@ def add_verbs(verbs) -> None:
     )  # fmt: skip
     p.add_argument("--discovery", choices=("multicast", "peers"), default="multicast",
                    help="--hosts: DDS discovery by multicast (default) or unicast to every host (a network without multicast)")  # fmt: skip
+    p.add_argument(
+        "--partition", type=partition, action="append", metavar="HOST:FROM:TO",
+        help="--hosts, realtime: cut host HOST's link at tick FROM and restore it at tick TO (repeatable)",
+    )  # fmt: skip
     p.set_defaults(func=_team)
 
     p = verbs.add_parser(

@@ -70,7 +70,9 @@ def sweep_stale() -> list[str]:
 
 
 class SimulatedHosts:
-    """K host namespaces on one bridge; run a process on host k with command(k, argv)."""
+    """K host namespaces on one bridge; run a process on host k with command(k, argv);
+    cut(k) takes host k off the bridge (its link down: it hears nobody, nobody hears it),
+    restore(k) puts it back."""
 
     def __init__(self, k: int, run_dir: Path, discovery: str = "multicast"):
         why = hosts_refused()
@@ -94,13 +96,12 @@ class SimulatedHosts:
             raise
 
     def _make(self) -> None:
-        pid = os.getpid()
         _ip("link", "add", self.bridge, "type", "bridge")
         self._made.append(("link", self.bridge))
         _ip("link", "set", self.bridge, "addrgenmode", "none")  # no IPv6 link-local address in the root namespace
         _ip("link", "set", self.bridge, "up")
         for i, (ns, address) in enumerate(zip(self.namespaces, self.addresses)):
-            veth = f"afv{pid}_{i}"
+            veth = self._veth(i)
             _ip("netns", "add", ns)
             self._made.append(("netns", ns))
             _ip("link", "add", veth, "type", "veth", "peer", "name", "eth0", "netns", ns)
@@ -167,6 +168,15 @@ class SimulatedHosts:
 
     def command(self, k: int, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", self.namespaces[k], *argv]
+
+    def _veth(self, k: int) -> str:
+        return f"afv{os.getpid()}_{k}"
+
+    def cut(self, k: int) -> None:
+        _ip("link", "set", self._veth(k), "down")
+
+    def restore(self, k: int) -> None:
+        _ip("link", "set", self._veth(k), "up")
 
     def host_of(self, names: list[str]) -> dict[str, int]:
         """Host of each robot: the team in K contiguous blocks, in team order."""

@@ -131,7 +131,7 @@ def _due(a: Action, tick: int, last: float) -> bool:
 
 def _run_processes(
     config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None,
-    hosts: SimulatedHosts | None = None,
+    hosts: SimulatedHosts | None = None, cuts: _Partitions | None = None,
 ) -> None:  # fmt: skip
     procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path)))
     ros_args = ["--ros-args", "--params-file", str(params_file)]
@@ -170,6 +170,8 @@ def _run_processes(
                 start_robot(robot.name)
         for name, module, args in plan.helpers:
             procs.start_module(name, module, args)
+        if cuts is not None:
+            procs.start_module("tick_file", "afford_bringup.launch.tick_file", [str(cuts.tick_path)], host=(hosts, 0))
         deadline = time.monotonic() + timeout_s
         started = last = time.monotonic()
         reported = set()
@@ -197,6 +199,8 @@ def _run_processes(
                 if name != "sim" and name not in reported and name not in aliases and p.poll() not in (None, 0):
                     reported.add(name)
                     print(f"warning: {name} exited with code {p.returncode}:\n{procs.log_tail(name)}", file=sys.stderr)
+            if cuts is not None:
+                cuts.poll()
             if watch is None:
                 time.sleep(0.05)
         sim = procs.procs["sim"]
@@ -262,6 +266,7 @@ def run_team(
     plan: Plan | None = None,
     hosts: int = 0,
     discovery: str = "multicast",
+    partitions: tuple[tuple[int, int, int], ...] = (),
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
     `record`: a bag directory to record the run into from its first message (bags.recorder).
@@ -272,12 +277,14 @@ def run_team(
     `plan`: faults to inject (afford faults); what was done lands in plan.applied.
     `hosts`: K > 0 runs the team on K simulated hosts (hosts.py; the simulator on host 0,
     the robots in K contiguous blocks), discovering each other by `discovery`
-    (multicast, or peers: unicast to every host's address)."""
+    (multicast, or peers: unicast to every host's address). `partitions`: (host, tick
+    from, tick to): host's link cut at `from` and restored at `to` (realtime stepping);
+    the result's `partitions` lists [tick, "cut" | "restore", host] as done."""
     keep = run_dir is not None
     run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
-        where = _Hosts(hosts, discovery)
+        where = _Hosts(hosts, discovery, tuple(partitions))
         result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where)
     except BaseException as exc:
         if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
@@ -296,6 +303,26 @@ def run_team(
 class _Hosts:
     k: int = 0
     discovery: str = "multicast"
+    partitions: tuple[tuple[int, int, int], ...] = ()  # (host, tick cut, tick restored)
+
+
+class _Partitions:
+    """Cuts and restores of hosts' links at ticks, read from the tick file that a helper
+    node on host 0 writes (tick_file.py); what was done goes into `applied`."""
+
+    def __init__(self, hosts: SimulatedHosts, partitions, tick_path: Path):
+        self.hosts, self.tick_path = hosts, tick_path
+        self.todo = sorted([(a, "cut", k) for k, a, _ in partitions] + [(b, "restore", k) for k, _, b in partitions])
+        self.applied: list[list] = []
+
+    def poll(self) -> None:
+        from .tick_file import read_tick
+
+        tick = read_tick(self.tick_path)
+        while self.todo and tick >= self.todo[0][0]:
+            _, do, k = self.todo.pop(0)
+            (self.hosts.cut if do == "cut" else self.hosts.restore)(k)
+            self.applied.append([tick, do, k])
 
 
 def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None, where=_Hosts()) -> dict:
@@ -305,6 +332,13 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
                                        ("--await", bool(await_nodes)), ("faults", plan is not None)) if on]  # fmt: skip
         if clash:
             raise AffordError(f"--hosts runs every node on simulated hosts; {clash[0]} needs them on this one")
+    for k, a, b in where.partitions:
+        if not where.k:
+            raise AffordError("--partition cuts a simulated host's link: give --hosts")
+        if config.stepping != "realtime":
+            raise AffordError("--partition needs realtime stepping (stepping: {mode: realtime}): a lockstep team waits for the lost")
+        if not (0 <= k < where.k and 0 <= a < b):
+            raise AffordError(f"--partition {k}:{a}:{b}: expected HOST:FROM:TO with HOST in 0..{where.k - 1} and FROM < TO")
     if plan is not None:
         if single_process or config.robots_per_process > 1:
             raise AffordError("faults are injected into teams of one process per node (no --single-process, no composition)")
@@ -343,15 +377,16 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
     per_tick = config.deadline_s if config.stepping == "lockstep" else 1.0 / config.rate_hz
     timeout_s = start_timeout_s + 30.0 + steps * (per_tick + 0.05)
     started = time.perf_counter()
+    hosts = cuts = None
     try:
         if single_process:
             os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
             _run_single_process(config, params, timeout_s, verbose)
         else:
-            hosts = None
             try:
                 hosts = SimulatedHosts(where.k, run_dir, where.discovery) if where.k else None
-                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts)
+                cuts = _Partitions(hosts, where.partitions, run_dir / "tick") if where.partitions else None
+                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts)
             except OSError as exc:
                 raise AffordError(f"simulated hosts: {exc}") from None
             finally:
@@ -371,6 +406,8 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
         raise AffordError("the simulator wrote no result")
     result = json.loads(result_path.read_text())
     result["run_wall_time_s"] = time.perf_counter() - started
+    if cuts is not None:
+        result["partitions"] = cuts.applied
     if record:
         result["bag"] = str(record)
         result["recorder_cpu_s"] = recording.cpu_s
