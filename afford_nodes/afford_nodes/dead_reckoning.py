@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from sim_node.dynamics import DT
-from sim_node.rewards import visit_and_reward
+from sim_node.rewards import VISIT_RADIUS, visit_and_reward
 
 MAX_LAG = 8  # ticks of command latency it can find; a longer one is carried as 8
 KEEP = 64  # ticks of history kept
@@ -93,6 +93,13 @@ class OwnMotion:
         target_positions = torch.as_tensor(targets.positions).unsqueeze(0)
         requirements = torch.as_tensor(targets.requirements).unsqueeze(0)
         capabilities = torch.tensor([[capability]], dtype=requirements.dtype)
+        if len(path) == 0:
+            return visited[0].numpy()
+        # Algorithm 2 visits only within its radius of an affordable target: where no point
+        # of the path comes that close, nothing changes (one distance matrix, not K steps).
+        reach = self.dynamics.distances(path.view(1, -1, 2), target_positions)[0]  # [K, M]
+        if not bool(((reach < VISIT_RADIUS) & (requirements[0] <= capability)).any()):
+            return visited[0].numpy()
         for p in path:
             dist = self.dynamics.distances(p.view(1, 1, 2), target_positions)
             _, _, visited, _ = visit_and_reward(dist, capabilities, requirements, visited, torch.zeros(1, 1))

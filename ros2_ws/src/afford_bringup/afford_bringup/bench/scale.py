@@ -42,7 +42,7 @@ def run(args) -> dict:
 
     from afford_bringup.launch.hosts import hosts_refused
     from afford_bringup.report import check_out
-    from sim_node.errors import ConfigError
+    from sim_node.errors import AffordError, ConfigError
 
     check_out(args.png, "--png")
     rows = []
@@ -60,9 +60,14 @@ def run(args) -> dict:
                 rows.append({"robots": n, "mode": mode, "skipped": why})
                 continue
             for policy in args.policies:
-                row = measure(n, mode, policy, args, checkpoint)
+                try:
+                    row = measure(n, mode, policy, args, checkpoint)
+                except AffordError as exc:  # a size past what this mode can play: say so, go on
+                    row = {"robots": n, "mode": mode, "policy": policy, "failed": str(exc).splitlines()[0]}
+                    print(f"{n:>6} {mode:>14} {policy:>10} failed: {row['failed']}", flush=True)
+                else:
+                    print(_line(row), flush=True)
                 rows.append(row)
-                print(_line(row), flush=True)
     if args.png:
         plot(rows, args.png)
         print(f"plot written to {args.png}")
@@ -77,7 +82,7 @@ def plot(rows: list[dict], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    done = [r for r in rows if "skipped" not in r]
+    done = [r for r in rows if "skipped" not in r and "failed" not in r]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     for key in sorted({(r["mode"], r["policy"]) for r in done}):
         mine = sorted((r for r in done if (r["mode"], r["policy"]) == key), key=lambda r: r["robots"])
