@@ -69,7 +69,7 @@ class TeamHub:
         def unsubscribe():
             if callback in callbacks:
                 callbacks.remove(callback)
-            if not callbacks and key in self._topics:
+            if not callbacks and self._topics.get(key, (None, None))[1] is callbacks:  # not a newer one's
                 self.node.destroy_subscription(self._topics.pop(key)[0])
                 self._latched.pop(key, None)
 
@@ -80,14 +80,6 @@ class TeamHub:
             self._latched[key] = msg
         for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
             callback(msg)
-
-    def subscriptions(self) -> int:
-        return len(self._topics)
-
-    def destroy(self) -> None:
-        self._topics.clear()
-        self._latched.clear()
-        self.node.destroy_node()
 
 
 def _qos_key(qos) -> tuple:
