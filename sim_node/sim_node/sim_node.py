@@ -21,7 +21,8 @@ minimum holds: a node publishes its cmd_vel and subscribes to its own pose and t
 /world/targets. A robot node that listens to teammates (subscribes to any teammate's pose
 or capability) must listen to all of them first, so that it knows the whole team at
 tick 0 (what makes a lockstep episode deterministic); one that needs no teammates, like a
-greedy robot written from the contract alone, is not waited for beyond the minimum. Nodes named in `await_subscribers` (a recorder, a
+greedy robot written from the contract alone, is waited for beyond the minimum only
+LISTEN_GRACE_S (a robot node that has not looked for its teammates yet hears none either). Nodes named in `await_subscribers` (a recorder, a
 user's node) must subscribe to /clock, /world/targets and every pose first; if one never
 does, the simulator stops with an error instead of starting without it.
 """
@@ -55,6 +56,8 @@ from .world import make_world
 from .world_kinds import kind_of
 
 STEPPING_MODES = ("lockstep", "realtime")
+LISTEN_GRACE_S = 1.0  # how long a robot node that hears no teammate may take to start hearing them
+_HEARS_NONE = "-"
 WAIT_REPORT_S = 5.0  # how often to log whom the start still waits for
 
 
@@ -107,6 +110,7 @@ class SimNode(Node):
         self._intruders: set[tuple[str, str, str]] = set()
         self._refused: dict[bytes, float] = {}  # sender -> when it was last refused
         self._participants_of_topic: dict[str, set[bytes]] = {}
+        self._quiet_since: float | None = None  # since when only robots hearing no teammate are missing
         self._missed = [0] * len(names)  # ticks in a row without a command, per robot
         self._cmd_subs = [
             SenderSubscription(
@@ -191,7 +195,7 @@ class SimNode(Node):
     def _missing(self) -> tuple[list[str], list[str]]:
         """What the start still waits for: (robots, awaited nodes), each with the reason.
         About 3 graph queries per robot, so that a team of 100 checks cheaply."""
-        robots, nodes = [], []
+        robots, nodes, quiet = [], [], []
         hear_targets = self._subscribers(topics.TARGETS.path())
         self._participants_of_topic = {}  # this check's cache (_participants)
         for n in self._names:
@@ -208,8 +212,19 @@ class SimNode(Node):
                 continue
             processes = {_participant(i.endpoint_gid) for i in infos if (i.node_name, i.node_namespace) in ready}
             lacking = self._teammates_unheard(n, ready, processes)
-            if lacking:
+            if lacking is _HEARS_NONE:
+                quiet.append(n)
+            elif lacking:
                 robots.append(f"{n} (listens to teammates, not yet to {lacking})")
+        # A node that hears no teammate may need none (a robot from the contract alone), or
+        # not have looked yet (its graph refresh comes every 0.2 s): give it LISTEN_GRACE_S
+        # once all else is there, then take it as one that needs none.
+        if quiet and not robots:
+            self._quiet_since = self._quiet_since or time.monotonic()
+            if time.monotonic() - self._quiet_since < LISTEN_GRACE_S:
+                robots += [f"{n} (hears no teammate yet)" for n in quiet]
+        else:
+            self._quiet_since = None
         if self._await_subscribers:
             world = (topics.CLOCK.path(), topics.TARGETS.path(), *(topics.POSE.path(n) for n in self._names))
             for topic in world:
@@ -293,7 +308,7 @@ class SimNode(Node):
 
     def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]], processes: set[bytes]) -> str | None:
         """A teammate topic the robot does not hear although it hears some (None: it hears
-        them all, or needs none). It hears a topic its node subscribes to, or the team hub
+        them all or has none; _HEARS_NONE: it hears none of them). It hears a topic its node subscribes to, or the team hub
         of its process (its DDS participant: a container's shared subscriptions, team_hub)."""
         mates = {t.path(m) for m in self._names if m != robot and m not in self._late for t in (topics.POSE, topics.CAPABILITY)}
         heard = set()
@@ -305,7 +320,9 @@ class SimNode(Node):
             heard |= subscribed & mates
         if not heard and mates:
             heard = {t for t in mates if processes & self._participants(t)}
-        if heard and heard != mates:
+        if not heard and mates:
+            return _HEARS_NONE
+        if heard != mates:
             return sorted(mates - heard)[0]
         return None
 

@@ -62,10 +62,15 @@ class Plan:
     applied: list[list] = field(default_factory=list)
 
 
-class _TickWatch:
-    """The simulator's /clock, heard by the launcher itself (its own rclpy context)."""
+WATCH_NODE = "afford_launcher"
 
-    def __init__(self):
+
+class _TickWatch:
+    """The simulator's /clock, heard by the launcher itself (its own rclpy context). The
+    simulator awaits it (await_subscribers: /clock, the targets and every pose), so that no
+    tick passes unseen before it is there: a fault due at tick 5 of a short episode."""
+
+    def __init__(self, robots: list[str]):
         import rclpy
         from rosgraph_msgs.msg import Clock
 
@@ -74,11 +79,18 @@ class _TickWatch:
         self._rclpy, self.tick = rclpy, -1
         self.context = rclpy.Context()
         rclpy.init(args=["--ros-args", "--log-level", "warn"], context=self.context)
-        self.node = rclpy.create_node("afford_launcher", context=self.context)
+        self.node = rclpy.create_node(WATCH_NODE, context=self.context)
         self.node.create_subscription(
             Clock, topics.CLOCK.path(), lambda m: setattr(self, "tick", messages.stamp_tick(m.clock)),
             ros_io.reader_qos(topics.CLOCK),
         )  # fmt: skip
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import PointCloud2
+
+        # Heard only to be awaited; read raw and dropped, best effort (matches any writer).
+        world = [(PointCloud2, topics.TARGETS.path())] + [(PoseStamped, topics.POSE.path(r)) for r in robots]
+        for msg_type, path in world:
+            self.node.create_subscription(msg_type, path, lambda _: None, ros_io.qos_profile(topics.QoS(1, reliable=False)), raw=True)
         from rclpy.executors import SingleThreadedExecutor
 
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -158,7 +170,7 @@ def _run_processes(
             aliases.add(name)  # its robots' names: the container's process (its log is the container's)
 
     aliases: set[str] = set()
-    watch = _TickWatch() if plan.actions else None
+    watch = _TickWatch(names) if plan.actions else None
     try:
         procs.start_module("sim", "sim_node.sim_node", ros_args, host=(hosts, 0) if hosts else None)
         if config.robots_per_process > 1:
@@ -369,6 +381,8 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             if live is not None:
                 live.stop()
             raise
+    if plan is not None and plan.actions:
+        awaited.append(WATCH_NODE)  # the launcher's own tick watch (_TickWatch)
     if awaited:
         params["/sim"]["await_subscribers"] = awaited
     params_file = run_dir / "params.yaml"
