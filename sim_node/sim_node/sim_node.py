@@ -22,8 +22,9 @@ minimum holds: a node publishes its cmd_vel and subscribes to its own pose and t
 or capability) must listen to all of them first, so that it knows the whole team at
 tick 0 (what makes a lockstep episode deterministic); one that needs no teammates, like a
 greedy robot written from the contract alone, is waited for beyond the minimum only
-LISTEN_GRACE_S (a robot node that has not looked for its teammates yet hears none either). Nodes named in `await_subscribers` (a recorder, a
-user's node) must subscribe to /clock, /world/targets and every pose first; if one never
+LISTEN_GRACE_S (a robot node that has not looked for its teammates yet hears none
+either). Nodes named in `await_subscribers` (a recorder, a user's node, the launcher's
+tick watch) must subscribe to /clock, /world/targets and every pose first; if one never
 does, the simulator stops with an error instead of starting without it.
 """
 
@@ -308,8 +309,9 @@ class SimNode(Node):
 
     def _teammates_unheard(self, robot: str, its_nodes: set[tuple[str, str]], processes: set[bytes]) -> str | None:
         """A teammate topic the robot does not hear although it hears some (None: it hears
-        them all or has none; _HEARS_NONE: it hears none of them). It hears a topic its node subscribes to, or the team hub
-        of its process (its DDS participant: a container's shared subscriptions, team_hub)."""
+        them all or has none; _HEARS_NONE: it hears none of them). It hears a topic its
+        node subscribes to, or the team hub of its process (its DDS participant: a
+        container's shared subscriptions, team_hub)."""
         mates = {t.path(m) for m in self._names if m != robot and m not in self._late for t in (topics.POSE, topics.CAPABILITY)}
         heard = set()
         for name, namespace in its_nodes:
