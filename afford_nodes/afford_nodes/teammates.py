@@ -4,8 +4,7 @@ topics. No ROS here: the node feeds messages in, asks who to wait for and who is
 A teammate is *in the team* at tick t once its capability is known and its last pose is at
 most `stale_ticks` old. The robot *waits* at tick t for every teammate that is not stale
 (counting from its last pose, or from when it was discovered if no pose came yet) and whose
-pose of tick t or capability is still missing (a teammate whose pose is of a later tick is
-ahead, not in the team at t: it is not waited for). Team order is natural name order
+pose of tick t or capability is still missing. Team order is natural name order
 (robot_2 before robot_10), the same order the in-process rollout uses for generated
 scenarios, so both compute bit-identical affordances.
 
@@ -75,8 +74,8 @@ class TeamModel:
         # also across an episode boundary where ticks restart.
         mate = self.mates.get(name)
         if mate is not None:
-            if self._scan is not None and tick < self._scan[0]:
-                self._scan = None  # an older pose (ticks restarted, a slow link): a mate done may be awaited again
+            if self._scan is not None and tick != self._scan[0]:
+                self._scan = None  # a pose of another tick: a mate done may be awaited again
             mate.pose_tick, mate.x, mate.y = tick, x, y
 
     def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
@@ -110,14 +109,14 @@ class TeamModel:
 
     def _awaited(self, mate: Teammate, tick: int) -> bool:
         """Not stale, and its capability or its pose of `tick` is missing (a pose of a later
-        tick: it is ahead, and not in the team at `tick`; nothing to wait for)."""
-        return self._fresh(mate, tick) and (mate.capability is None or mate.pose_tick is None or mate.pose_tick < tick)
+        tick too: across an episode boundary it is the old episode's, come late)."""
+        return self._fresh(mate, tick) and (mate.capability is None or mate.pose_tick != tick)
 
     def waits(self, tick: int) -> bool:
         """waiting_for(tick) is not empty. Called on every message, so it resumes where it
-        stopped: within a tick a mate that is done stays done (its pose ticks only grow, it
-        only goes stale with a later tick), and a robot scans its teammates once a tick
-        instead of once per message (N^2 per tick, which made 50 robots O(N^3))."""
+        stopped: a mate that is done at a tick stays done until a pose of another tick comes
+        (set_pose then starts the scan again), and a robot scans its teammates about once a
+        tick instead of once per message (N^2 a tick, which made 50 robots O(N^3))."""
         mates = list(self.mates.values())
         k = self._scan[1] if self._scan is not None and self._scan[0] == tick else 0
         while k < len(mates) and not self._awaited(mates[k], tick):

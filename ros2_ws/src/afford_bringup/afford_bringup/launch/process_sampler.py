@@ -11,16 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-_TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def _stat(pid: int) -> tuple[int, float] | None:
-    """(parent pid, CPU seconds) of a live process."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return int(fields[1]), (int(fields[11]) + int(fields[12])) / _TICKS
+from .processes import proc_stat
 
 
 def _pss_kb(pid: int) -> int:
@@ -38,7 +29,7 @@ def tree(root: int) -> dict[int, float]:
     stats = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
-            st = _stat(int(entry))
+            st = proc_stat(int(entry))
             if st is not None:
                 stats[int(entry)] = st
     keep, frontier = {root}, [root]

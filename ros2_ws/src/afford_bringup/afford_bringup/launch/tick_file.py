@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
 def read_tick(path) -> int:
     """The tick the file holds, -1 before the first."""
     try:
-        return int(open(path).read() or -1)
+        return int(Path(path).read_text() or -1)
     except (OSError, ValueError):
         return -1
 
