@@ -15,7 +15,14 @@ Defaults are Section 5's: lr 3e-4, gamma 0.99, GAE lambda 0.95, clip 0.2, entrop
 10 PPO epochs, two 64-unit layers. "Batch size 128" is read as 128 environments stepped
 together per rollout: each update uses 128 envs x `rollout` steps x N robots samples, in
 `minibatches` minibatches per epoch (a minibatch of 128 samples would make 10 epochs of
-tiny CPU steps; the paper does not say which it meant).
+tiny CPU steps; the paper does not say which it meant). The rollout of 15 steps and one
+minibatch follow MAPPO's own MPE configuration (short rollouts, num_mini_batch 1); 15
+makes an update 1,920 env steps, so training can be evaluated every 2,000 env steps or
+less, the resolution the sample-efficiency study needs.
+
+`world` is continuous (the clamped arena) or mpe (MPE's simple_spread: open, colliding
+agents). `critic_features` off drops the critic's two derived target features (the
+nearest other able robot, the fraction of robots able): the ablation of docs/mappo.md.
 """
 
 from __future__ import annotations
@@ -43,9 +50,9 @@ class TrainConfig:
     targets: int = 5
     max_steps: int = 200
     envs: int = 128
-    rollout: int = 50
+    rollout: int = 15
     epochs: int = 10
-    minibatches: int = 4
+    minibatches: int = 1
     lr: float = 3e-4
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -62,6 +69,10 @@ class TrainConfig:
     rho: float = RHO
     delta: float = DELTA
     threads: int = 0  # torch threads; 0 leaves torch's default
+    world: str = "continuous"
+    critic_features: bool = True
+    compile: bool = False  # torch.compile the networks for the PPO update (same maths, faster)
+    eval_argmax: bool = True  # evaluate argmax actions too, not only sampled ones
 
     @property
     def layout(self) -> str:
@@ -71,6 +82,10 @@ class TrainConfig:
         return RewardConfig(step_bonus=self.step_bonus, global_bonus=VARIANTS[self.variant][1], delta=self.delta)
 
     def validate(self) -> TrainConfig:
+        from sim_node.scenario import TARGET_SPREAD
+
+        if self.world not in TARGET_SPREAD:
+            raise ConfigError(f"world: MAPPO trains on {' or '.join(TARGET_SPREAD)} worlds, got {self.world!r}")
         if self.variant not in VARIANTS:
             raise ConfigError(f"unknown variant {self.variant!r}; known variants: {', '.join(VARIANTS)}")
         for name in ("robots", "targets", "max_steps", "envs", "rollout", "epochs", "minibatches", "hidden"):

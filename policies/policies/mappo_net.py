@@ -33,12 +33,14 @@ class EntityAttention(nn.Module):
         if entities.shape[1] == 0:
             return torch.zeros_like(ego)
         values = self.encode(entities)  # [R, K, H]
-        # q . (W_k v + b_k) = (W_k^T q) . v + q . b_k: project the one query instead of the K
-        # keys (the same bilinear attention, K times fewer 64x64 products).
-        q = self.query(ego)
-        u = q @ self.key.weight  # [R, H]
-        # Broadcast products, not einsum: its backward is ~20x slower on CPU here.
-        scores = ((values * u.unsqueeze(1)).sum(-1) + (q @ self.key.bias).unsqueeze(-1)) * self.scale
+        # q . (W_k v + b_k) with q = W_q e + b_q is e^T (W_q^T W_k) v + ...: fold the two
+        # projections into one 64x64 product per row (the same bilinear attention; the
+        # product of the weights is formed once per call, and autograd sees through it).
+        wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
+        u = ego @ (wq.t() @ wk) + bq @ wk  # [R, H]
+        bias = ego @ (wq.t() @ bk) + bq @ bk  # [R]
+        # Broadcast products, not einsum or bmm: their backward is 2-20x slower on CPU here.
+        scores = ((values * u.unsqueeze(1)).sum(-1) + bias.unsqueeze(-1)) * self.scale
         weights = scores.softmax(dim=-1)
         return (weights.unsqueeze(-1) * values).sum(1)
 

@@ -20,7 +20,7 @@ from .options import CHECKPOINT_OPTION, SAMPLE_OPTION
 class MappoPolicy(Policy):
     name = "mappo"
     options = (CHECKPOINT_OPTION, SAMPLE_OPTION)
-    worlds = ("continuous",)  # the actors are trained on the continuous world
+    worlds = ("continuous", "mpe")  # the actors are trained on these (the same observation)
 
     def __init__(self, checkpoint: str, sample: bool = False, seed: int = 0):
         if not checkpoint:

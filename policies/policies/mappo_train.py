@@ -26,12 +26,13 @@ from sim_node.episode import rollout_batch
 from sim_node.errors import ConfigError
 from sim_node.scenario import generate_continuous, sample_continuous
 from sim_node.world import World
+from sim_node.world_kinds import KINDS
 
 from . import mappo_checkpoint as ckpt
 from .mappo_config import TrainConfig
 from .mappo_net import EntityNet, init_output
 from .mappo_policy import MappoPolicy
-from .observations import CRITIC_EGO_EXTRA, CRITIC_TARGET_EXTRA, Observation, critic_state, observe
+from .observations import CRITIC_EGO_EXTRA, Observation, critic_state, critic_target_extra, observe
 
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
 
@@ -69,20 +70,22 @@ class ValueNorm(nn.Module):
 
 def make_critic(config: TrainConfig) -> EntityNet:
     f = ckpt.features(config.layout)
-    return EntityNet(f["ego"] + CRITIC_EGO_EXTRA, f["target"] + CRITIC_TARGET_EXTRA, f["mate"], 1, config.hidden)
+    extra = critic_target_extra(config.critic_features)
+    return EntityNet(f["ego"] + CRITIC_EGO_EXTRA, f["target"] + extra, f["mate"], 1, config.hidden)
 
 
 class TrainingWorlds:
-    """A batch of continuous worlds that refills finished environments in place."""
+    """A batch of continuous (or mpe) worlds that refills finished environments in place."""
 
     def __init__(self, config: TrainConfig, generator: torch.Generator):
         self.config, self.gen = config, generator
+        self.dynamics = KINDS[config.world].dynamics([])
         self.world = self._fresh(config.envs)
 
     def _fresh(self, count: int) -> World:
         c = self.config
-        pos, cap, tpos, req = sample_continuous(count, c.robots, c.targets, self.gen)
-        return World(pos, cap, tpos, req, max_steps=c.max_steps, rewards=c.rewards())
+        pos, cap, tpos, req = sample_continuous(count, c.robots, c.targets, self.gen, world=c.world)
+        return World(pos, cap, tpos, req, max_steps=c.max_steps, rewards=c.rewards(), dynamics=self.dynamics)
 
     def refill(self, done: torch.Tensor) -> None:
         rows = done.nonzero().squeeze(-1)
@@ -122,28 +125,37 @@ class Trainer:
         self.value_norm = ValueNorm()
         params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
-        self.env_steps, self.wall_s, self.history = 0, 0.0, []
+        self.env_steps, self.updates, self.wall_s, self.history = 0, 0, 0.0, []
         if resume is not None:
             self.actor.load_state_dict(resume["actor"])
             self.critic.load_state_dict(resume["critic"])
             self.optimizer.load_state_dict(resume["optimizer"])
             self.value_norm.load_state_dict(resume["value_norm"])
             self.env_steps, self.wall_s = resume["env_steps"], resume["wall_s"]
+            self.updates = resume.get("updates", 0)
             self.history = list(resume.get("history", []))
             if "generator" in resume:
                 self.gen.set_state(resume["generator"])
         self.worlds = TrainingWorlds(config, self.gen)
         self.eval_scenarios = [
-            generate_continuous(config.robots, config.targets, seed=TRAIN_EVAL_SEED_BASE + k, max_steps=config.max_steps)
+            generate_continuous(
+                config.robots, config.targets, seed=TRAIN_EVAL_SEED_BASE + k, max_steps=config.max_steps, world=config.world
+            )
             for k in range(config.eval_episodes)
         ]
+        # The update's networks: compiled views of the same modules (shared parameters);
+        # the rollout and evaluation, whose batch shapes vary, stay eager.
+        self.update_actor, self.update_critic = self.actor, self.critic
+        if config.compile:
+            self.update_actor = torch.compile(self.actor, dynamic=False)
+            self.update_critic = torch.compile(self.critic, dynamic=False)
 
     # ------------------------------------------------------------------ rollout
 
     def _observe(self, world: World):
         view = world.view()
         obs = observe(view, self.config.layout, self.config.rho, self.config.delta)
-        state = critic_state(view, obs, world.t.float() / self.config.max_steps)
+        state = critic_state(view, obs, world.t.float() / self.config.max_steps, self.config.critic_features)
         return obs.flat(), state.flat()
 
     @torch.no_grad()
@@ -209,13 +221,13 @@ class Trainer:
             order = torch.randperm(total, generator=self.gen)
             for k in range(c.minibatches):
                 rows = order[k * size : (k + 1) * size]
-                dist = torch.distributions.Categorical(logits=self.actor(batch.obs.index(rows)))
+                dist = torch.distributions.Categorical(logits=self.update_actor(batch.obs.index(rows)))
                 logp = dist.log_prob(batch.actions[rows])
                 ratio = (logp - batch.logp[rows]).exp()
                 a = adv[rows]
                 policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
                 entropy = dist.entropy().mean()
-                value = self.critic(batch.state.index(rows)).squeeze(-1)
+                value = self.update_critic(batch.state.index(rows)).squeeze(-1)
                 old, ret = batch.values[rows], batch.returns[rows]
                 clipped = old + (value - old).clamp(-c.clip, c.clip)
                 value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
@@ -228,14 +240,15 @@ class Trainer:
                 stats["value_loss"] += value_loss.item()
                 stats["entropy"] += entropy.item()
                 count += 1
+        self.updates += 1
         return {k: v / count for k, v in stats.items()}
 
     # ------------------------------------------------------------------ evaluation, saving
 
     @torch.no_grad()
     def evaluate(self) -> dict:
-        row = {"env_steps": self.env_steps, "wall_s": round(self.wall_s, 2)}
-        for mode in ("sample", "argmax"):
+        row = {"env_steps": self.env_steps, "updates": self.updates, "wall_s": round(self.wall_s, 2)}
+        for mode in ("sample", "argmax") if self.config.eval_argmax else ("sample",):
             policy = _LivePolicy(self.actor, self.config, sample=mode == "sample")
             stats = rollout_batch(self.eval_scenarios, policy.act, self.config.rewards())
             row[f"{mode}_targets"] = round(float(stats["completed"].float().mean()), 4)
@@ -256,6 +269,7 @@ class Trainer:
             "trained_for": {"robots": c.robots, "targets": c.targets},
             "revision": ckpt.revision(),
             "env_steps": self.env_steps,
+            "updates": self.updates,
             "wall_s": self.wall_s,
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
@@ -284,11 +298,10 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
     if resume:
         resume_data = ckpt.load(resume)
         old = TrainConfig.from_dict(resume_data["config"])
-        if (old.variant, old.robots, old.targets, old.hidden) != (config.variant, config.robots, config.targets, config.hidden):
-            raise ConfigError(
-                f"{resume}: trained as {old.variant} {old.robots}x{old.targets} hidden {old.hidden};"
-                f" cannot resume it as {config.variant} {config.robots}x{config.targets} hidden {config.hidden}"
-            )
+        keys = ("variant", "robots", "targets", "hidden", "world", "critic_features", "step_bonus")
+        if any(getattr(old, k) != getattr(config, k) for k in keys):
+            said = lambda c: ", ".join(f"{k} {getattr(c, k)}" for k in keys)  # noqa: E731
+            raise ConfigError(f"{resume}: trained as {said(old)}; cannot resume it as {said(config)}")
     trainer = Trainer(config, resume_data)
     out = Path(out)
     log = Path(log) if log else out.with_suffix(".csv")
@@ -325,7 +338,8 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
 
 def _write_log(path: Path, history: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    keys = sorted({k for row in history for k in row}, key=lambda k: (k not in ("env_steps", "wall_s"), k))
+    first = ("env_steps", "updates", "wall_s")
+    keys = sorted({k for row in history for k in row}, key=lambda k: (first.index(k) if k in first else 3, k))
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()

@@ -94,11 +94,19 @@ def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA,
     return Observation(me, targets, mates)
 
 
-def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Observation:
+def critic_target_extra(derived: bool) -> int:
+    return CRITIC_TARGET_EXTRA if derived else 0
+
+
+def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor, derived: bool = True) -> Observation:
     """The critic's global state: the actor's entities plus global extras.
 
-    elapsed [B]: fraction of max_steps played (the value depends on the time left)."""
+    elapsed [B]: fraction of max_steps played (the value depends on the time left).
+    derived False leaves out the two derived target features (the ablation)."""
     b, n = view.capabilities.shape
+    ego = torch.cat([obs.ego, elapsed.view(b, 1, 1).expand(b, n, 1).to(obs.ego.dtype)], dim=-1)
+    if not derived:
+        return Observation(ego, obs.targets, obs.mates)
     able = view.capabilities.unsqueeze(-1) >= view.requirements.unsqueeze(1)  # [B, N, M]
     dist = view.distances()
     dist = torch.where(able, dist, torch.full_like(dist, 4.0))
@@ -106,5 +114,4 @@ def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor) -> Obs
     nearest_other = dist[:, others].min(dim=2).values if n > 1 else torch.full_like(dist, 4.0)  # [B, N, M]
     frac_able = able.float().mean(1, keepdim=True).expand_as(dist)
     targets = torch.cat([obs.targets, nearest_other.unsqueeze(-1), frac_able.unsqueeze(-1)], dim=-1)
-    ego = torch.cat([obs.ego, elapsed.view(b, 1, 1).expand(b, n, 1).to(obs.ego.dtype)], dim=-1)
     return Observation(ego, targets, obs.mates)

@@ -18,6 +18,11 @@ the arena of the design is a real arena: positions are clamped to [-1, 1]^2 (the
 component into the wall is zeroed), and robots are points without contact forces (the
 paper's rewards have no collision term, and its targets are visited, not pushed).
 
+The `mpe` world kind (MpeDynamics) drops both differences, for a reproduction faithful to
+MPE's simple_spread: an open arena, and agents of radius 0.15 pushed apart by MPE's
+soft contact force (contact_force 100, contact_margin 0.001, from the positions before the
+step, as MPE's apply_environment_force).
+
 A command is a vector in [-1, 1]^2 (what /<r>/cmd_vel carries); the five discrete actions
 are the commands in ACTIONS: stay, +x, -x, +y, -y.
 """
@@ -87,3 +92,41 @@ class ContinuousDynamics:
         )
         best = (nxt - goals.unsqueeze(2)).norm(dim=-1).argmin(dim=-1)
         return torch.where(has_goal, best, torch.zeros_like(best))
+
+
+AGENT_SIZE = 0.15  # simple_spread's agent radius
+CONTACT_FORCE = 100.0  # MPE's World.contact_force
+CONTACT_MARGIN = 1e-3  # MPE's World.contact_margin
+
+
+def contact_forces(pos: torch.Tensor) -> torch.Tensor:
+    """MPE's agent-agent collision force on each robot, [B, N, 2] from positions [B, N, 2]:
+    contact_force * direction * softplus penetration (k * log(1 + exp(-(d - d_min) / k)))."""
+    delta = pos.unsqueeze(2) - pos.unsqueeze(1)  # [B, N, N, 2], a minus b
+    dist = delta.norm(dim=-1, keepdim=True)
+    k = CONTACT_MARGIN
+    penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / k) * k
+    n = pos.shape[1]
+    other = ~torch.eye(n, dtype=torch.bool, device=pos.device).view(1, n, n, 1)
+    # Coincident robots (d = 0) get no direction (MPE divides by zero there).
+    force = torch.where(other & (dist > 0), CONTACT_FORCE * delta / dist.clamp(min=1e-9) * penetration, 0.0)
+    return force.sum(2)
+
+
+class MpeDynamics(ContinuousDynamics):
+    """MPE's simple_spread physics: no walls, and agents collide (contact_forces).
+
+    One-step predictions of policies (steer, dead reckoning) integrate each robot alone:
+    a candidate action's future does not know the others' actions, so contacts are left
+    out there; the world step (positions [B, N, 2]) always applies them."""
+
+    name = "mpe"
+    rho_scale = 1.0
+
+    @staticmethod
+    def integrate(pos: torch.Tensor, vel: torch.Tensor, command: torch.Tensor):
+        force = SENSITIVITY * command.clamp(-1.0, 1.0)
+        if pos.dim() == 3 and pos.shape[1] > 1:
+            force = force + contact_forces(pos)
+        vel = vel * (1.0 - DAMPING) + force * DT  # unit mass
+        return pos + vel * DT, vel

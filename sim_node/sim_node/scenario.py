@@ -6,7 +6,9 @@ paper: capabilities b_i ~ U(0.3, 1.0); requirements "from a similar distribution
 constrained so that a feasible allocation exists. We read that as U(0.3, 1.0)
 conditioned on a_j <= max_i b_i, i.e. a_j ~ U(0.3, max_i b_i), so every target is
 affordable by at least the most capable robot and nothing else is constrained.
-Positions follow MPE's simple_spread: robots U(-1, 1)^2, targets 0.95 * U(-1, 1)^2.
+Positions: robots U(-1, 1)^2; targets 0.95 * U(-1, 1)^2 in the `continuous` world (inside
+its clamped arena, off the walls) and U(-1, 1)^2 in the `mpe` world, as PettingZoo's
+simple_spread draws landmarks.
 """
 
 from __future__ import annotations
@@ -77,15 +79,26 @@ class Scenario:
 # --------------------------------------------------------------------------- sampling
 
 
+TARGET_SPREAD = {"continuous": 0.95, "mpe": 1.0}  # targets from spread * U(-1, 1)^2
+
+
 def sample_continuous(
-    batch: int, n_robots: int, n_targets: int, generator: torch.Generator, capabilities: torch.Tensor | None = None
+    batch: int,
+    n_robots: int,
+    n_targets: int,
+    generator: torch.Generator,
+    capabilities: torch.Tensor | None = None,
+    world: str = "continuous",
 ):
     """Draw `batch` random continuous instances as tensors (the one sampling rule).
 
     Returns positions [B, N, 2], capabilities [B, N], target positions [B, M, 2] and
     requirements [B, M], all float32. Training samples batches with this directly.
     `capabilities` [N] fixes the team (new starts and targets for the same robots).
+    `world` is continuous or mpe (they differ in the targets' spread, TARGET_SPREAD).
     """
+    if world not in TARGET_SPREAD:
+        raise ScenarioError(f"world: generated scenarios are {' or '.join(TARGET_SPREAD)}, got {world!r}")
     if n_robots < 1 or n_targets < 1:
         raise ScenarioError(f"need at least one robot and one target, got {n_robots} and {n_targets}")
     lo, hi = CAPABILITY_RANGE
@@ -95,7 +108,7 @@ def sample_continuous(
         if capabilities.shape != (n_robots,):
             raise ScenarioError(f"capabilities: expected {n_robots} values, got {tuple(capabilities.shape)}")
         cap = capabilities.to(torch.float32).expand(batch, n_robots).clone()
-    tpos = (torch.rand(batch, n_targets, 2, generator=generator) * 2 - 1) * (0.95 * ARENA)
+    tpos = (torch.rand(batch, n_targets, 2, generator=generator) * 2 - 1) * (TARGET_SPREAD[world] * ARENA)
     top = cap.max(dim=1, keepdim=True).values
     req = lo + (top - lo) * torch.rand(batch, n_targets, generator=generator)
     return pos, cap, tpos, torch.minimum(req, top)
@@ -107,6 +120,7 @@ def generate_continuous(
     seed: int = 0,
     max_steps: int = DEFAULT_MAX_STEPS,
     capabilities: list[float] | None = None,
+    world: str = "continuous",
 ) -> Scenario:
     """One seeded continuous scenario, values rounded for a readable file.
 
@@ -115,7 +129,7 @@ def generate_continuous(
         raise ScenarioError(f"max_steps must be at least 1, got {max_steps}")
     gen = torch.Generator().manual_seed(int(seed))
     fixed = None if capabilities is None else torch.tensor(capabilities, dtype=torch.float64)
-    pos, cap, tpos, req = (t[0].tolist() for t in sample_continuous(1, n_robots, n_targets, gen, fixed))
+    pos, cap, tpos, req = (t[0].tolist() for t in sample_continuous(1, n_robots, n_targets, gen, fixed, world))
     q = 10**_DECIMALS
     caps = list(capabilities) if capabilities is not None else [round(c, _DECIMALS) for c in cap]
     top = max(caps)
@@ -129,7 +143,7 @@ def generate_continuous(
         for p, a in zip(tpos, req)
     )
     return validate(
-        Scenario("continuous", robots, targets, max_steps=max_steps, seed=int(seed)).to_dict(),
+        Scenario(world, robots, targets, max_steps=max_steps, seed=int(seed)).to_dict(),
         source=f"generated scenario (seed {seed})",
     )
 

@@ -4,6 +4,7 @@ can decide (a grid's map). Everything that differs between worlds is here, so a 
 world is one more WorldKind in this module.
 
 - continuous: the paper's MAPPO arena (positions inside [-1, 1]^2, MPE dynamics);
+- mpe: MPE's simple_spread itself (open arena, agents of radius 0.15 that collide);
 - grid: Appendix E's occupancy grid (sim_node.grid, sim_node.grid_scenario): integer
   cells, path-length distances, the map published latched on /world/map.
 """
@@ -14,7 +15,7 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
-from .dynamics import ARENA, ContinuousDynamics, Dynamics
+from .dynamics import ARENA, ContinuousDynamics, Dynamics, MpeDynamics
 from .errors import ScenarioError
 
 
@@ -60,6 +61,19 @@ class Continuous(WorldKind):
         return ContinuousDynamics
 
 
+class Mpe(WorldKind):
+    """MPE's simple_spread as PettingZoo has it: an open arena (positions anywhere),
+    agents of radius 0.15 with contact forces, targets drawn from U(-1, 1)^2."""
+
+    name = "mpe"
+
+    def check(self, data, robots, targets, source, base_dir):
+        return None, None  # open arena: any finite position (checked for every world)
+
+    def dynamics(self, scenarios):
+        return MpeDynamics
+
+
 class Grid(WorldKind):
     name = "grid"
     data_key = "grid"
@@ -100,8 +114,9 @@ class Grid(WorldKind):
         return GridDynamics(grid)
 
 
-KINDS: dict[str, WorldKind] = {k.name: k for k in (Continuous(), Grid())}
+KINDS: dict[str, WorldKind] = {k.name: k for k in (Continuous(), Mpe(), Grid())}
 WORLDS = tuple(KINDS)
+CONTINUOUS_SPACE = ("continuous", "mpe")  # worlds of generated continuous scenarios (sample_continuous)
 
 
 def kind_of(scenarios: list) -> WorldKind:

@@ -1,5 +1,5 @@
-"""`afford train`, `afford eval`, `afford curves`: MAPPO training, evaluation on unseen
-scenarios, training curves."""
+"""`afford train`, `afford eval`, `afford curves`, `afford study`: MAPPO training,
+evaluation on unseen scenarios, training curves, the paper's results section."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def _train(args) -> int:
     return 0
 
 
-def scenarios_for_eval(args, robots: int, targets: int):
+def scenarios_for_eval(args, robots: int, targets: int, world: str = "continuous"):
     from sim_node.scenario import generate_continuous, load
 
     if args.scenarios:
@@ -47,7 +47,7 @@ def scenarios_for_eval(args, robots: int, targets: int):
         if not files:
             raise ConfigError(f"{args.scenarios}: no scenario JSON files there")
         return [load(f) for f in files]
-    return [generate_continuous(robots, targets, seed=args.seed + k) for k in range(args.episodes)]
+    return [generate_continuous(robots, targets, seed=args.seed + k, world=world) for k in range(args.episodes)]
 
 
 def evaluate(policy, scenarios, rewards, timing_episodes: int = 50) -> dict:
@@ -97,16 +97,19 @@ def _eval(args) -> int:
         raise ConfigError("give --checkpoint PATH (a MAPPO actor) or --policy NAME")
     name = args.policy or "mappo"
     check_out(args.json)
-    robots, targets, rewards, label = args.robots, args.targets, RewardConfig(), name
+    robots, targets, rewards, label, world = args.robots, args.targets, RewardConfig(), name, args.world
     # Built first: a bad name, option or checkpoint fails before any work.
     policy = make_policy(name, policy_values(args, name))
     if name == "mappo":
         config = policy.config
         robots, targets = robots or config.robots, targets or config.targets
         rewards = config.rewards()
+        world = world or config.world
         label = f"mappo ({config.variant}, {Path(checkpoint).name})"
     robots, targets = robots or 5, targets or 5
-    scenarios = scenarios_for_eval(args, robots, targets)
+    if args.scenarios and args.world:
+        raise ConfigError("--world: the scenario files say their world; give --world or --scenarios")
+    scenarios = scenarios_for_eval(args, robots, targets, world or "continuous")
     for world in sorted({s.world for s in scenarios}):
         check_plays(policy, world, args.scenarios or "the evaluation scenarios")
     result = evaluate(policy, scenarios, rewards)
@@ -143,6 +146,34 @@ def _curves(args) -> int:
     return 0
 
 
+def _study(args) -> int:
+    from dataclasses import replace
+
+    from afford_bringup.study.plan import FULL, QUICK
+    from afford_bringup.study.runner import run_study
+
+    settings = QUICK if args.quick else FULL
+    given = {k: getattr(args, k) for k in ("seeds", "steps", "side_steps", "workers") if getattr(args, k) is not None}
+    settings = replace(settings, **given)
+    if settings.seeds < 1 or settings.workers < 1:
+        raise ConfigError("--seeds and --workers must be at least 1")
+    out = Path(args.out)
+    saved = out / "settings.json"
+    if saved.exists():
+        import json
+
+        before = json.loads(saved.read_text())
+        if before != settings.to_dict():
+            changed = sorted(k for k in before if before.get(k) != settings.to_dict().get(k))
+            raise ConfigError(
+                f"{out}: a study with other settings is there ({', '.join(changed)} differ); resume it with the"
+                " same flags or choose another --out"
+            )
+    results = run_study(out, settings, progress=not args.no_progress)
+    print(f"wrote {out / 'report.md'} and {out / 'results.json'} ({len(results['runs'])} runs)")
+    return 0
+
+
 def add_verbs(verbs) -> None:
     from policies.mappo_config import VARIANTS, TrainConfig
 
@@ -171,10 +202,27 @@ def add_verbs(verbs) -> None:
     p.add_argument("--gae-lambda", dest="gae_lambda", type=float, default=d.gae_lambda, help="GAE lambda")
     p.add_argument("--clip", type=float, default=d.clip, help="PPO clip range")
     p.add_argument("--max-steps", dest="max_steps", type=int, default=d.max_steps, help="episode step limit")
-    p.add_argument("--step-bonus", dest="step_bonus", action="store_true", help="Appendix D.1.1's step bonus in the rewards")
+    p.add_argument(
+        "--step-bonus", dest="step_bonus", action="store_true", default=None,
+        help="Appendix D.1.1's step bonus in the rewards (with a global variant: the paper's 'global reward' read as"
+        " step bonus plus completion bonus)",
+    )  # fmt: skip
     p.add_argument("--eval-every", dest="eval_every", type=int, default=d.eval_every, help="env steps between evaluations")
     p.add_argument("--eval-episodes", dest="eval_episodes", type=int, default=d.eval_episodes, help="episodes per evaluation")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--world", choices=["continuous", "mpe"], default=d.world,
+        help="continuous: the clamped arena; mpe: MPE's simple_spread (open arena, colliding agents)",
+    )  # fmt: skip
+    p.add_argument(
+        "--no-critic-features", dest="critic_features", action="store_false", default=None,
+        help="ablation: the critic without its derived target features (nearest other able robot, fraction able)",
+    )  # fmt: skip
+    p.add_argument("--compile", action="store_true", default=None, help="torch.compile the networks of the PPO update (faster)")
+    p.add_argument(
+        "--no-argmax-eval", dest="eval_argmax", action="store_false", default=None,
+        help="evaluate sampled actions only (halves the evaluation time)",
+    )  # fmt: skip
     p.add_argument("--out", metavar="PATH", help="checkpoint file (default runs/VARIANT_seedS.pt)")
     p.add_argument("--log", metavar="PATH", help="evaluation log CSV, a JSON copy beside it (default: beside --out)")
     p.add_argument("--resume", metavar="PATH", help="continue training from this checkpoint (--steps is the new total)")
@@ -191,6 +239,9 @@ def add_verbs(verbs) -> None:
     p.add_argument("--scenarios", metavar="DIR", help="evaluate on these scenario JSON files instead")
     p.add_argument("--robots", type=count, help="team size (default: the checkpoint's, else 5)")
     p.add_argument("--targets", type=count, help="targets (default: the checkpoint's, else 5)")
+    p.add_argument(
+        "--world", choices=["continuous", "mpe"], help="world of the generated scenarios (default: the checkpoint's, else continuous)"
+    )
     p.add_argument("--json", metavar="PATH", help="write the figures here")
     add_policy_flags(p, "the policy (--checkpoint alone: a MAPPO actor)")
     p.set_defaults(func=_eval)
@@ -207,3 +258,19 @@ def add_verbs(verbs) -> None:
     p.add_argument("--out", required=True, metavar="FILE.png", help="the plot to write")
     p.add_argument("--json", metavar="PATH", help="write the thresholds table here")
     p.set_defaults(func=_curves)
+
+    p = verbs.add_parser(
+        "study", help="the paper's results section in one command (train, test, report)",
+        description="Train and evaluate every model of the paper's results section (Tables 1-3, Figures 2, 4, 5, the"
+        " mpe world, the critic ablation) and write OUT/report.md and OUT/results.json. Resumes what a previous call"
+        " left unfinished.",
+    )  # fmt: skip
+    p.add_argument("which", choices=["paper"], help="which study (the paper's)")
+    p.add_argument("--out", required=True, metavar="DIR", help="the study's folder (runs, tests, report)")
+    p.add_argument("--quick", action="store_true", help="a tiny version end to end (minutes; for tests)")
+    p.add_argument("--seeds", type=int, help="training seeds per model (default 3)")
+    p.add_argument("--steps", type=int, help="env steps per run of the main variants")
+    p.add_argument("--side-steps", dest="side_steps", type=int, help="env steps per run of the mpe, ablation and step-bonus models")
+    p.add_argument("--workers", type=int, help="runs trained side by side (default 2, one core each)")
+    p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_study)

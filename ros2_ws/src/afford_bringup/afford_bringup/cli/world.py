@@ -29,8 +29,8 @@ def _scenario(args) -> int:
                  ("--map", args.map), ("--png", args.png)) if value is not None]  # fmt: skip
         given += [f for f, on in (("--no-bundle", args.no_bundle), ("--exclusive-cells", args.exclusive_cells)) if on]
         if given:
-            raise ConfigError(f"{given[0]}: a grid-world option; add --world grid (continuous scenarios take none)")
-        scenario = generate_continuous(args.robots, args.targets, seed=args.seed, max_steps=args.max_steps)
+            raise ConfigError(f"{given[0]}: a grid-world option; add --world grid ({args.world} scenarios take none)")
+        scenario = generate_continuous(args.robots, args.targets, seed=args.seed, max_steps=args.max_steps, world=args.world)
         save(scenario, args.out)
         print(f"wrote {args.out}: {args.robots} robots, {args.targets} targets, seed {args.seed}")
     return 0
@@ -145,7 +145,7 @@ def add_verbs(verbs) -> None:
     from sim_node.grid_patterns import PATTERNS
 
     p = verbs.add_parser("scenario", help="write a scenario file", description="Write a seeded scenario file.")
-    p.add_argument("--world", default="continuous", choices=["continuous", "grid"], help="which world (default continuous)")
+    p.add_argument("--world", default="continuous", choices=["continuous", "mpe", "grid"], help="which world (default continuous)")
     p.add_argument("--robots", type=count, default=5, help="number of robots (default 5)")
     p.add_argument("--targets", type=count, default=5, help="number of targets (default 5)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same file (default 0)")

@@ -158,17 +158,17 @@ def _scenarios(raw: Any, episodes: int, where: str, relative_to: Path) -> tuple[
             if unknown:
                 _fail(f"{where}.{sorted(unknown)[0]}", f"unknown key (allowed: {', '.join(sorted(_GENERATED_KEYS))})")
             world = raw.get("world", "continuous")
-            if world != "continuous":
-                _fail(f"{where}.world", f"generated scenarios support 'continuous', got {world!r}")
+            if world not in ("continuous", "mpe"):
+                _fail(f"{where}.world", f"generated scenarios are 'continuous' or 'mpe', got {world!r}")
             n, m = raw.get("robots", 5), raw.get("targets", 5)
             seed, max_steps = raw.get("seed", 0), raw.get("max_steps", DEFAULT_MAX_STEPS)
             for key, value in (("robots", n), ("targets", m), ("seed", seed), ("max_steps", max_steps)):
                 _check_type(value, int, f"{where}.{key}")
             # A team keeps its robots: later episodes draw new starts and targets for the
             # capabilities of the first (a robot node's capability is fixed when it starts).
-            first = generate_continuous(n, m, seed=seed, max_steps=max_steps)
+            first = generate_continuous(n, m, seed=seed, max_steps=max_steps, world=world)
             caps = [r.capability for r in first.robots]
-            rest = (generate_continuous(n, m, seed=seed + k, max_steps=max_steps, capabilities=caps) for k in range(1, episodes))
+            rest = (generate_continuous(n, m, seed=seed + k, max_steps=max_steps, capabilities=caps, world=world) for k in range(1, episodes))
             return (first, *rest)
     except ScenarioError as exc:
         raise ConfigError(f"{where}: {exc}") from None

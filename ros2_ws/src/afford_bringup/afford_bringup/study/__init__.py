@@ -1,0 +1,1 @@
+"""`afford study`: the paper's results section as one resumable command (plan, runner, report)."""

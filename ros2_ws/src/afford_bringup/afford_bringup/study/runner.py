@@ -1,0 +1,126 @@
+"""`afford study paper`: train every run of the plan, evaluate each on the unseen
+scenarios, then write the report. Resumable at every step: a run's checkpoint is saved
+after each of its evaluations, a finished run leaves `runs/NAME.done`, an evaluated one
+`tests/NAME.json`, so a second call does only what is missing (and continues a run from its
+last checkpoint).
+
+Runs train side by side in worker processes (spawned, one torch thread each: on a 2-core
+machine two one-thread runs do more env steps per second than one two-thread run, since
+much of an update is memory-bound elementwise work). Wall-clock seconds in the logs are
+each run's own training time (rollouts and updates, not evaluations) on one core.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+from .plan import Run, Settings, runs
+
+EVAL_SEED_BASE = 1_000_000  # `afford eval`'s unseen scenarios (never drawn in training)
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _train(run: Run, settings: Settings, folder: str) -> str:
+    import torch
+
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import train
+
+    torch._dynamo.reset()  # a fresh compile per run (a worker trains several)
+    out = Path(folder) / "runs" / f"{run.name}.pt"
+    config = TrainConfig(**run.train_config(settings)).validate()
+    train(config, out, resume=str(out) if out.exists() else None, progress=False)
+    (out.with_suffix(".done")).write_text("done\n")
+    return run.name
+
+
+def _test(run: Run, settings: Settings, folder: str) -> str:
+    from afford_bringup.cli.learning import evaluate
+    from policies.mappo_policy import MappoPolicy
+    from sim_node.scenario import generate_continuous
+
+    folder = Path(folder)
+    policy = MappoPolicy(str(folder / "runs" / f"{run.name}.pt"))
+    c = policy.config
+    scenarios = [
+        generate_continuous(c.robots, c.targets, seed=EVAL_SEED_BASE + k, max_steps=c.max_steps, world=c.world)
+        for k in range(settings.test_episodes)
+    ]
+    result = evaluate(policy, scenarios, c.rewards(), timing_episodes=settings.timing_episodes)
+    result.update(run=run.name, model=run.model.key, seed=run.seed, env_steps_trained=c.total_steps)
+    path = folder / "tests" / f"{run.name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(path)
+    return run.name
+
+
+def _trained(run: Run, folder: Path) -> int:
+    """Env steps in the run's log so far (0 when not started)."""
+    try:
+        history = json.loads((folder / "runs" / f"{run.name}.json").read_text())
+        return int(history[-1]["env_steps"])
+    except (OSError, ValueError, KeyError, IndexError):
+        return 0
+
+
+def run_study(folder: str | Path, settings: Settings, progress: bool = True) -> dict:
+    """Train and test everything missing in `folder`; returns the report's results."""
+    from .report import write_report
+
+    folder = Path(folder)
+    (folder / "runs").mkdir(parents=True, exist_ok=True)
+    (folder / "settings.json").write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
+    plan = runs(settings)
+    to_train = [r for r in plan if not (folder / "runs" / f"{r.name}.done").exists()]
+    to_test = [r for r in plan if not (folder / "tests" / f"{r.name}.json").exists()]
+    started = time.perf_counter()
+    if to_train or to_test:
+        _work(folder, settings, plan, to_train, to_test, progress)
+    results = write_report(folder, settings, plan)
+    results["study_wall_s_this_call"] = round(time.perf_counter() - started, 1)
+    return results
+
+
+def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run], to_test: list[Run], progress: bool):
+    bar = None
+    total = sum(r.steps for r in plan)
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="env step", dynamic_ncols=True, desc="training")
+        bar.update(sum(min(_trained(r, folder), r.steps) for r in plan))
+    # The children must not each start a thread per core (OMP reads this at import).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(settings.workers, mp_context=context, initializer=_one_thread) as pool:
+        pending = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
+        testing = [r for r in to_test if r not in to_train]
+        pending |= {pool.submit(_test, r, settings, str(folder)): r for r in testing}
+        seen = {r.name: min(_trained(r, folder), r.steps) for r in plan}
+        while pending:
+            done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+            for future in done:
+                run = pending.pop(future)
+                future.result()  # a failed run stops the study with its error
+                if run in to_train and not (folder / "tests" / f"{run.name}.json").exists():
+                    pending[pool.submit(_test, run, settings, str(folder))] = run
+            if bar is not None:
+                for r in plan:
+                    now = min(_trained(r, folder), r.steps)
+                    bar.update(now - seen[r.name])
+                    seen[r.name] = now
+                bar.set_postfix(runs_left=sum(1 for r in plan if not (folder / "runs" / f"{r.name}.done").exists()))
+    if bar is not None:
+        bar.close()
