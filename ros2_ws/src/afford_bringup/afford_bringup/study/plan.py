@@ -25,7 +25,7 @@ class Settings:
     """The study's size; FULL is what `afford study paper` runs, QUICK its test size."""
 
     seeds: int = 3
-    steps: int = 100_000  # env steps per run (main and global_step groups)
+    steps: int = 150_000  # env steps per run (main and global_step groups)
     side_steps: int = 60_000  # env steps per run of the mpe, ablation and step_bonus groups
     envs: int = 128
     rollout: int = 15
