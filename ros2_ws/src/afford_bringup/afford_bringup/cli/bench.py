@@ -13,6 +13,7 @@ BENCHMARKS = {
     "env": ("afford_bringup.bench.env", "batched world env steps per second beside VMAS and mpe2"),
     "planners": ("afford_bringup.bench.planners", "the paper's Table 4 experiments x five target patterns"),
     "record": ("afford_bringup.bench.record", "the recorder's cost on lockstep ticks per second"),
+    "train": ("afford_bringup.bench.train", "env steps per second of a full PPO iteration, a profile, and the machine's bound"),
     "scale": ("afford_bringup.bench.scale", "team sizes against real time: rates, latency, messages, CPU and memory per tick"),
 }
 

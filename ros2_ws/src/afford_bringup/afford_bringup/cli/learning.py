@@ -116,6 +116,7 @@ def _eval(args) -> int:
     result["policy"] = label
     result["actions"] = "sampled" if getattr(policy, "sample", False) else "argmax"
     result["seed"] = None if args.scenarios else args.seed
+    result["world"] = ", ".join(sorted({s.world for s in scenarios}))
     print(f"{'policy':<40} {'target rate':>11} {'avg steps':>9} {'avg reward':>10} {'exec time (s)':>13}")
     print(
         f"{label:<40} {100 * result['target_rate']:>10.1f}% {result['avg_steps']:>9.1f} {result['avg_reward']:>10.2f}"

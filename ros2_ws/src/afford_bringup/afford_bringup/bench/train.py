@@ -1,0 +1,217 @@
+"""`afford bench train`: env steps per second of a full PPO iteration (rollout and
+update) with the paper's hyperparameters (TrainConfig's defaults: 128 environments,
+10 epochs, lr 3e-4, 5 robots x 5 targets), where the time goes, and the bound the
+machine puts on it.
+
+Measured in one run, so the ratios mean something on a noisy machine:
+- `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
+- `side_by_side`: what `afford study` does, one one-thread run per core at once (the
+  total env steps per second of all of them);
+- `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
+  flattened observation (the network of BenchMARL's and MAPPO's MPE baselines), eager;
+- `profile`: seconds per part of one iteration (rollout, and per network part of an
+  update's forward and backward) and the top operators of an update;
+- `bound`: FLOPs per env step of the update (counted by torch's FlopCounterMode) against
+  the machine's measured matrix-multiply rate: the env steps per second that a perfect
+  implementation of this network and these hyperparameters could not exceed.
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def add_options(parser) -> None:
+    from afford_bringup.argtypes import count
+
+    parser.add_argument("--iterations", type=count, default=4, help="timed PPO iterations per configuration (default 4)")
+    parser.add_argument("--variant", default="affordance", help="the variant trained (default affordance)")
+    parser.add_argument("--quick", action="store_true", help="a tiny batch, no compile and no side-by-side runs (for tests)")
+
+
+def _config(args, **extra):
+    from policies.mappo_config import TrainConfig
+
+    small = {"envs": 8} if args.quick else {}
+    return TrainConfig(variant=args.variant, seed=0, **small, **extra).validate()
+
+
+def _iterations(trainer, iterations: int) -> dict:
+    """Median seconds of rollout and update over `iterations` after one warm-up."""
+    trainer.update(trainer.collect())  # warm-up (and compilation)
+    collect, update = [], []
+    for _ in range(iterations):
+        start = time.perf_counter()
+        batch = trainer.collect()
+        middle = time.perf_counter()
+        trainer.update(batch)
+        collect.append(middle - start)
+        update.append(time.perf_counter() - middle)
+    c, u = sorted(collect)[len(collect) // 2], sorted(update)[len(update) // 2]
+    steps = trainer.config.envs * trainer.config.rollout
+    return {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
+
+
+def _one_run(args_tuple) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    from argparse import Namespace
+
+    from policies.mappo_train import Trainer
+
+    args, compiled = args_tuple
+    args = Namespace(**args)
+    start = time.perf_counter()
+    trainer = Trainer(_config(args, compile=compiled))
+    figures = _iterations(trainer, args.iterations)
+    figures["wall_s"] = time.perf_counter() - start
+    return figures
+
+
+def _side_by_side(args, workers: int) -> dict:
+    import multiprocessing
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers) as pool:
+        results = pool.map(_one_run, [(vars(args) | {"func": None}, True)] * workers)
+    return {
+        "workers": workers,
+        "env_steps_per_s": sum(r["env_steps_per_s"] for r in results),
+        "per_run_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in results],
+    }
+
+
+class _MlpPolicy:
+    """A plain MLP over the flattened entities, for the peer measurement."""
+
+    @staticmethod
+    def make(inputs: int, out: int):
+        from torch import nn
+
+        return nn.Sequential(nn.Linear(inputs, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, out))
+
+
+def _mlp_peer(args) -> dict:
+    """Swap the trainer's networks for 2 x 64 MLPs over the flattened observation."""
+    import torch
+
+    from policies.mappo_train import Trainer
+
+    trainer = Trainer(_config(args))
+    batch = trainer.collect()
+
+    def width(o):
+        return o.ego.shape[-1] + o.targets[0].numel() + o.mates[0].numel()
+
+    class Flat(torch.nn.Module):
+        def __init__(self, inputs, out):
+            super().__init__()
+            self.mlp = _MlpPolicy.make(inputs, out)
+
+        def forward(self, o):
+            return self.mlp(torch.cat([o.ego, o.targets.flatten(1), o.mates.flatten(1)], dim=-1))
+
+    trainer.actor = trainer.update_actor = Flat(width(batch.obs), 5)
+    trainer.critic = trainer.update_critic = Flat(width(batch.state), 1)
+    params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
+    trainer.optimizer = torch.optim.Adam(params, lr=trainer.config.lr, eps=1e-5)
+    return _iterations(trainer, args.iterations)
+
+
+def _profile(args) -> dict:
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from policies.mappo_train import Trainer
+
+    trainer = Trainer(_config(args))
+    batch = trainer.collect()
+    a, c = trainer.actor, trainer.critic
+
+    def timed(fn, repeat=5):
+        fn()
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+        return sorted(times)[repeat // 2]
+
+    def fwd_bwd(net, obs):
+        net(obs).sum().backward()
+
+    ego = a.ego(batch.obs.ego).detach().requires_grad_()
+    mlp_in = torch.randn(batch.actions.numel(), 3 * trainer.config.hidden, requires_grad=True)
+    parts = {
+        "actor forward+backward": timed(lambda: fwd_bwd(a, batch.obs)),
+        "critic forward+backward": timed(lambda: fwd_bwd(c, batch.state)),
+        "  actor target attention": timed(lambda: a.targets(ego, batch.obs.targets).sum().backward()),
+        "  actor teammate attention": timed(lambda: a.mates(ego, batch.obs.mates).sum().backward()),
+        "  actor MLP (two 64-unit layers)": timed(lambda: a.mlp(mlp_in).sum().backward()),
+    }
+    rows = batch.actions.numel()
+    with FlopCounterMode(display=False) as counter:
+        fwd_bwd(a, batch.obs)
+        fwd_bwd(c, batch.state)
+    flops_per_sample = counter.get_total_flops() / rows
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        trainer.update(batch)
+    ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:8]
+    top = [{"op": e.key, "self_s": round(e.self_cpu_time_total / 1e6, 3), "calls": e.count} for e in ops]
+    return {"per_minibatch_s": {k: round(v, 4) for k, v in parts.items()}, "rows_per_minibatch": rows,
+            "flops_per_sample_pass": flops_per_sample, "top_update_ops": top}  # fmt: skip
+
+
+def _matmul_gflops(rows: int) -> float:
+    import torch
+
+    x, w = torch.randn(rows, 192), torch.randn(192, 64)
+    for _ in range(3):
+        x @ w
+    start, repeat = time.perf_counter(), 30
+    for _ in range(repeat):
+        x @ w
+    return 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9
+
+
+def run(args) -> dict:
+    import os
+
+    import torch
+
+    from policies.mappo_train import Trainer
+
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    config = _config(args)
+    out = {"config": {k: getattr(config, k) for k in ("variant", "envs", "rollout", "epochs", "minibatches", "lr", "robots", "targets")}}
+    out["eager"] = _iterations(Trainer(config), args.iterations)
+    print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
+          f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
+    if not args.quick:
+        out["compiled"] = _iterations(Trainer(_config(args, compile=True)), args.iterations)
+        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s")
+        workers = os.cpu_count() or 1
+        out["side_by_side"] = _side_by_side(args, workers)
+        print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
+    out["mlp_peer"] = _mlp_peer(args)
+    print(f"MLP peer    {out['mlp_peer']['env_steps_per_s']:>8.0f} env steps/s  (2 x 64 MLPs, same PPO iteration, eager)")
+    out["profile"] = _profile(args)
+    for part, seconds in out["profile"]["per_minibatch_s"].items():
+        print(f"  {part:<34} {seconds * 1000:>7.1f} ms per minibatch of {out['profile']['rows_per_minibatch']} samples")
+    for op in out["profile"]["top_update_ops"]:
+        print(f"  {op['op']:<34} {op['self_s']:>7.3f} s self in one update ({op['calls']} calls)")
+    gflops = _matmul_gflops(out["profile"]["rows_per_minibatch"])
+    per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
+    out["bound"] = {
+        "matmul_gflops": gflops,
+        "update_flops_per_env_step": per_env_step,
+        "env_steps_per_s_at_matmul_peak": gflops * 1e9 / per_env_step,
+    }
+    print(f"bound: {per_env_step / 1e6:.1f} MFLOP of update per env step ({config.epochs} epochs x {config.robots} robots);"
+          f" at this machine's {gflops:.0f} GFLOP/s matrix-multiply rate no implementation of this network passes"
+          f" {out['bound']['env_steps_per_s_at_matmul_peak']:.0f} env steps/s")  # fmt: skip
+    return out

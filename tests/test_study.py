@@ -1,0 +1,200 @@
+"""The paper study: the mpe world, the critic ablation, `afford study paper --quick` end
+to end (results, report, resume, refusal of other settings) and `afford bench train`."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from conftest import afford_here
+
+from policies.mappo_config import TrainConfig
+from policies.mappo_train import Trainer, make_critic, train
+from policies.observations import critic_state, observe
+from sim_node.dynamics import AGENT_SIZE, MpeDynamics, contact_forces
+from sim_node.errors import ConfigError, ScenarioError
+from sim_node.scenario import generate_continuous, sample_continuous, validate
+from sim_node.world import World
+
+
+def _mpe_collision_force(a, b, size=0.15, contact_force=1e2, margin=1e-3):
+    """MPE core.World.get_collision_force, written from its definition in numpy."""
+    delta = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    dist = np.sqrt(np.sum(np.square(delta)))
+    penetration = np.logaddexp(0, -(dist - 2 * size) / margin) * margin
+    return contact_force * delta / dist * penetration
+
+
+def test_contact_forces_are_mpe_s():
+    pos = torch.tensor([[[0.0, 0.0], [0.2, 0.05], [0.9, -0.9], [0.05, 0.25]]])
+    got = contact_forces(pos)[0].numpy()
+    points = pos[0].numpy()
+    for i in range(4):
+        want = sum((_mpe_collision_force(points[i], points[j]) for j in range(4) if j != i), np.zeros(2))
+        assert np.allclose(got[i], want, atol=1e-4), (i, got[i], want)
+    assert np.allclose(got[2], 0.0)  # far from everyone
+    assert np.allclose(got.sum(0), 0.0, atol=1e-4)  # action and reaction
+
+
+def test_mpe_world_is_open_and_pushes_robots_apart():
+    # Two robots closer than two radii, standing still: MPE pushes them apart; the
+    # continuous world (points, no contacts) leaves them where they are.
+    pos = torch.tensor([[[0.0, 0.0], [0.1, 0.0]]])
+    cap, tpos, req = torch.tensor([[1.0, 1.0]]), torch.tensor([[[0.9, 0.9]]]), torch.tensor([[0.5]])
+    stay = torch.zeros(1, 2, dtype=torch.long)
+    mpe = World(pos.clone(), cap, tpos, req, max_steps=10, dynamics=MpeDynamics)
+    plain = World(pos.clone(), cap, tpos, req, max_steps=10)
+    for _ in range(5):
+        mpe.step(stay)
+        plain.step(stay)
+    gap = float((mpe.positions[0, 1] - mpe.positions[0, 0]).norm())
+    assert gap > 0.1 + 0.05 and float(mpe.positions[0, 0, 0]) < 0 < float(mpe.positions[0, 1, 0])
+    assert torch.equal(plain.positions, pos)
+    # Open arena: pushed toward +x for a while, a robot leaves [-1, 1] (clamped otherwise).
+    start = torch.tensor([[[0.9, 0.0]]])
+    open_w = World(start.clone(), cap[:, :1], tpos, req, max_steps=20, dynamics=MpeDynamics)
+    walled = World(start.clone(), cap[:, :1], tpos, req, max_steps=20)
+    for _ in range(6):
+        open_w.step(torch.ones(1, 1, dtype=torch.long))
+        walled.step(torch.ones(1, 1, dtype=torch.long))
+    assert float(open_w.positions[0, 0, 0]) > 1.0 and float(walled.positions[0, 0, 0]) == 1.0
+    assert 2 * AGENT_SIZE == pytest.approx(0.3)
+
+
+def test_mpe_scenarios_spread_targets_like_pettingzoo():
+    gen = torch.Generator().manual_seed(0)
+    _, _, near, _ = sample_continuous(2000, 5, 5, gen)
+    _, _, far, _ = sample_continuous(2000, 5, 5, torch.Generator().manual_seed(0), world="mpe")
+    assert float(near.abs().max()) <= 0.95 and float(far.abs().max()) > 0.99
+    assert torch.allclose(far * 0.95, near)  # the same draws, scaled
+    s = generate_continuous(5, 5, seed=3, world="mpe")
+    assert s.world == "mpe" and World.from_scenarios([s]).dynamics is MpeDynamics
+    data = s.to_dict()
+    data["robots"][0]["x"] = 1.7  # open arena: a file may put a robot outside [-1, 1]
+    assert validate(data).robots[0].x == 1.7
+    data["world"] = "continuous"
+    with pytest.raises(ScenarioError, match="outside the arena"):
+        validate(data)
+    with pytest.raises(ScenarioError, match="generated scenarios are continuous or mpe"):
+        sample_continuous(1, 2, 2, gen, world="grid")
+
+
+def test_scenario_cli_writes_an_mpe_scenario(tmp_path):
+    ran = afford_here("scenario", "--world", "mpe", "--seed", "4", "--out", str(tmp_path / "s.json"))
+    assert ran.returncode == 0, ran.stderr
+    assert json.loads((tmp_path / "s.json").read_text())["world"] == "mpe"
+
+
+def test_critic_ablation_drops_exactly_the_derived_features():
+    world = World.from_scenarios([generate_continuous(4, 3, seed=2)])
+    view = world.view()
+    obs = observe(view, "affordance")
+    full = critic_state(view, obs, torch.zeros(1))
+    bare = critic_state(view, obs, torch.zeros(1), derived=False)
+    assert full.targets.shape[-1] == obs.targets.shape[-1] + 2 and torch.equal(bare.targets, obs.targets)
+    assert torch.equal(full.ego, bare.ego)  # the elapsed fraction stays: it is state, not a derived feature
+    with_f = make_critic(TrainConfig())
+    without = make_critic(TrainConfig(critic_features=False))
+    assert with_f.targets.encode[0].in_features == without.targets.encode[0].in_features + 2
+
+
+def test_resume_refuses_another_world_or_critic(tmp_path):
+    config = TrainConfig(robots=2, targets=2, envs=4, rollout=3, epochs=1, total_steps=12, eval_every=12, eval_episodes=1)
+    train(config, tmp_path / "r.pt", progress=False)
+    for change in ({"world": "mpe"}, {"critic_features": False}):
+        other = TrainConfig(**{**config.to_dict(), **change, "total_steps": 24})
+        with pytest.raises(ConfigError, match="cannot resume"):
+            train(other, tmp_path / "x.pt", resume=str(tmp_path / "r.pt"), progress=False)
+
+
+def test_training_in_the_mpe_world_counts_updates(tmp_path):
+    config = TrainConfig(world="mpe", robots=3, targets=3, envs=4, rollout=5, epochs=1, total_steps=40,
+                         eval_every=20, eval_episodes=2, eval_argmax=False)  # fmt: skip
+    history = train(config, tmp_path / "m.pt", progress=False)
+    assert [r["updates"] for r in history] == [0, 1, 2]
+    assert [r["env_steps"] for r in history] == [0, 20, 40]
+    assert "argmax_targets" not in history[-1] and "sample_targets" in history[-1]
+    trainer = Trainer(config)
+    assert trainer.worlds.world.dynamics is MpeDynamics and all(s.world == "mpe" for s in trainer.eval_scenarios)
+
+
+def test_train_config_refuses_a_world_it_cannot_train_on():
+    with pytest.raises(ConfigError, match="MAPPO trains on continuous or mpe"):
+        TrainConfig(world="grid").validate()
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "quick"
+    ran = afford_here("study", "paper", "--quick", "--out", str(out), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    return out
+
+
+def test_quick_study_writes_every_table_and_figure(quick_study):
+    res = json.loads((quick_study / "results.json").read_text())
+    assert set(res) >= {"table1", "table2", "table3", "figures"}
+    assert set(res["table2"]) == {"affordance", "baseline"}
+    # Table 3: the four variants and the global variants' second reading.
+    assert set(res["table3"]) == {"affordance", "baseline", "global", "global_affordance", "global_step", "global_affordance_step"}
+    for row in res["table3"].values():
+        rate = row["target_rate"]
+        assert len(rate["per_seed"]) == 2 and rate["mean"] == pytest.approx(sum(rate["per_seed"]) / 2)
+        assert rate["std"] == pytest.approx(abs(rate["per_seed"][0] - rate["per_seed"][1]) / 2)
+    for key in ("affordance", "baseline", "mpe_affordance", "ablation_baseline"):
+        for metric in ("targets", "steps", "reward"):
+            assert set(res["table1"][key][metric]) == {"env_steps", "updates", "wall_s"}
+    # Each per-seed value comes from that run's own test file.
+    test = json.loads((quick_study / "tests" / "baseline_s1.json").read_text())
+    assert res["table2"]["baseline"]["avg_steps"]["per_seed"][1] == test["avg_steps"]
+    for name in ("fig2", "fig4", "fig5", "mpe", "ablation"):
+        assert (quick_study / res["figures"]["files"][name]).stat().st_size > 10_000
+    report = (quick_study / "report.md").read_text()
+    for text in ("Table 1", "Table 2", "Table 3", "Figure 5", "98.2", "71.7", "mpe", "Ablation"):
+        assert text in report
+
+
+def test_quick_study_resumes_only_what_is_missing(quick_study):
+    tests = sorted((quick_study / "tests").glob("*.json"))
+    before = {p.name: p.stat().st_mtime_ns for p in tests}
+    ckpt_before = (quick_study / "runs" / "affordance_s0.pt").stat().st_mtime_ns
+    (quick_study / "tests" / "global_s1.json").unlink()
+    (quick_study / "runs" / "affordance_s0.done").unlink()  # trained in full: resuming adds nothing
+    ran = afford_here("study", "paper", "--quick", "--out", str(quick_study), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    after = {p.name: p.stat().st_mtime_ns for p in (quick_study / "tests").glob("*.json")}
+    assert set(after) == set(before)
+    assert [k for k in before if after[k] != before[k]] == ["global_s1.json"]
+    data = torch.load(quick_study / "runs" / "affordance_s0.pt", weights_only=True)
+    assert data["env_steps"] == 480 and (quick_study / "runs" / "affordance_s0.done").exists()
+    assert (quick_study / "runs" / "affordance_s0.pt").stat().st_mtime_ns >= ckpt_before
+
+
+def test_study_refuses_other_settings_in_the_same_folder(quick_study):
+    ran = afford_here("study", "paper", "--quick", "--seeds", "1", "--out", str(quick_study), "--no-progress")
+    assert ran.returncode == 2 and "seeds differ" in ran.stderr
+
+
+def test_eval_plays_an_mpe_checkpoint_in_its_world(quick_study, tmp_path):
+    ran = afford_here("eval", "--checkpoint", str(quick_study / "runs" / "mpe_baseline_s0.pt"), "--episodes", "3",
+                      "--json", str(tmp_path / "e.json"))  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    assert json.loads((tmp_path / "e.json").read_text())["world"] == "mpe"
+
+
+def test_bench_train_reports_figures_and_the_bound(tmp_path):
+    ran = afford_here("bench", "train", "--quick", "--iterations", "1", "--json", str(tmp_path / "b.json"))
+    assert ran.returncode == 0, ran.stderr
+    res = json.loads((tmp_path / "b.json").read_text())
+    assert res["config"]["epochs"] == 10 and res["config"]["lr"] == 3e-4
+    for key in ("eager", "mlp_peer"):
+        r = res[key]
+        assert r["env_steps_per_s"] == pytest.approx(r["env_steps_per_iteration"] / (r["rollout_s"] + r["update_s"]))
+    b = res["bound"]
+    assert b["env_steps_per_s_at_matmul_peak"] == pytest.approx(b["matmul_gflops"] * 1e9 / b["update_flops_per_env_step"])
+    # FLOPs of one sample's actor and critic passes: far more than the MLPs' alone.
+    assert 1e5 < res["profile"]["flops_per_sample_pass"] < 1e7
+    assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout
