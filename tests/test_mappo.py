@@ -143,7 +143,7 @@ def test_training_improves_a_tiny_team(tmp_path):
     (measured: 1.96 targets in 24 steps, from 0.5 in 59)."""
     steps = 64 * 25 * 24
     config = TrainConfig(
-        variant="affordance", robots=2, targets=2, envs=64, rollout=25, epochs=4, lr=1e-3,
+        variant="affordance", robots=2, targets=2, envs=64, rollout=25, epochs=4, minibatches=4, lr=1e-3,
         total_steps=steps, eval_every=steps, eval_episodes=50, max_steps=60, seed=1,
     )
     from policies.mappo_train import train

@@ -282,7 +282,7 @@ def test_bad_seed():
 def test_unknown_world():
     data = good()
     data["world"] = "ocean"
-    with pytest.raises(ScenarioError, match=r"world: expected one of continuous, grid, got 'ocean'"):
+    with pytest.raises(ScenarioError, match=r"world: expected one of continuous, mpe, grid, got 'ocean'"):
         validate(data)
 
 

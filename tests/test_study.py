@@ -61,7 +61,7 @@ def test_mpe_world_is_open_and_pushes_robots_apart():
         open_w.step(torch.ones(1, 1, dtype=torch.long))
         walled.step(torch.ones(1, 1, dtype=torch.long))
     assert float(open_w.positions[0, 0, 0]) > 1.0 and float(walled.positions[0, 0, 0]) == 1.0
-    assert 2 * AGENT_SIZE == pytest.approx(0.3)
+    assert pytest.approx(0.3) == 2 * AGENT_SIZE
 
 
 def test_mpe_scenarios_spread_targets_like_pettingzoo():

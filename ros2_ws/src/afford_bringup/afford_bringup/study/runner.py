@@ -21,8 +21,6 @@ from pathlib import Path
 
 from .plan import Run, Settings, runs
 
-EVAL_SEED_BASE = 1_000_000  # `afford eval`'s unseen scenarios (never drawn in training)
-
 
 def _one_thread() -> None:
     import torch
@@ -45,7 +43,7 @@ def _train(run: Run, settings: Settings, folder: str) -> str:
 
 
 def _test(run: Run, settings: Settings, folder: str) -> str:
-    from afford_bringup.cli.learning import evaluate
+    from afford_bringup.evaluation import EVAL_SEED_BASE, evaluate
     from policies.mappo_policy import MappoPolicy
     from sim_node.scenario import generate_continuous
 
