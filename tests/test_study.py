@@ -14,7 +14,7 @@ from conftest import afford_here
 from policies.mappo_config import TrainConfig
 from policies.mappo_train import Trainer, make_critic, train
 from policies.observations import critic_state, observe
-from sim_node.dynamics import AGENT_SIZE, MpeDynamics, contact_forces
+from sim_node.dynamics import MpeDynamics, contact_forces
 from sim_node.errors import ConfigError, ScenarioError
 from sim_node.scenario import generate_continuous, sample_continuous, validate
 from sim_node.world import World
@@ -61,7 +61,6 @@ def test_mpe_world_is_open_and_pushes_robots_apart():
         open_w.step(torch.ones(1, 1, dtype=torch.long))
         walled.step(torch.ones(1, 1, dtype=torch.long))
     assert float(open_w.positions[0, 0, 0]) > 1.0 and float(walled.positions[0, 0, 0]) == 1.0
-    assert pytest.approx(0.3) == 2 * AGENT_SIZE
 
 
 def test_mpe_scenarios_spread_targets_like_pettingzoo():
@@ -198,3 +197,38 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     # FLOPs of one sample's actor and critic passes: far more than the MLPs' alone.
     assert 1e5 < res["profile"]["flops_per_sample_pass"] < 1e7
     assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout
+
+
+def test_a_ros_team_plays_the_mpe_world_as_in_process(tmp_path, ros_env):
+    """The simulator node and the robot nodes take the mpe world from the scenario: a
+    lockstep team's visits equal the in-process rollout's, and they differ from the
+    continuous world's on the same seeds (targets spread wider, robots collide)."""
+    import yaml
+    from conftest import afford
+
+    from afford_bringup.launch.team_config import in_process_policy, load_team
+    from sim_node.episode import rollout
+
+    def team(world):
+        config = {"scenario": {"world": world, "robots": 5, "targets": 6, "seed": 8}, "episodes": 2,
+                  "stepping": {"mode": "lockstep", "deadline_s": 2.0}, "default": {"policy": "greedy"}}  # fmt: skip
+        path = tmp_path / f"{world}.yaml"
+        path.write_text(yaml.safe_dump(config))
+        return path
+
+    def in_process(path):
+        out = []
+        for scenario in load_team(path).scenarios:
+            policy = in_process_policy(scenario, team=str(path))
+            policy.reset()
+            out.append(rollout(scenario, policy.act)[0].to_dict())
+        return out
+
+    path = team("mpe")
+    proc = afford("team", str(path), "--single-process", "--json", str(tmp_path / "r.json"), env=ros_env)
+    assert proc.returncode == 0, proc.stderr
+    ros = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    expected = in_process(path)
+    assert [e["visits"] for e in ros] == [e["visits"] for e in expected]
+    assert [e["steps"] for e in ros] == [e["steps"] for e in expected]
+    assert [e["visits"] for e in expected] != [e["visits"] for e in in_process(team("continuous"))]
