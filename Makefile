@@ -12,7 +12,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test lint colcon faults bench bench-ros bench-env bench-scale clean
+.PHONY: venv demo test lint colcon faults study bench bench-ros bench-env bench-scale bench-train clean
 
 venv: $(STAMP)
 
@@ -46,6 +46,13 @@ colcon: $(DEV_STAMP)
 faults: $(STAMP)
 	$(BIN)/afford faults ros2_ws/faults_team.yaml --seeds 2 --json faults.json
 
+# The paper's results section: every table and figure, report in study/report.md (resumes).
+study: $(STAMP)
+	$(BIN)/afford study paper --out study
+
+bench-train: $(STAMP)
+	$(BIN)/afford bench train --json bench_train.json
+
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
 
@@ -58,7 +65,7 @@ bench-env: $(STAMP)
 	$(BIN)/python -m pip install --quiet -r requirements-bench.txt
 	$(BIN)/afford bench env
 
-bench: bench-ros bench-env
+bench: bench-ros bench-env bench-train
 
 clean:
 	rm -rf $(VENV) .pytest_cache ros2_ws/build ros2_ws/install ros2_ws/log
