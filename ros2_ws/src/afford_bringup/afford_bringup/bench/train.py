@@ -71,11 +71,11 @@ def _one_run(args_tuple) -> dict:
 
 def _side_by_side(args, workers: int) -> dict:
     import multiprocessing
-    import os
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from afford_bringup.study.runner import one_omp_thread
+
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers) as pool:
+    with one_omp_thread(), context.Pool(workers) as pool:
         results = pool.map(_one_run, [(vars(args) | {"func": None}, True)] * workers)
     return {
         "workers": workers,

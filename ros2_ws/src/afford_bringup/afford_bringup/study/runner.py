@@ -12,6 +12,7 @@ each run's own training time (rollouts and updates, not evaluations) on one core
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
@@ -20,6 +21,21 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from .plan import Run, Settings, runs
+
+
+@contextlib.contextmanager
+def one_omp_thread():
+    """The spawned children must not each start a thread per core (OMP reads this at
+    import); the caller's environment is restored afterwards."""
+    before = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = before
 
 
 def _one_thread() -> None:
@@ -99,10 +115,8 @@ def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run]
 
         bar = tqdm(total=total, unit="env step", dynamic_ncols=True, desc="training")
         bar.update(sum(min(_trained(r, folder), r.steps) for r in plan))
-    # The children must not each start a thread per core (OMP reads this at import).
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(settings.workers, mp_context=context, initializer=_one_thread) as pool:
+    with one_omp_thread(), ProcessPoolExecutor(settings.workers, mp_context=context, initializer=_one_thread) as pool:
         pending = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
         testing = [r for r in to_test if r not in to_train]
         pending |= {pool.submit(_test, r, settings, str(folder)): r for r in testing}
