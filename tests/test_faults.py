@@ -252,6 +252,24 @@ def test_a_robot_that_restarts_rejoins_the_episode(ros_env):
     assert row["targets_completed"] == row["targets_total"] == row["targets_affordable_by_live"]
 
 
+def test_a_partitioned_robot_is_lost_then_back_as_a_faults_row(ros_env):
+    """The faults table's partition: the victim alone on a second simulated host, its
+    link cut at tick 5 and restored 20 ticks later. The simulator loses it, finds it again
+    after the restore, and the team completes every target."""
+    from afford_bringup.launch.faults import FAULTS, PARTITION_TICKS, run_fault, victim
+
+    config = _team(seed=0, targets=12)
+    robot = victim(config, None)
+    row = run_fault(config, FAULTS["partition"], 0, robot, 5)
+    events = [(what, tick) for tick, who, what in row["robot_events"] if who == robot]
+    assert [what for what, _ in events] == ["lost", "back"], row
+    (cut, _), (restore, _) = row["applied"]
+    assert [a[1] for a in row["applied"]] == ["cut host 1", "restore host 1"]
+    assert cut >= 5 and restore >= cut + PARTITION_TICKS and cut <= events[0][1] < restore <= events[1][1]
+    assert row["recovery_ticks"] == events[1][1] - restore and row["fault_tick"] == restore
+    assert row["targets_completed"] == row["targets_total"] == row["targets_affordable_by_live"]
+
+
 def test_a_robot_that_joins_late_takes_up_targets(ros_env):
     """The most capable robot starts only at tick 5 (the start does not wait for it); four
     of the six targets of seed 0 need it, and the team completes all six."""

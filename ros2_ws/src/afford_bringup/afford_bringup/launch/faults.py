@@ -15,6 +15,9 @@ The faults (a victim robot: --robot, by default the most capable one, or weakest
   impostor     a node answering the victim's pose with "stay" on its cmd_vel
   dropP        every node drops P% of the pose, capability and command messages it receives
   delayK       every node holds them K ticks (sim_node/links.py; `links:` in a team YAML)
+  partition    the victim alone on a second simulated host, whose link is cut at the tick
+               and restored PARTITION_TICKS later (launch/hosts.py; needs root and
+               realtime stepping)
 Process faults need one process per node; each run ends on its own and cleans up after
 itself (launcher: process groups, /dev/shm, the temporary run folder).
 """
@@ -32,6 +35,7 @@ from .launcher import Action, Plan, run_team
 from .team_config import TeamConfig, parse
 
 RESTART_TICKS = 10
+PARTITION_TICKS = 20
 GARBAGE_PER_TICK = 100
 
 
@@ -87,6 +91,7 @@ FAULTS = {
         Fault("liar_blind", "the same, teammates blind to the evidence", robot_params={"evidence": False}),
         Fault("garbage", f"{GARBAGE_PER_TICK} malformed messages per topic and tick"),
         Fault("impostor", "another node commands the victim"),
+        Fault("partition", f"the victim's host cut off for {PARTITION_TICKS} ticks"),
         *(Fault(f"drop{p}", f"{p}% of received messages lost", {"link_drop": p / 100}) for p in (5, 10, 20, 30)),
         *(Fault(f"delay{k}", f"received messages {k} ticks late", {"link_delay_ticks": k}) for k in (1, 2, 3, 4, 5)),
     )
@@ -127,7 +132,13 @@ def run_fault(config: TeamConfig, fault: Fault, seed: int, robot: str, tick: int
     plan = fault.plan(config, robot, tick)
     scenario = config.scenario
     with tempfile.TemporaryDirectory(prefix="afford_faults_") as folder:
-        result = run_team(config, run_dir=folder, plan=plan)
+        if fault.name == "partition":  # the victim alone on host 1; the simulator and the rest on host 0
+            placement = {n: int(n == robot) for n in scenario.robot_names}
+            cut = ((1, tick, tick + PARTITION_TICKS),)
+            result = run_team(config, run_dir=folder, hosts=2, partitions=cut, placement=placement)
+            plan.applied = [(t, f"{what} host 1") for t, what, _ in result.get("partitions", [])]
+        else:
+            result = run_team(config, run_dir=folder, plan=plan)
         gone = fault.dead(robot) | fault.dishonest(robot)
         live = [r.name for r in scenario.robots if r.name not in gone]
         recovered = recovery_tick(Path(folder), fault, robot, live)
@@ -135,9 +146,9 @@ def run_fault(config: TeamConfig, fault: Fault, seed: int, robot: str, tick: int
     affordable = sum(t.requirement <= top for t in scenario.targets)
     events = result.get("robot_events", [])
     applied = plan.applied[0][0] if plan.applied else (0 if fault.name == "liar" else None)
-    if fault.name in ("restart", "late"):  # recovered when the victim answers again
-        back = [e[0] for e in events if e[1] == robot and e[2] in ("back", "joined")]
+    if fault.name in ("restart", "late", "partition"):  # recovered when the victim answers again
         applied = plan.applied[-1][0] if plan.applied else None
+        back = [e[0] for e in events if e[1] == robot and e[2] in ("back", "joined") and e[0] >= (applied or 0)]
         recovered = back[0] if back else None
     return {
         "fault": fault.name,

@@ -74,7 +74,7 @@ class SimulatedHosts:
     cut(k) takes host k off the bridge (its link down: it hears nobody, nobody hears it),
     restore(k) puts it back."""
 
-    def __init__(self, k: int, run_dir: Path, discovery: str = "multicast"):
+    def __init__(self, k: int, run_dir: Path, discovery: str = "multicast", placement: dict[str, int] | None = None):
         why = hosts_refused()
         if why:
             raise OSError(why)
@@ -83,6 +83,7 @@ class SimulatedHosts:
         sweep_stale()
         pid = os.getpid()
         self.k, self.discovery = k, discovery
+        self.placement = dict(placement or {})
         self.bridge = f"afbr{pid}"
         self.namespaces = [f"afh{pid}_{i}" for i in range(k)]
         a, b = 100 + pid % 100, (pid // 100) % 250
@@ -179,9 +180,10 @@ class SimulatedHosts:
         _ip("link", "set", self._veth(k), "up")
 
     def host_of(self, names: list[str]) -> dict[str, int]:
-        """Host of each robot: the team in K contiguous blocks, in team order."""
+        """Host of each robot: the team in K contiguous blocks, in team order, unless the
+        placement names its host."""
         n = len(names)
-        return {name: i * self.k // n for i, name in enumerate(names)}
+        return {name: self.placement.get(name, i * self.k // n) for i, name in enumerate(names)}
 
     def close(self) -> None:
         for kind, name in reversed(self._made):

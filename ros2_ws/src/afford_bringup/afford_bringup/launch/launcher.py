@@ -279,6 +279,7 @@ def run_team(
     hosts: int = 0,
     discovery: str = "multicast",
     partitions: tuple[tuple[int, int, int], ...] = (),
+    placement: dict[str, int] | None = None,
 ) -> dict:
     """Run every episode of `config` as ROS nodes; returns the result JSON object.
     `record`: a bag directory to record the run into from its first message (bags.recorder).
@@ -291,12 +292,13 @@ def run_team(
     the robots in K contiguous blocks), discovering each other by `discovery`
     (multicast, or peers: unicast to every host's address). `partitions`: (host, tick
     from, tick to): host's link cut at `from` and restored at `to` (realtime stepping);
-    the result's `partitions` lists [tick, "cut" | "restore", host] as done."""
+    the result's `partitions` lists [tick, "cut" | "restore", host] as done. `placement`:
+    {robot: host} for robots placed otherwise than in blocks (afford faults' partition)."""
     keep = run_dir is not None
     run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
-        where = _Hosts(hosts, discovery, tuple(partitions))
+        where = _Hosts(hosts, discovery, tuple(partitions), tuple(sorted((placement or {}).items())))
         result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where)
     except BaseException as exc:
         if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
@@ -316,6 +318,7 @@ class _Hosts:
     k: int = 0
     discovery: str = "multicast"
     partitions: tuple[tuple[int, int, int], ...] = ()  # (host, tick cut, tick restored)
+    placement: tuple[tuple[str, int], ...] = ()  # (robot, host) off the block layout
 
 
 class _Partitions:
@@ -344,6 +347,9 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
                                        ("--await", bool(await_nodes)), ("faults", plan is not None)) if on]  # fmt: skip
         if clash:
             raise AffordError(f"--hosts runs every node on simulated hosts; {clash[0]} needs them on this one")
+    for robot, k in where.placement:
+        if robot not in config.scenario.robot_names or not 0 <= k < where.k:
+            raise AffordError(f"placement: {robot} on host {k}: no such robot, or no such host (0..{where.k - 1})")
     for k, a, b in where.partitions:
         if not where.k:
             raise AffordError("--partition cuts a simulated host's link: give --hosts")
@@ -398,7 +404,7 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             _run_single_process(config, params, timeout_s, verbose)
         else:
             try:
-                hosts = SimulatedHosts(where.k, run_dir, where.discovery) if where.k else None
+                hosts = SimulatedHosts(where.k, run_dir, where.discovery, dict(where.placement)) if where.k else None
                 cuts = _Partitions(hosts, where.partitions, run_dir / "tick") if where.partitions else None
                 _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts)
             except OSError as exc:
