@@ -189,7 +189,7 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     assert ran.returncode == 0, ran.stderr
     res = json.loads((tmp_path / "b.json").read_text())
     assert res["config"]["epochs"] == 10 and res["config"]["lr"] == 3e-4
-    for key in ("eager", "mlp_peer"):
+    for key in ("before", "eager", "mlp_peer"):
         r = res[key]
         assert r["env_steps_per_s"] == pytest.approx(r["env_steps_per_iteration"] / (r["rollout_s"] + r["update_s"]))
     b = res["bound"]

@@ -4,6 +4,7 @@ update) with the paper's hyperparameters (TrainConfig's defaults: 128 environmen
 machine puts on it.
 
 Measured in one run, so the ratios mean something on a noisy machine:
+- `before`: the recipe before the study (50-step rollouts, 4 minibatches, eager);
 - `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
 - `side_by_side`: what `afford study` does, one one-thread run per core at once (the
   total env steps per second of all of them);
@@ -188,6 +189,8 @@ def run(args) -> dict:
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     config = _config(args)
     out = {"config": {k: getattr(config, k) for k in ("variant", "envs", "rollout", "epochs", "minibatches", "lr", "robots", "targets")}}
+    out["before"] = _iterations(Trainer(_config(args, rollout=50, minibatches=4)), args.iterations)
+    print(f"before      {out['before']['env_steps_per_s']:>8.0f} env steps/s  (50-step rollouts, 4 minibatches, eager)")
     out["eager"] = _iterations(Trainer(config), args.iterations)
     print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
           f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
