@@ -131,8 +131,8 @@ def _markdown(settings: Settings, res: dict) -> str:
         "",
         "## Table 1 and Figures 2 and 4: when each threshold is first reached",
         "",
-        "| model | threshold | env steps | PPO updates | wall-clock s (one core) | paper: training steps |",
-        "|---|---|---|---|---|---|",
+        "| model | threshold | env steps | PPO updates | wall-clock s (one core) | paper: training steps | paper: hours |",
+        "|---|---|---|---|---|---|---|",
     ]
     for key in ("affordance", "baseline", "global", "global_affordance", "global_step", "global_affordance_step",
                 "mpe_affordance", "mpe_baseline", "ablation_affordance", "ablation_baseline"):  # fmt: skip
@@ -142,9 +142,10 @@ def _markdown(settings: Settings, res: dict) -> str:
             row = t1[key][metric]
             paper = PAPER_CROSSINGS.get(key, {}).get(metric, "")
             paper = "never" if paper is None else (f"{paper:,}" if paper != "" else "")
+            hours = PAPER_HOURS.get(key, {}).get(metric, "")
             lines.append(
                 f"| {BY_KEY[key].label} | {METRIC_NAMES[metric]} | {_fmt(row['env_steps'])} | {_fmt(row['updates'])}"
-                f" | {_fmt(row['wall_s'], 1)} | {paper} |"
+                f" | {_fmt(row['wall_s'], 1)} | {paper} | {hours} |"
             )
     lines += ["", "Speed-up of the affordance observation (baseline / affordance, means):", ""]
     paper_speedup = {m: PAPER_CROSSINGS["baseline"][m] / PAPER_CROSSINGS["affordance"][m] for m in THRESHOLDS}
@@ -170,6 +171,8 @@ def _markdown(settings: Settings, res: dict) -> str:
         "![Figure 2](fig2.png)",
         "",
         "![Figure 4](fig4.png)",
+        "",
+        _figure4_sentence(t1),
         "",
         "## Table 2: the two main models on unseen scenarios",
         "",
@@ -208,7 +211,7 @@ def _markdown(settings: Settings, res: dict) -> str:
             f"| {BY_KEY[key].label} | {_fmt(row['target_rate'], 1)} | {_fmt(row['avg_steps'], 1)} | {_fmt(row['exec_time_s'], 4)}"
             f" | {paper} |"
         )
-    lines += ["", _reading_sentence(t3), ""]
+    lines += ["", _reading_sentence(t3), "", _table3_claims(t3), ""]
     lines += [
         "## Figure 5: the step-bonus models",
         "",
@@ -251,6 +254,50 @@ def _reading_sentence(t3: dict) -> str:
         parts.append(f"{BY_KEY[alone].variant}: {a:.1f}% with the bonus alone, {b:.1f}% with the step bonus too"
                      f" (the paper: {paper}%), so the reading closer to the paper is {closer}")  # fmt: skip
     return "Which reading reproduces the paper's global variants: " + "; ".join(parts) + "." if parts else ""
+
+
+def _figure4_sentence(t1: dict) -> str:
+    """The paper's Figure 4 claims: Aff+GlobalBonus never holds 4.75 targets or 100 steps;
+    GlobalBonus is slower than the baseline to both."""
+    def at(key, metric):
+        row = t1.get(key, {}).get(metric, {}).get("env_steps")
+        return None if row is None else row["mean"]
+
+    parts = []
+    for metric in ("targets", "steps"):
+        ga, g, b = at("global_affordance", metric), at("global", metric), at("baseline", metric)
+        never = "never reaches it, as in the paper" if ga is None else f"reaches it at {ga:,.0f} env steps (the paper: never)"
+        slower = (
+            "not reached by one of them" if g is None or b is None
+            else f"GlobalBonus at {g:,.0f} against the baseline's {b:,.0f} ({'slower, as' if g > b else 'not slower, unlike'}"
+            " the paper)"
+        )  # fmt: skip
+        parts.append(f"{METRIC_NAMES[metric]}: Aff+GlobalBonus (bonus alone) {never}; {slower}")
+    return "Figure 4's claims: " + "; ".join(parts) + "."
+
+
+def _table3_claims(t3: dict) -> str:
+    """The paper's Table 3 claims: the standard-reward models complete more targets in
+    fewer steps than the global ones; with the global bonus, affordances help."""
+    def m(key, metric):
+        return t3.get(key, {}).get(metric, {}).get("mean")
+
+    out = []
+    for suffix, reading in (("", "bonus alone"), ("_step", "bonus + step bonus")):
+        std = [m(k, "target_rate") for k in ("affordance", "baseline")]
+        glob = [m(k + suffix, "target_rate") for k in ("global_affordance", "global")]
+        if None in std or None in glob:
+            continue
+        holds = min(std) > max(glob)
+        helps = glob[0] > glob[1]
+        out.append(
+            f"With the global reward read as {reading}: the standard-reward models complete"
+            f" {'more' if holds else 'not more'} targets than the global ones ({min(std):.1f}% at least, against"
+            f" {max(glob):.1f}% at most; the paper: more), and the affordance observation"
+            f" {'raises' if helps else 'does not raise'} the global variant's target rate ({glob[0]:.1f}% against"
+            f" {glob[1]:.1f}%; the paper: 91.4% against 71.7%)."
+        )
+    return " ".join(out)
 
 
 def _figure5_sentence(res: dict) -> str:
