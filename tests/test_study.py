@@ -166,7 +166,8 @@ def test_quick_study_resumes_only_what_is_missing(quick_study):
     assert ran.returncode == 0, ran.stderr
     after = {p.name: p.stat().st_mtime_ns for p in (quick_study / "tests").glob("*.json")}
     assert set(after) == set(before)
-    assert [k for k in before if after[k] != before[k]] == ["global_s1.json"]
+    # The deleted test again, and the run without its marker (trained in full: tested anew, not trained further).
+    assert sorted(k for k in before if after[k] != before[k]) == ["affordance_s0.json", "global_s1.json"]
     data = torch.load(quick_study / "runs" / "affordance_s0.pt", weights_only=True)
     assert data["env_steps"] == 480 and (quick_study / "runs" / "affordance_s0.done").exists()
     assert (quick_study / "runs" / "affordance_s0.pt").stat().st_mtime_ns >= ckpt_before
@@ -175,6 +176,22 @@ def test_quick_study_resumes_only_what_is_missing(quick_study):
 def test_study_refuses_other_settings_in_the_same_folder(quick_study):
     ran = afford_here("study", "paper", "--quick", "--seeds", "1", "--out", str(quick_study), "--no-progress")
     assert ran.returncode == 2 and "seeds differ" in ran.stderr
+    ran = afford_here("study", "paper", "--quick", "--side-steps", "120", "--out", str(quick_study), "--no-progress")
+    assert ran.returncode == 2 and "side_steps differ" in ran.stderr  # fewer steps: another study
+
+
+def test_more_steps_train_a_study_s_runs_further(quick_study):
+    """--side-steps above the study's: the side runs go on from their checkpoints (and are
+    tested again); the main runs are left as they are."""
+    main_before = (quick_study / "tests" / "baseline_s0.json").stat().st_mtime_ns
+    ran = afford_here("study", "paper", "--quick", "--side-steps", "480", "--out", str(quick_study), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    history = json.loads((quick_study / "runs" / "mpe_affordance_s1.json").read_text())
+    assert [r["env_steps"] for r in history] == [0, 240, 480]  # the first two rows are the first call's
+    test = json.loads((quick_study / "tests" / "mpe_affordance_s1.json").read_text())
+    assert test["env_steps_trained"] == 480
+    assert (quick_study / "tests" / "baseline_s0.json").stat().st_mtime_ns == main_before
+    assert json.loads((quick_study / "settings.json").read_text())["side_steps"] == 480
 
 
 def test_eval_plays_an_mpe_checkpoint_in_its_world(quick_study, tmp_path):

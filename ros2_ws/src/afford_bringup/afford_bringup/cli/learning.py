@@ -123,12 +123,15 @@ def _study(args) -> int:
     if saved.exists():
         import json
 
-        before = json.loads(saved.read_text())
-        if before != settings.to_dict():
-            changed = sorted(k for k in before if before.get(k) != settings.to_dict().get(k))
+        before, now = json.loads(saved.read_text()), settings.to_dict()
+        # More env steps extend the runs from their checkpoints; anything else is another study.
+        grows = ("steps", "side_steps")
+        changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+        refused = [k for k in changed if k not in grows or now[k] < before.get(k, 0)]
+        if refused:
             raise ConfigError(
-                f"{out}: a study with other settings is there ({', '.join(changed)} differ); resume it with the"
-                " same flags or choose another --out"
+                f"{out}: a study with other settings is there ({', '.join(refused)} differ); resume it with the"
+                " same flags (or more --steps / --side-steps to train its runs further) or choose another --out"
             )
     results = run_study(out, settings, progress=not args.no_progress)
     print(f"wrote {out / 'report.md'} and {out / 'results.json'} ({len(results['runs'])} runs)")
@@ -230,8 +233,11 @@ def add_verbs(verbs) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="the study's folder (runs, tests, report)")
     p.add_argument("--quick", action="store_true", help="a tiny version end to end (minutes; for tests)")
     p.add_argument("--seeds", type=int, help="training seeds per model (default 3)")
-    p.add_argument("--steps", type=int, help="env steps per run of the main variants")
-    p.add_argument("--side-steps", dest="side_steps", type=int, help="env steps per run of the mpe, ablation and step-bonus models")
+    p.add_argument("--steps", type=int, help="env steps per run of the main variants (more than before: the runs go on)")
+    p.add_argument(
+        "--side-steps", dest="side_steps", type=int,
+        help="env steps per run of the mpe, ablation and step-bonus models (more than before: the runs go on)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, help="runs trained side by side (default 2, one core each)")
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_study)

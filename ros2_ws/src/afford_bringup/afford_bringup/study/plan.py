@@ -26,7 +26,7 @@ class Settings:
 
     seeds: int = 3
     steps: int = 150_000  # env steps per run (main and global_step groups)
-    side_steps: int = 60_000  # env steps per run of the mpe, ablation and step_bonus groups
+    side_steps: int = 150_000  # env steps per run of the mpe, ablation and step_bonus groups
     envs: int = 128
     rollout: int = 15
     eval_episodes: int = 100  # evaluation during training, every update (envs x rollout env steps)

@@ -140,7 +140,8 @@ def _markdown(settings: Settings, res: dict) -> str:
             continue
         for metric in THRESHOLDS:
             row = t1[key][metric]
-            paper = PAPER_CROSSINGS.get(key, {}).get(metric, "")
+            same = BY_KEY[key].variant if BY_KEY[key].group in ("main", "global_step") else key
+            paper = PAPER_CROSSINGS.get(same, {}).get(metric, "")
             paper = "never" if paper is None else (f"{paper:,}" if paper != "" else "")
             hours = PAPER_HOURS.get(key, {}).get(metric, "")
             lines.append(
@@ -229,10 +230,39 @@ def _markdown(settings: Settings, res: dict) -> str:
         "",
         "![ablation](ablation.png)",
         "",
-        _pair_sentence(res, "ablation_affordance", "ablation_baseline"),
+        _ablation_sentence(res),
         "",
     ]
     return "\n".join(lines)
+
+
+def _ablation_sentence(res: dict) -> str:
+    """With and without the critic's derived features, per observation; and whether the
+    gap between the observations grows without them (the features could narrow it)."""
+    t1 = res["table1"]
+    parts, gaps = [], {}
+    for obs in ("affordance", "baseline"):
+        ab = f"ablation_{obs}"
+        if ab not in t1 or obs not in t1:
+            return ""
+        with_f, without = t1[obs]["targets"]["env_steps"]["mean"], t1[ab]["targets"]["env_steps"]["mean"]
+        s_with, s_without = _test_value(res, obs, "avg_steps"), _test_value(res, ab, "avg_steps")
+        gaps[obs] = (s_with, s_without)
+
+        def said(v):
+            return "not reached" if v is None else f"{v:,.0f}"
+
+        parts.append(
+            f"{obs}: 4.75 targets at {said(with_f)} env steps with the derived features, {said(without)} without; unseen"
+            f" scenarios in {s_with:.1f} against {s_without:.1f} steps"
+        )
+    (aw, awo), (bw, bwo) = gaps["affordance"], gaps["baseline"]
+    widens = (bwo - awo) > (bw - aw)
+    return (
+        "; ".join(parts) + f". The baseline's lag behind the affordance observation on unseen scenarios is"
+        f" {bw - aw:.1f} steps with the features and {bwo - awo:.1f} without: the features"
+        f" {'narrow' if widens else 'do not narrow'} the gap between the observations."
+    )
 
 
 def _test_value(res: dict, key: str, metric: str):
@@ -251,8 +281,9 @@ def _reading_sentence(t3: dict) -> str:
         if a is None or b is None:
             continue
         closer = "bonus plus step bonus" if abs(b - paper) < abs(a - paper) else "bonus alone"
+        far = min(abs(a - paper), abs(b - paper)) > 5.0
         parts.append(f"{BY_KEY[alone].variant}: {a:.1f}% with the bonus alone, {b:.1f}% with the step bonus too"
-                     f" (the paper: {paper}%), so the reading closer to the paper is {closer}")  # fmt: skip
+                     f" (the paper: {paper}%): {'neither reproduces it; closer is' if far else 'reproduced by'} {closer}")  # fmt: skip
     return "Which reading reproduces the paper's global variants: " + "; ".join(parts) + "." if parts else ""
 
 

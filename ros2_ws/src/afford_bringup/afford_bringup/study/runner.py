@@ -80,6 +80,12 @@ def _test(run: Run, settings: Settings, folder: str) -> str:
     return run.name
 
 
+def _trained_in_full(run: Run, folder: Path) -> bool:
+    """Finished (its .done marker) for at least the env steps the plan asks now (a study
+    given more steps trains its runs further)."""
+    return (folder / "runs" / f"{run.name}.done").exists() and _trained(run, folder) >= run.steps
+
+
 def _trained(run: Run, folder: Path) -> int:
     """Env steps in the run's log so far (0 when not started)."""
     try:
@@ -97,8 +103,8 @@ def run_study(folder: str | Path, settings: Settings, progress: bool = True) -> 
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     (folder / "settings.json").write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
     plan = runs(settings)
-    to_train = [r for r in plan if not (folder / "runs" / f"{r.name}.done").exists()]
-    to_test = [r for r in plan if not (folder / "tests" / f"{r.name}.json").exists()]
+    to_train = [r for r in plan if not _trained_in_full(r, folder)]
+    to_test = [r for r in plan if r in to_train or not (folder / "tests" / f"{r.name}.json").exists()]
     started = time.perf_counter()
     if to_train or to_test:
         _work(folder, settings, plan, to_train, to_test, progress)
@@ -117,22 +123,22 @@ def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run]
         bar.update(sum(min(_trained(r, folder), r.steps) for r in plan))
     context = multiprocessing.get_context("spawn")
     with one_omp_thread(), ProcessPoolExecutor(settings.workers, mp_context=context, initializer=_one_thread) as pool:
-        pending = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
-        testing = [r for r in to_test if r not in to_train]
-        pending |= {pool.submit(_test, r, settings, str(folder)): r for r in testing}
+        training = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
+        pending = dict(training)
+        pending |= {pool.submit(_test, r, settings, str(folder)): r for r in to_test if r not in to_train}
         seen = {r.name: min(_trained(r, folder), r.steps) for r in plan}
         while pending:
             done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
             for future in done:
                 run = pending.pop(future)
                 future.result()  # a failed run stops the study with its error
-                if run in to_train and not (folder / "tests" / f"{run.name}.json").exists():
+                if future in training:  # trained (further): its test is due (again)
                     pending[pool.submit(_test, run, settings, str(folder))] = run
             if bar is not None:
                 for r in plan:
                     now = min(_trained(r, folder), r.steps)
                     bar.update(now - seen[r.name])
                     seen[r.name] = now
-                bar.set_postfix(runs_left=sum(1 for r in plan if not (folder / "runs" / f"{r.name}.done").exists()))
+                bar.set_postfix(runs_left=sum(1 for r in plan if not _trained_in_full(r, folder)))
     if bar is not None:
         bar.close()
