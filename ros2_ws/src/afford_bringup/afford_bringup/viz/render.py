@@ -158,8 +158,10 @@ def draw(ax, ep: Episode, k: int) -> None:
 
     ax.clear()
     if ep.grid is None:
-        ax.set_xlim(-1.05, 1.05)
-        ax.set_ylim(-1.05, 1.05)
+        # The arena, or all the episode visits in an open (mpe) world.
+        reach = max(1.0, *(float(np.abs(np.concatenate([fr.positions, fr.target_positions])).max()) for fr in ep.frames))
+        ax.set_xlim(-reach - 0.05, reach + 0.05)
+        ax.set_ylim(-reach - 0.05, reach + 0.05)
         ax.grid(alpha=0.2)
         robot_s, target_s, font, below = 160.0, 220.0, 7.0, 15.0
     else:  # cells on the map, (0, 0) top-left, y down
