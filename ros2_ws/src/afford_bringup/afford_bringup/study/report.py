@@ -300,8 +300,8 @@ def _figure4_sentence(t1: dict) -> str:
         never = "never reaches it, as in the paper" if ga is None else f"reaches it at {ga:,.0f} env steps (the paper: never)"
         slower = (
             "not reached by one of them" if g is None or b is None
-            else f"GlobalBonus at {g:,.0f} against the baseline's {b:,.0f} ({'slower, as' if g > b else 'not slower, unlike'}"
-            " the paper)"
+            else f"GlobalBonus at {g:,.0f} against the baseline's {b:,.0f} ("
+            + ("slower, as the paper" if g > 1.1 * b else "about the same or faster, unlike the paper") + ")"
         )  # fmt: skip
         parts.append(f"{METRIC_NAMES[metric]}: Aff+GlobalBonus (bonus alone) {never}; {slower}")
     return "Figure 4's claims: " + "; ".join(parts) + "."
