@@ -61,7 +61,7 @@ BAD = [
     (["solve", "{d}/s.json", "--planner", "cbba", "--bundle-limit", "1.5"], ["--bundle-limit", "integer"]),
     (["solve", "{d}/s.json", "--planner", "cbba", "--score", "fast"], ["--score", "tdr, time"]),
     (["solve", "{d}/s.json", "--planner", "mappo", "--checkpoint", "{d}/missing.pt"], ["--checkpoint", "no such file"]),
-    (["solve", "{d}/g.json", "--planner", "mappo", "--checkpoint", CKPT], ["mappo plays continuous worlds only"]),
+    (["solve", "{d}/g.json", "--planner", "mappo", "--checkpoint", CKPT], ["mappo plays continuous or mpe worlds only"]),
     (["solve", "{d}/s.json", "--team", "{d}/team.yaml", "--rho", "1"], ["--rho", "--team"]),
     (["solve", "{d}/s.json", "--option", "rho"], ["--option", "NAME=VALUE"]),
     # train

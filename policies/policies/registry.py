@@ -125,4 +125,4 @@ def check_plays(policy: Policy, world: str, where: str = "") -> None:
     for p in policy.policies if isinstance(policy, TeamPolicy) else [policy]:
         if p.worlds is not None and world not in p.worlds:
             at = f"{where}: " if where else ""
-            raise ConfigError(f"{at}policy {p.name} plays {', '.join(p.worlds)} worlds only, not {world}")
+            raise ConfigError(f"{at}policy {p.name} plays {' or '.join(p.worlds)} worlds only, not {world}")
