@@ -85,16 +85,6 @@ def _side_by_side(args, workers: int) -> dict:
     }
 
 
-class _MlpPolicy:
-    """A plain MLP over the flattened entities, for the peer measurement."""
-
-    @staticmethod
-    def make(inputs: int, out: int):
-        from torch import nn
-
-        return nn.Sequential(nn.Linear(inputs, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, out))
-
-
 def _mlp_peer(args) -> dict:
     """Swap the trainer's networks for 2 x 64 MLPs over the flattened observation."""
     import torch
@@ -108,9 +98,12 @@ def _mlp_peer(args) -> dict:
         return o.ego.shape[-1] + o.targets[0].numel() + o.mates[0].numel()
 
     class Flat(torch.nn.Module):
+        """A plain 2 x 64 MLP (tanh, as MAPPO's) over the flattened entities."""
+
         def __init__(self, inputs, out):
             super().__init__()
-            self.mlp = _MlpPolicy.make(inputs, out)
+            nn = torch.nn
+            self.mlp = nn.Sequential(nn.Linear(inputs, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, out))
 
         def forward(self, o):
             return self.mlp(torch.cat([o.ego, o.targets.flatten(1), o.mates.flatten(1)], dim=-1))

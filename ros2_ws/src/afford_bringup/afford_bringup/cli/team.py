@@ -87,5 +87,8 @@ def add_verbs(verbs) -> None:
     p.add_argument("robot", help="robot name (its namespace), e.g. robot_0")
     p.add_argument("name", help="new policy: a built-in name or your own class as module:Class")
     p.add_argument("--checkpoint", metavar="PATH", help="the new policy's checkpoint (mappo), set together with it")
-    p.add_argument("--timeout", type=positive, default=10.0, help="seconds to wait for the robot (default 10)")
+    p.add_argument(
+        "--timeout", type=positive, default=30.0,
+        help="seconds to wait for the robot to answer (default 30: a team just started on a busy machine takes a while)",
+    )  # fmt: skip
     p.set_defaults(func=_policy)

@@ -10,7 +10,7 @@ from sim_node.errors import ConfigError
 ROBOT_NODE = "robot_node"
 
 
-def set_policy(robot: str, policy: str, timeout_s: float = 10.0, checkpoint: str | None = None) -> str:
+def set_policy(robot: str, policy: str, timeout_s: float = 30.0, checkpoint: str | None = None) -> str:
     """Set /<robot>/robot_node's `policy` parameter, and `checkpoint` with it, in one
     atomic request (rcl_interfaces/srv/SetParametersAtomically): the robot builds the new
     policy from both before it swaps, or refuses both and keeps the old one. Returns a

@@ -32,6 +32,7 @@ class Settings:
     eval_episodes: int = 100  # evaluation during training, every update (envs x rollout env steps)
     test_episodes: int = 500  # Tables 2 and 3: unseen scenarios
     timing_episodes: int = 50
+    max_steps: int = 200  # the episode cap (docs/foundation.md)
     workers: int = 2  # runs trained side by side, one torch thread each
     compile: bool = True
 
@@ -42,7 +43,7 @@ class Settings:
 FULL = Settings()
 QUICK = Settings(
     seeds=2, steps=480, side_steps=240, envs=16, rollout=15, eval_episodes=4, test_episodes=8, timing_episodes=2,
-    compile=False,
+    max_steps=40, compile=False,
 )  # fmt: skip
 
 
@@ -89,7 +90,7 @@ class Run:
         return {
             "variant": m.variant, "seed": self.seed, "world": m.world, "step_bonus": m.step_bonus,
             "critic_features": m.critic_features, "total_steps": self.steps, "envs": settings.envs,
-            "rollout": settings.rollout, "eval_every": settings.envs * settings.rollout,
+            "rollout": settings.rollout, "eval_every": settings.envs * settings.rollout, "max_steps": settings.max_steps,
             "eval_episodes": settings.eval_episodes, "eval_argmax": False, "compile": settings.compile, "threads": 1,
         }  # fmt: skip
 
