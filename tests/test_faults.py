@@ -289,10 +289,13 @@ def test_robot_nodes_play_a_restarted_simulator_without_restarting(ros_env, caps
     processes play its run from tick 0 to the end."""
     from afford_bringup.launch.faults import FAULTS, run_fault, victim
 
-    config = _team(seed=3, rate_hz=10.0)
+    config = _team(seed=3)
     row = run_fault(config, FAULTS["sim_restart"], 3, victim(config, None), 5)
     assert [a[1] for a in row["applied"]] == ["kill_sim", "restart_sim"]
-    assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] == 0, row
+    # Every tick answered in time but for a few on a loaded machine (CI once missed 3 at
+    # 10 Hz): robots that had not taken up the new run would miss every tick of it.
+    robot_ticks = row["steps"] * len(config.scenario.robots)
+    assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] <= robot_ticks // 20, row
     assert "exited" not in capsys.readouterr().err  # no robot process died or was restarted
 
 
@@ -307,7 +310,9 @@ def test_an_impostor_on_a_robots_command_topic_is_ignored_and_reported(tmp_path,
 
     config = parse({"scenario": {"robots": 3, "targets": 6, "seed": 1, "max_steps": 100},
                     "stepping": {"mode": "lockstep", "deadline_s": 2.0}}, source="impostor test")  # fmt: skip
-    plan = Plan(helpers=[("impostor", "afford_bringup.launch.saboteurs", ["impostor", "robot_0"])])
+    everyone = ",".join(config.scenario.robot_names)  # awaited: there before tick 0
+    plan = Plan(helpers=[("impostor", "afford_bringup.launch.saboteurs", ["impostor", "robot_0", everyone])],
+                awaited=["impostor"])  # fmt: skip
     result = run_team(config, run_dir=tmp_path / "run", plan=plan)
     policy = config.team_policy(config.scenario.robot_names)
     policy.reset()

@@ -22,6 +22,15 @@ TEAM = {
 }
 
 
+def test_builtin_options_known_without_import_are_the_classes_own():
+    """The registry lists each built-in policy's options without importing it (the CLI's
+    flags); they are the very options its class declares."""
+    from policies.registry import BUILTIN, options_of, policy_class
+
+    for name in BUILTIN:
+        assert options_of(name) == policy_class(name).options, name
+
+
 @pytest.fixture
 def examples_on_path(monkeypatch):
     monkeypatch.syspath_prepend(str(EXAMPLES))

@@ -130,11 +130,13 @@ def _robot_pid(domain: str, robot: str) -> int | None:
 def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
     """While a realtime team runs: `afford policy` swaps robot_0's policy through its
     parameter service (and refuses an unknown name), and robot_4 is killed outright;
-    the run still ends cleanly, robot_4's silence counted as missed ticks."""
+    the run still ends cleanly, robot_4's silence counted as missed ticks. 40 targets and
+    150 ticks at 5 Hz: the run outlasts the three `afford policy` calls on a loaded machine
+    (with 20 targets it was over before the third in CI)."""
     config = write_config(
         tmp_path,
         {
-            "scenario": {"robots": 5, "targets": 20, "seed": 4, "max_steps": 60},
+            "scenario": {"robots": 5, "targets": 40, "seed": 4, "max_steps": 150},
             "stepping": {"mode": "realtime", "rate_hz": 5},
         },
     )

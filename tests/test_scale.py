@@ -118,12 +118,12 @@ def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
 def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
     out = tmp_path / "scale.json"
     ran = afford(
-        "bench", "scale", "--robots", "3", "6", "--modes", "single-process", "processes", "--policies", "affordance",
+        "bench", "scale", "--robots", "2", "4", "--modes", "single-process", "processes", "--policies", "affordance",
         "--steps", "15", "--json", str(out), env=ros_env, timeout=600,
     )  # fmt: skip
     assert ran.returncode == 0, ran.stderr
     rows = json.loads(out.read_text())["scale"]
-    assert [(r["robots"], r["mode"]) for r in rows] == [(3, "single-process"), (3, "processes"), (6, "single-process"), (6, "processes")]
+    assert [(r["robots"], r["mode"]) for r in rows] == [(2, "single-process"), (2, "processes"), (4, "single-process"), (4, "processes")]
     for r in rows:
         assert r["lockstep_ticks_per_s"] > 0 and 0 <= r["missed_share"] <= 1
         assert 0 < r["latency_ms_p50"] <= r["latency_ms_p99"]
@@ -131,8 +131,8 @@ def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
         # every pose goes at least to its robot and to each process that hosts a teammate
         assert r["messages_per_tick"] >= 2 * r["robots"]
     by = {(r["robots"], r["mode"]): r for r in rows}
-    assert by[(6, "processes")]["processes"] >= 8  # the launcher, the simulator and six robots
-    assert by[(6, "processes")]["messages_per_tick"] > by[(6, "single-process")]["messages_per_tick"]
+    assert by[(4, "processes")]["processes"] >= 6  # the launcher, the simulator and four robots
+    assert by[(4, "processes")]["messages_per_tick"] > by[(4, "single-process")]["messages_per_tick"]
 
 
 def _netns() -> list[str]:

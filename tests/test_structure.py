@@ -267,3 +267,23 @@ def test_package_xml_lists_every_import(package, folder):
     needed = {ROSDEP.get(m, m) for m in imported - set(sys.stdlib_module_names) - BENCH_ONLY - {package}}
     assert needed <= declared, sorted(needed - declared)
     assert declared <= needed, f"declared but not imported: {sorted(declared - needed)}"
+
+
+def test_the_command_line_parses_without_torch_or_rclpy():
+    """`afford --help` and every verb's flags (policy options, fault names, world and
+    pattern names) come from modules that import neither torch, scipy nor rclpy, so a
+    wrong flag or `--help` answers at once instead of after seconds of imports."""
+    code = """
+import contextlib, io, sys
+from afford_bringup.cli import build_parser
+ap = build_parser()
+for verb in ("team", "solve", "replay", "eval", "train", "faults", "scenario", "policy", "bench"):
+    with contextlib.redirect_stdout(io.StringIO()) as text, contextlib.suppress(SystemExit):
+        ap.parse_args([verb, "--help"])
+    assert "usage: afford " + verb in text.getvalue(), verb
+heavy = sorted(m for m in ("torch", "scipy", "rclpy", "matplotlib") if m in sys.modules)
+print("heavy:", heavy)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "heavy: []" in out.stdout, out.stdout

@@ -8,8 +8,17 @@ target and lets the world steer to it, Option (options.py) how a policy declares
 settings; `policy: my_module:MyClass` in a team YAML runs it (registry.py).
 """
 
-from .base import Exchange, Policy, team_affordance
-from .heuristics import GoalPolicy
-from .options import Option
+from __future__ import annotations
 
-__all__ = ["Exchange", "GoalPolicy", "Option", "Policy", "team_affordance"]
+import importlib
+
+# Imported on first use (PEP 562): `policies.registry` and `policies.options` stay free of
+# torch, so the CLI parses its flags without it.
+_LAZY = {"Exchange": "base", "Policy": "base", "team_affordance": "base", "GoalPolicy": "heuristics", "Option": "options"}
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'policies' has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)

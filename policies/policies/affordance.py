@@ -20,12 +20,10 @@ diagonal made it 11-22% faster than greedy on 5x5, 10x10, 15x5 and 5x15 teams.
 
 from __future__ import annotations
 
-import math
-
 import torch
 
-DELTA = 0.1
-RHO = 2.0 * math.sqrt(2.0)
+from .affordance_params import DELTA as DELTA
+from .affordance_params import RHO as RHO
 
 
 def affordance(

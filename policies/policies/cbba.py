@@ -37,7 +37,7 @@ from scipy.sparse.csgraph import shortest_path
 from sim_node.topics import BIDS
 
 from .base import Exchange
-from .options import BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, LAM_OPTION, SCORE_OPTION, WARP_OPTION
+from .options import CBBA_OPTIONS
 from .plans import NONE, Instance, PathScore, PlanPolicy, instance_of
 
 EPS = 1e-12
@@ -231,7 +231,7 @@ class CBBAPolicy(PlanPolicy):
     (start_exchange: the robots that run CBBA agree through /cbba/bids)."""
 
     name = "cbba"
-    options = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, WARP_OPTION)
+    options = CBBA_OPTIONS
     exchange_topic = BIDS.name
 
     @staticmethod

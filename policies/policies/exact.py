@@ -37,7 +37,7 @@ import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import coo_matrix
 
-from .options import TIME_LIMIT_OPTION
+from .options import EXACT_OPTIONS
 from .plans import Instance, PathScore, PlanPolicy, path_duration
 from .sga import sga
 
@@ -208,7 +208,7 @@ def solve_exact(inst: Instance, time_limit: float = 10.0) -> ExactResult:
 
 class ExactPolicy(PlanPolicy):
     name = "exact"
-    options = (TIME_LIMIT_OPTION,)
+    options = EXACT_OPTIONS
 
     def __init__(self, time_limit: float = 10.0):
         self.time_limit = float(time_limit)

@@ -15,7 +15,7 @@ from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
 from .base import Policy, team_affordance
-from .options import DELTA_OPTION, EUCLIDEAN_OPTION, RHO_OPTION
+from .options import AFFORDANCE_OPTIONS
 
 
 class GoalPolicy(Policy):
@@ -58,7 +58,7 @@ class Greedy(GoalPolicy):
 
 class AffordanceHeuristic(GoalPolicy):
     name = "affordance"
-    options = (RHO_OPTION, DELTA_OPTION, EUCLIDEAN_OPTION)
+    options = AFFORDANCE_OPTIONS
 
     def __init__(self, rho: float = RHO, delta: float = DELTA, euclidean: bool = False):
         self.rho, self.delta, self.euclidean = float(rho), float(delta), bool(euclidean)

@@ -32,8 +32,7 @@ from dataclasses import asdict, dataclass, fields
 from sim_node.errors import ConfigError
 from sim_node.rewards import RewardConfig
 
-from .affordance import DELTA, RHO
-from .observations import LAYOUTS
+from .affordance_params import DELTA, RHO
 
 VARIANTS = {
     "baseline": ("baseline", False),
@@ -105,6 +104,8 @@ class TrainConfig:
             raise ConfigError("entropy and threads must not be negative")
         if (self.envs * self.rollout * self.robots) < self.minibatches:
             raise ConfigError("fewer samples per update than minibatches")
+        from .observations import LAYOUTS  # here: the CLI reads TrainConfig's defaults without torch
+
         assert self.layout in LAYOUTS
         return self
 

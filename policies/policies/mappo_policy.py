@@ -14,12 +14,12 @@ from sim_node.world import TeamView
 from .base import Policy
 from .mappo_checkpoint import CheckpointError, load_actor
 from .observations import observe
-from .options import CHECKPOINT_OPTION, SAMPLE_OPTION
+from .options import MAPPO_OPTIONS
 
 
 class MappoPolicy(Policy):
     name = "mappo"
-    options = (CHECKPOINT_OPTION, SAMPLE_OPTION)
+    options = MAPPO_OPTIONS
     worlds = ("continuous", "mpe")  # the actors are trained on these (the same observation)
 
     def __init__(self, checkpoint: str, sample: bool = False, seed: int = 0):

@@ -22,7 +22,7 @@ from typing import Any
 
 from sim_node.errors import ConfigError
 
-from .affordance import DELTA, RHO
+from .affordance_params import DELTA, RHO
 
 _TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 
@@ -124,3 +124,11 @@ BUNDLE_LIMIT_OPTION = Option("bundle_limit", int, 0, "cbba/sga: most targets per
 COMM_RANGE_OPTION = Option("comm_range", float, 0.0, "cbba: neighbour range of the bids graph (0: complete)", check=non_negative)
 WARP_OPTION = Option("warp", bool, False, "cbba/sga: bid warping (bids never rise along a bundle)")
 TIME_LIMIT_OPTION = Option("time_limit", float, 10.0, "exact: seconds per MILP solve", check=positive)
+
+# Each built-in policy's options, here rather than only on its class so that the registry
+# (and with it every CLI flag) knows them without importing the policy (torch, scipy).
+AFFORDANCE_OPTIONS = (RHO_OPTION, DELTA_OPTION, EUCLIDEAN_OPTION)
+SGA_OPTIONS = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, WARP_OPTION)
+CBBA_OPTIONS = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, WARP_OPTION)
+EXACT_OPTIONS = (TIME_LIMIT_OPTION,)
+MAPPO_OPTIONS = (CHECKPOINT_OPTION, SAMPLE_OPTION)

@@ -17,19 +17,26 @@ import importlib
 import inspect
 import re
 import sys
+from typing import TYPE_CHECKING
 
 from sim_node.errors import AffordError, ConfigError
 
-from .base import Policy
+from . import options as opts
 from .options import Option, check_values, defaults
 
+if TYPE_CHECKING:
+    from .base import Policy
+
+# name: (module, class, options). The options are known without importing the module, so
+# the CLI builds its flags without torch (`afford --help` in a fraction of a second);
+# test_plugins holds each class's options equal to its entry.
 BUILTIN = {
-    "greedy": ("policies.heuristics", "Greedy"),
-    "affordance": ("policies.heuristics", "AffordanceHeuristic"),
-    "sga": ("policies.sga", "SGAPolicy"),
-    "cbba": ("policies.cbba", "CBBAPolicy"),
-    "exact": ("policies.exact", "ExactPolicy"),
-    "mappo": ("policies.mappo_policy", "MappoPolicy"),
+    "greedy": ("policies.heuristics", "Greedy", ()),
+    "affordance": ("policies.heuristics", "AffordanceHeuristic", opts.AFFORDANCE_OPTIONS),
+    "sga": ("policies.sga", "SGAPolicy", opts.SGA_OPTIONS),
+    "cbba": ("policies.cbba", "CBBAPolicy", opts.CBBA_OPTIONS),
+    "exact": ("policies.exact", "ExactPolicy", opts.EXACT_OPTIONS),
+    "mappo": ("policies.mappo_policy", "MappoPolicy", opts.MAPPO_OPTIONS),
 }
 POLICY_NAMES = tuple(BUILTIN)
 _DOTTED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
@@ -43,8 +50,10 @@ def is_builtin(name: str) -> bool:
 @functools.cache
 def policy_class(name: str) -> type[Policy]:
     """The class of a policy name (built-in or `module:Class`)."""
+    from .base import Policy
+
     if name in BUILTIN:
-        module, cls_name = BUILTIN[name]
+        module, cls_name, _ = BUILTIN[name]
         return getattr(importlib.import_module(module), cls_name)
     if ":" not in name:
         raise ConfigError(
@@ -80,7 +89,7 @@ def check_policy_name(name: str) -> None:
 
 
 def options_of(name: str) -> tuple[Option, ...]:
-    return policy_class(name).options
+    return BUILTIN[name][2] if name in BUILTIN else policy_class(name).options
 
 
 @functools.cache

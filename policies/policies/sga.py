@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .options import BUNDLE_LIMIT_OPTION, LAM_OPTION, SCORE_OPTION, WARP_OPTION
+from .options import SGA_OPTIONS
 from .plans import Instance, PathScore, PlanPolicy
 
 
@@ -50,7 +50,7 @@ def sga(inst: Instance, score: PathScore, bundle_limit: int | None = None, warp:
 
 class SGAPolicy(PlanPolicy):
     name = "sga"
-    options = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, WARP_OPTION)
+    options = SGA_OPTIONS
 
     def __init__(self, score: str = "tdr", lam: float = 0.95, bundle_limit: int = 0, warp: bool = False):
         self.score = PathScore(score, lam)

@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .choices import GRID_PATTERNS as PATTERNS
 from .errors import ScenarioError
 from .grid import GridMap, from_obstacles, load_movingai
 from .scenario import CAPABILITY_RANGE, DEFAULT_MAX_STEPS, Scenario, validate
 
-PATTERNS = ("uniform", "clustered", "quadrant", "perimeter", "corridor")
 BUNDLE_FRACTION = 1.0 / 3.0  # the top third of the requirement range is "high"
 _DECIMALS = 4
 

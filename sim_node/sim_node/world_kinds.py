@@ -15,6 +15,7 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
+from .choices import WORLD_NAMES
 from .dynamics import ARENA, ContinuousDynamics, Dynamics, MpeDynamics
 from .errors import ScenarioError
 
@@ -116,6 +117,7 @@ class Grid(WorldKind):
 
 KINDS: dict[str, WorldKind] = {k.name: k for k in (Continuous(), Mpe(), Grid())}
 WORLDS = tuple(KINDS)
+assert WORLDS == WORLD_NAMES, "sim_node.choices names every world kind"
 CONTINUOUS_SPACE = ("continuous", "mpe")  # worlds of generated continuous scenarios (sample_continuous)
 
 

@@ -30,7 +30,7 @@ DEFAULT_PLANNERS = ("greedy", "affordance", "cbba")
 
 def add_options(parser) -> None:
     from afford_bringup.argtypes import count, fraction
-    from sim_node.grid_patterns import PATTERNS
+    from sim_node.choices import GRID_PATTERNS as PATTERNS
 
     g = parser
     g.add_argument("--experiments", nargs="+", choices=sorted(EXPERIMENTS), help="default: all four")
@@ -45,7 +45,7 @@ def add_options(parser) -> None:
 
 
 def _settings(args) -> dict:
-    from sim_node.grid_patterns import PATTERNS
+    from sim_node.choices import GRID_PATTERNS as PATTERNS
 
     full = bool(getattr(args, "full", False))
     return {

@@ -142,10 +142,11 @@ def figures_table(data: dict) -> str:
 
 
 def add_verbs(verbs) -> None:
-    from sim_node.grid_patterns import PATTERNS
+    from sim_node.choices import GRID_PATTERNS as PATTERNS
+    from sim_node.choices import WORLD_NAMES
 
     p = verbs.add_parser("scenario", help="write a scenario file", description="Write a seeded scenario file.")
-    p.add_argument("--world", default="continuous", choices=["continuous", "mpe", "grid"], help="which world (default continuous)")
+    p.add_argument("--world", default="continuous", choices=WORLD_NAMES, help="which world (default continuous)")
     p.add_argument("--robots", type=count, default=5, help="number of robots (default 5)")
     p.add_argument("--targets", type=count, default=5, help="number of targets (default 5)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same file (default 0)")

@@ -3,7 +3,9 @@
      FASTRTPS_DEFAULT_PROFILES_FILE to this file unless the environment already names one).
      A participant that stops announcing itself for 5 s is taken for dead: a robot whose
      process was killed leaves its teammates' graph within about 5 s instead of Fast DDS's
-     default 20 s, and they drop it from their team (docs/faults.md). -->
+     default 20 s, and they drop it from their team (docs/faults.md). A reliable writer
+     announces what it holds every 200 ms (default 3 s), so a sample lost on a loaded
+     machine is resent within a lockstep deadline (1 s) rather than after it. -->
 <dds xmlns="http://www.eprosima.com">
   <profiles>
     <participant profile_name="afford_node" is_default_profile="true">
@@ -16,5 +18,10 @@
         </builtin>
       </rtps>
     </participant>
+    <data_writer profile_name="afford_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>200000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

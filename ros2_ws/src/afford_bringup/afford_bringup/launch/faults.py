@@ -28,11 +28,13 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sim_node.errors import ConfigError
 
-from .launcher import Action, Plan, run_team
-from .team_config import TeamConfig, parse
+if TYPE_CHECKING:  # the launcher is imported where it runs: `afford faults --help` lists FAULTS without torch
+    from .launcher import Plan
+    from .team_config import TeamConfig
 
 RESTART_TICKS = 10
 PARTITION_TICKS = 20
@@ -47,6 +49,8 @@ class Fault:
     robot_params: dict | None = None  # set on every robot node
 
     def plan(self, config: TeamConfig, robot: str, tick: int) -> Plan:
+        from .launcher import Action, Plan
+
         names = config.scenario.robot_names
         p = Plan()
         if self.name == "die":
@@ -62,9 +66,10 @@ class Fault:
         elif self.name == "garbage":
             mate = next(n for n in names if n != robot) if len(names) > 1 else robot
             args = ["garbage", robot, mate, ",".join(names), "--per-tick", str(GARBAGE_PER_TICK)]
-            p.helpers = [("garbage", "afford_bringup.launch.saboteurs", args)]
+            p.helpers, p.awaited = [("garbage", "afford_bringup.launch.saboteurs", args)], ["garbage"]
         elif self.name == "impostor":
-            p.helpers = [("impostor", "afford_bringup.launch.saboteurs", ["impostor", robot])]
+            p.helpers = [("impostor", "afford_bringup.launch.saboteurs", ["impostor", robot, ",".join(names)])]
+            p.awaited = ["impostor"]
         if self.link:
             p.params = {"/sim": dict(self.link), **{f"/{n}/robot_node": dict(self.link) for n in names}}
         for n in names if self.robot_params else ():
@@ -105,6 +110,8 @@ def team_for_seed(data: dict, source: str, relative_to: Path, seed: int) -> Team
     if isinstance(raw.get("scenario"), dict):
         raw["scenario"] = {**raw["scenario"], "seed": seed}
     raw["episodes"] = 1
+    from .team_config import parse
+
     return parse(raw, source=source, relative_to=relative_to)
 
 
@@ -129,6 +136,8 @@ def recovery_tick(run_dir: Path, fault: Fault, robot: str, live: list[str]) -> i
 
 
 def run_fault(config: TeamConfig, fault: Fault, seed: int, robot: str, tick: int) -> dict:
+    from .launcher import run_team
+
     plan = fault.plan(config, robot, tick)
     scenario = config.scenario
     with tempfile.TemporaryDirectory(prefix="afford_faults_") as folder:

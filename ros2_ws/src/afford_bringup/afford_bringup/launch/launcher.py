@@ -51,12 +51,15 @@ class Action:
 class Plan:
     """What `afford faults` does to a team run (processes only): actions at ticks, robots
     not started at first (they join by a "start" action), helper nodes started beside the
-    team (module, args), capabilities robots publish instead of the scenario's, parameters
-    laid over some nodes'. `applied` fills with [tick, do, who, wall seconds] as it runs."""
+    team (module, args), and those of them the simulator awaits before tick 0 (a helper
+    that is not there yet on a loaded machine would miss a short episode), capabilities
+    robots publish instead of the scenario's, parameters laid over some nodes'. `applied`
+    fills with [tick, do, who, wall seconds] as it runs."""
 
     actions: list[Action] = field(default_factory=list)
     late: set[str] = field(default_factory=set)
     helpers: list[tuple[str, str, list[str]]] = field(default_factory=list)
+    awaited: list[str] = field(default_factory=list)
     capability: dict[str, float] = field(default_factory=dict)
     params: dict[str, dict] = field(default_factory=dict)  # fully qualified node name -> overrides
     applied: list[list] = field(default_factory=list)
@@ -387,6 +390,7 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             if live is not None:
                 live.stop()
             raise
+    awaited += plan.awaited if plan is not None else []
     if plan is not None and plan.actions:
         awaited.append(WATCH_NODE)  # the launcher's own tick watch (_TickWatch)
     if awaited:

@@ -1,6 +1,6 @@
 """Nodes that attack a team, for `afford faults` and the tests: run beside a team (same
 ROS_DOMAIN_ID), `python -m afford_bringup.launch.saboteurs garbage ROBOT_A ROBOT_B ALL
-[--per-tick N]` or `... impostor ROBOT`.
+[--per-tick N]` or `... impostor ROBOT [ALL]`.
 
 garbage (node `garbage`): on every /clock tick, N times (default 1), malformed messages
 stamped with that tick: a targets cloud one byte short, one (after tick 0) with a target
@@ -10,7 +10,9 @@ play exactly as without it. It subscribes to the world, so `afford team --await 
 starts tick 0 only once it is there.
 
 impostor (node `impostor`): answers every /ROBOT/pose with a "stay" command on
-/ROBOT/cmd_vel, stamped with its tick: a node that tries to take the robot over.
+/ROBOT/cmd_vel, stamped with its tick: a node that tries to take the robot over. Given
+ALL, it also subscribes to the rest of the world (unread), so that `await_subscribers`
+can hold tick 0 until it is there.
 """
 
 from __future__ import annotations
@@ -62,10 +64,15 @@ class Garbage(Node):
 
 
 class Impostor(Node):
-    def __init__(self, robot: str):
+    def __init__(self, robot: str, robots: list[str] = ()):
         super().__init__("impostor")
         self.pub = self.create_publisher(TwistStamped, topics.CMD_VEL.path(robot), ros_io.writer_qos(topics.CMD_VEL))
         self.create_subscription(PoseStamped, topics.POSE.path(robot), self.on_pose, ros_io.reader_qos(topics.POSE))
+        if robots:
+            self.create_subscription(Clock, topics.CLOCK.path(), lambda msg: None, ros_io.reader_qos(topics.CLOCK))
+            self.create_subscription(PointCloud2, topics.TARGETS.path(), lambda msg: None, ros_io.reader_qos(topics.TARGETS))
+        for name in (n for n in robots if n != robot):
+            self.create_subscription(PoseStamped, topics.POSE.path(name), lambda msg: None, ros_io.reader_qos(topics.POSE))
         self.sent = 0
 
     def on_pose(self, msg: PoseStamped) -> None:
@@ -84,10 +91,12 @@ def main(argv=None) -> int:
     g.add_argument("--per-tick", type=int, default=1)
     i = kinds.add_parser("impostor")
     i.add_argument("robot")
+    i.add_argument("robots", nargs="?", default="", help="every robot, comma separated (to be awaited)")
     args = ap.parse_args(argv)
     rclpy.init(args=None)
     garbage = args.kind == "garbage"
-    node = Garbage(args.pose_robot, args.capability_robot, args.robots.split(","), args.per_tick) if garbage else Impostor(args.robot)
+    everyone = [n for n in args.robots.split(",") if n]
+    node = Garbage(args.pose_robot, args.capability_robot, everyone, args.per_tick) if garbage else Impostor(args.robot, everyone)
     try:
         ros_io.spin_until([node], lambda: False)
     except KeyboardInterrupt:
