@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, afford
+from conftest import REPO, afford, afford_here
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
@@ -101,7 +101,7 @@ def test_team_bag_is_rosbag2_that_other_readers_open(team_bag):
     assert json.loads(values["visits"]) == result["visits"]
     assert int(values["steps"]) == result["steps"] and int(values["makespan"]) == result["makespan"]
 
-    info = afford("bag", "info", str(bag), "--json", str(bag.parent / "info.json"), env=dict(os.environ))
+    info = afford_here("bag", "info", str(bag), "--json", str(bag.parent / "info.json"))
     assert info.returncode == 0, info.stderr
     assert "/world/targets" in info.stdout and "reliable, latched, depth 1" in info.stdout
     done = f"{result['targets_completed']}/{result['targets_total']} targets"
@@ -169,27 +169,26 @@ def test_recorded_inputs_replayed_through_the_world_reproduce_the_summary(team_b
 
 def test_counterfactual_replay(team_bag, tmp_path):
     bag, result = team_bag
-    env = dict(os.environ)
-    same = afford("replay", str(bag), "--as", "robot_0", "--policy", "affordance", "--json", str(tmp_path / "s.json"), env=env)
+    same = afford_here("replay", str(bag), "--as", "robot_0", "--policy", "affordance", "--json", str(tmp_path / "s.json"))
     assert same.returncode == 0, same.stderr
     data = json.loads((tmp_path / "s.json").read_text())
     # The policy the robot ran, on the rebuilt inputs: every decision and affordance agrees.
     assert data["decisions"] >= result["steps"] and data["differences"] == 0
     assert data["affordance_max_abs_error"] < 1e-6
     assert "0 of" in same.stdout
-    greedy = afford("replay", str(bag), "--as", "robot_1", "--policy", "greedy", "--json", str(tmp_path / "s.json"), env=env)
+    greedy = afford_here("replay", str(bag), "--as", "robot_1", "--policy", "greedy", "--json", str(tmp_path / "s.json"))
     assert greedy.returncode == 0 and json.loads((tmp_path / "s.json").read_text())["differences"] == 0
     differing = 0
     for k in range(5):
-        other = afford("replay", str(bag), "--as", f"robot_{k}", "--policy", "greedy", "--json", str(tmp_path / "g.json"), env=env)
+        other = afford_here("replay", str(bag), "--as", f"robot_{k}", "--policy", "greedy", "--json", str(tmp_path / "g.json"))
         assert other.returncode == 0, other.stderr
         g = json.loads((tmp_path / "g.json").read_text())
         differing += g["differences"]
         assert all((r["recorded"] != r["counterfactual"]) == r["differs"] for r in g["ticks"])
     assert differing > 0  # greedy chases other targets than the affordance heuristic did
-    bad = afford("replay", str(bag), "--as", "robot_9", "--policy", "greedy", env=env)
+    bad = afford_here("replay", str(bag), "--as", "robot_9", "--policy", "greedy")
     assert bad.returncode == 2 and "no /robot_9/pose" in bad.stderr and "robot_0" in bad.stderr
-    bad = afford("replay", str(bag), "--as", "robot_0", "--policy", "nonsense", env=env)
+    bad = afford_here("replay", str(bag), "--as", "robot_0", "--policy", "nonsense")
     assert bad.returncode == 2 and "unknown policy 'nonsense'" in bad.stderr
 
 
@@ -197,13 +196,12 @@ def test_render_png_and_gif(team_bag, tmp_path):
     from PIL import Image
 
     bag, result = team_bag
-    env = dict(os.environ)
     for args, out in (
         ((str(bag),), tmp_path / "bag.png"),
         ((str(bag),), tmp_path / "bag.gif"),
         ((str(bag.parent / "scenario.json"), "--team", str(bag.parent / "team.yaml"), "--tick", "6"), tmp_path / "scenario.gif"),
     ):
-        proc = afford("render", *args, "--out", str(out), env=env)
+        proc = afford_here("render", *args, "--out", str(out))
         assert proc.returncode == 0, proc.stderr
         with Image.open(out) as im:
             assert im.size[0] > 300 and im.size[1] > 300
@@ -212,13 +210,13 @@ def test_render_png_and_gif(team_bag, tmp_path):
             assert frames == result["steps"] + 1
         if out.name == "scenario.gif":
             assert frames == 7
-    mp4 = afford("render", str(bag), "--out", str(tmp_path / "x.mp4"), env=env)
+    mp4 = afford_here("render", str(bag), "--out", str(tmp_path / "x.mp4"))
     assert mp4.returncode == 0, mp4.stderr  # imageio-ffmpeg is pinned
     import imageio.v2 as imageio
 
     with imageio.get_reader(tmp_path / "x.mp4") as video:
         assert sum(1 for _ in video) == result["steps"] + 1
-    bad = afford("render", str(bag), "--out", str(tmp_path / "x.jpg"), env=env)
+    bad = afford_here("render", str(bag), "--out", str(tmp_path / "x.jpg"))
     assert bad.returncode == 2 and ".png, .gif or .mp4" in bad.stderr
 
 
@@ -309,11 +307,10 @@ def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_pat
 def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
     from afford_bringup.bags.format import BagWriter, TopicInfo
 
-    env = dict(os.environ)
     bag, _ = team_bag
 
     def fails(*args, says):
-        proc = afford(*args, env=env)
+        proc = afford_here(*args)
         assert proc.returncode == 2, proc.stdout + proc.stderr
         assert "Traceback" not in proc.stderr and proc.stderr.count("afford: error:") == 1, proc.stderr
         assert says in proc.stderr, proc.stderr
@@ -331,7 +328,7 @@ def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
     writer.add_topic(TopicInfo("/thing", "fake_msgs/msg/Thing", [], "RIHS01_" + "0" * 64, "int32 value\n"))
     writer.write("/thing", b"\x00\x01\x00\x00\x07\x00\x00\x00", 1_000_000_000)
     writer.close()
-    info = afford("bag", "info", str(strange), env=env)  # inspecting it is fine
+    info = afford_here("bag", "info", str(strange))  # inspecting it is fine
     assert info.returncode == 0 and "fake_msgs/msg/Thing" in info.stdout
     fails("replay", str(strange), says="unknown message type fake_msgs/msg/Thing")
     fails("replay", str(bag), "--topics", "/nothing_like_this", "/nor/*/this", says="matches no topic")
@@ -467,7 +464,7 @@ def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
     assert reader.topics["/cbba/bids"].count > 0
     robots = load_team(config).robots
     for name in ("robot_0", "robot_1", "robot_3"):
-        cf = afford("replay", str(bag), "--as", name, "--policy", robots[name].policy, "--json", str(tmp_path / "cf.json"), env=ros_env)
+        cf = afford_here("replay", str(bag), "--as", name, "--policy", robots[name].policy, "--json", str(tmp_path / "cf.json"))
         assert cf.returncode == 0, cf.stderr
         data = json.loads((tmp_path / "cf.json").read_text())
         assert data["decisions"] > 0 and data["differences"] == 0, (name, robots[name].policy)
@@ -477,7 +474,7 @@ def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
     from afford_bringup.bags.counterfactual import rescore
     from afford_bringup.bags.format import episode_summaries
 
-    drawn = afford("render", str(bag), "--out", str(tmp_path / "g.png"), env=ros_env)
+    drawn = afford_here("render", str(bag), "--out", str(tmp_path / "g.png"))
     assert drawn.returncode == 0, drawn.stderr
     assert Image.open(tmp_path / "g.png").size[0] > 300
     (recorded,) = episode_summaries(reader)

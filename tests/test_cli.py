@@ -26,7 +26,7 @@ def test_scenario_then_solve_round_trip(tmp_path):
     assert data == generate_continuous(4, 6, seed=9).to_dict()
     results = {}
     for planner in ("greedy", "affordance"):
-        solved = afford("solve", str(out), "--planner", planner, "--json", str(tmp_path / f"{planner}.json"), env=ENV)
+        solved = afford_here("solve", str(out), "--planner", planner, "--json", str(tmp_path / f"{planner}.json"))
         assert solved.returncode == 0, solved.stderr
         results[planner] = json.loads((tmp_path / f"{planner}.json").read_text())
     for r in results.values():

@@ -30,7 +30,7 @@ def test_scenario_then_every_planner_solves_it(tmp_path):
     results = {}
     for planner in ("greedy", "affordance", "cbba", "sga", "exact"):
         out = tmp_path / f"{planner}.json"
-        proc = afford("solve", scenario, "--planner", planner, "--time-limit", "20", "--json", str(out), env=ENV)
+        proc = afford_here("solve", scenario, "--planner", planner, "--time-limit", "20", "--json", str(out))
         assert proc.returncode == 0, proc.stderr
         r = json.loads(out.read_text())
         for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits", "completed", "total", "travel", "plan_time_s"):
@@ -53,7 +53,7 @@ def test_team_config_mixes_planners_in_solve(tmp_path):
         f"scenario: {scenario}\ndefault: {{policy: cbba}}\nrobots:\n  robot_1: {{policy: greedy}}\n  robot_2: {{policy: affordance}}\n"
     )
     out = tmp_path / "r.json"
-    proc = afford("solve", scenario, "--team", str(team), "--json", str(out), env=ENV)
+    proc = afford_here("solve", scenario, "--team", str(team), "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     r = json.loads(out.read_text())
     assert r["completed"] == 5 and r["messages"] == r["rounds"]  # one CBBA agent: one message a round
