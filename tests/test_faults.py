@@ -354,7 +354,8 @@ def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
     """10% of pose, capability and command messages lost: a lockstep team (a dropped command
     costs a deadline) completes its episode; so do a lockstep team whose messages all come
     2 ticks late (the answer at tick t is the one to t - 2) and a realtime one with 20% lost
-    and 2 ticks of delay on top."""
+    and 2 ticks of delay on top. Composed in one process (the links are the nodes' own, in
+    either layout; the faults table plays them in processes)."""
     from afford_bringup.launch.launcher import run_team
     from afford_bringup.launch.team_config import parse
 
@@ -363,7 +364,7 @@ def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
                             ({"mode": "realtime", "rate_hz": 10}, {"drop": 0.2, "delay_ticks": 2, "seed": 4})):  # fmt: skip
         config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300}, "stepping": stepping,
                         "links": links, "default": {"teammate_wait_s": 0.1}}, source="loss test")  # fmt: skip
-        result = run_team(config, run_dir=tmp_path / f"{stepping['mode']}{len(links)}")
+        result = run_team(config, single_process=True, run_dir=tmp_path / f"{stepping['mode']}{len(links)}")
         assert result["targets_completed"] == result["targets_total"], (stepping, result)
         assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks
 
