@@ -50,7 +50,15 @@ def test_readme_live_swap_as_written(ros_env):
         assert team.poll() is None  # the team is still running: swaps do not stop it
     finally:
         os.killpg(team.pid, signal.SIGINT)  # the user's Ctrl-C instead of waiting out the minute
-        out, err = team.communicate(timeout=60)
+        try:
+            out, err = team.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # once in CI: say where the launcher was (its SIGUSR1 stack dump)
+            os.kill(team.pid, signal.SIGUSR1)
+            time.sleep(2)
+            tree = subprocess.run(["ps", "-eo", "pid,pgid,stat,etime,args"], capture_output=True, text=True).stdout
+            os.killpg(team.pid, signal.SIGKILL)
+            out, err = team.communicate(timeout=30)
+            raise AssertionError(f"the team did not stop within 60 s of Ctrl-C\n{err[-6000:]}\n{tree[-4000:]}") from None
     assert team.returncode == 130 and "afford: interrupted" in err and "Traceback" not in err, err
     assert set(glob.glob("/tmp/afford_team_*")) <= temp_before  # its temporary run folder is gone
 

@@ -17,6 +17,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 SHM = Path("/dev/shm")
@@ -96,13 +97,15 @@ class NodeProcesses:
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
 
     def stop(self) -> None:
-        """Stop every child (all interrupted at once, then each waited for)."""
+        """Stop every child: all interrupted at once, and whatever is left after one
+        GRACE_S in all killed (a wait per child could add up to GRACE_S each)."""
         for p in self.procs.values():
             if p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + GRACE_S
         for p in self.procs.values():
-            stop_group(p)
+            stop_group(p, grace_s=max(0.0, deadline - time.monotonic()))
         for log in self._logs:
             log.close()
         self._logs = []
