@@ -54,10 +54,11 @@ def _iterations(trainer, iterations: int) -> dict:
 
 
 def _one_run(args_tuple) -> dict:
-    import torch
-
-    torch.set_num_threads(1)
     from argparse import Namespace
+
+    from afford_bringup.worker_threads import one_torch_thread
+
+    one_torch_thread()
 
     from policies.mappo_train import Trainer
 
@@ -73,7 +74,7 @@ def _one_run(args_tuple) -> dict:
 def _side_by_side(args, workers: int) -> dict:
     import multiprocessing
 
-    from afford_bringup.study.runner import one_omp_thread
+    from afford_bringup.worker_threads import one_omp_thread
 
     context = multiprocessing.get_context("spawn")
     with one_omp_thread(), context.Pool(workers) as pool:

@@ -9,6 +9,7 @@ verbs without ROS run without rclpy.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import faulthandler
 import importlib
 import os
@@ -52,7 +53,8 @@ def _interrupt(*_):
 
 def main(argv=None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops a run like Ctrl-C
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where it is, on stderr
+    with contextlib.suppress(AttributeError, ValueError, OSError):  # no real stderr (embedded): no dump
+        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)  # `kill -USR1 PID`: where it is
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

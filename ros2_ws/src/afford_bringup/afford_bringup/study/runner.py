@@ -12,36 +12,15 @@ each run's own training time (rollouts and updates, not evaluations) on one core
 
 from __future__ import annotations
 
-import contextlib
 import json
 import multiprocessing
-import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
+from afford_bringup.worker_threads import one_omp_thread, one_torch_thread
+
 from .plan import Run, Settings, runs
-
-
-@contextlib.contextmanager
-def one_omp_thread():
-    """The spawned children must not each start a thread per core (OMP reads this at
-    import); the caller's environment is restored afterwards."""
-    before = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop("OMP_NUM_THREADS", None)
-        else:
-            os.environ["OMP_NUM_THREADS"] = before
-
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _train(run: Run, settings: Settings, folder: str) -> str:
@@ -122,7 +101,7 @@ def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run]
         bar = tqdm(total=total, unit="env step", dynamic_ncols=True, desc="training")
         bar.update(sum(min(_trained(r, folder), r.steps) for r in plan))
     context = multiprocessing.get_context("spawn")
-    with one_omp_thread(), ProcessPoolExecutor(settings.workers, mp_context=context, initializer=_one_thread) as pool:
+    with one_omp_thread(), ProcessPoolExecutor(settings.workers, mp_context=context, initializer=one_torch_thread) as pool:
         training = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
         pending = dict(training)
         pending |= {pool.submit(_test, r, settings, str(folder)): r for r in to_test if r not in to_train}

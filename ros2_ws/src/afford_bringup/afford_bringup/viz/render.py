@@ -12,6 +12,7 @@ imageio-ffmpeg's bundled ffmpeg). No ROS here.
 
 from __future__ import annotations
 
+import functools
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +45,12 @@ class Episode:
     frames: list[Frame]
     title: str
     grid: object = None  # sim_node.grid.GridMap of a grid world
+
+    @functools.cached_property
+    def reach(self) -> float:
+        """Half the side of a view that holds the arena and everything the episode visits
+        (an open mpe world goes past it), the same for every frame."""
+        return max(1.0, *(float(np.abs(np.concatenate([f.positions, f.target_positions])).max()) for f in self.frames))
 
 
 def _grid_of(dynamics):
@@ -159,7 +166,7 @@ def draw(ax, ep: Episode, k: int) -> None:
     ax.clear()
     if ep.grid is None:
         # The arena, or all the episode visits in an open (mpe) world.
-        reach = max(1.0, *(float(np.abs(np.concatenate([fr.positions, fr.target_positions])).max()) for fr in ep.frames))
+        reach = ep.reach
         ax.set_xlim(-reach - 0.05, reach + 0.05)
         ax.set_ylim(-reach - 0.05, reach + 0.05)
         ax.grid(alpha=0.2)
