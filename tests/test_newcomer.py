@@ -31,9 +31,12 @@ def test_readme_live_swap_as_written(ros_env):
     assert team_line.endswith("&") and last == "wait" and all(s.startswith("afford policy") for s in swaps)
     env = _shell_env(ros_env)
     temp_before = set(glob.glob("/tmp/afford_team_*"))
+    # SIGINT at its default, as in the user's interactive shell: pytest run from a script in
+    # the background ignores SIGINT, and the launcher would inherit that (the CI rehearsal).
     team = subprocess.Popen(
         ["bash", "-c", team_line.removesuffix("&").strip()], env=env, cwd=REPO, text=True,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     try:
         for line in swaps:

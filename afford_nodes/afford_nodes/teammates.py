@@ -55,15 +55,16 @@ class TeamModel:
         self.stale_ticks = stale_ticks
         self.mates: dict[str, Teammate] = {}
         self._scan: tuple[int, int] | None = None  # (tick, k): waits(tick) found mates before the k-th done
+        self._order: tuple[Teammate, ...] | None = None  # the mates as waits() scans them, kept until one comes or goes
 
     def discover(self, name: str, tick: int) -> None:
         if name != self.ego and name not in self.mates:
             self.mates[name] = Teammate(name, seen_at=max(tick, 0))
-            self._scan = None
+            self._scan = self._order = None
 
     def forget(self, name: str) -> None:
         self.mates.pop(name, None)
-        self._scan = None
+        self._scan = self._order = None
 
     def set_capability(self, name: str, value: float) -> None:
         if name in self.mates:
@@ -117,7 +118,9 @@ class TeamModel:
         stopped: a mate that is done at a tick stays done until a pose of another tick comes
         (set_pose then starts the scan again), and a robot scans its teammates about once a
         tick instead of once per message (N^2 a tick, which made 50 robots O(N^3))."""
-        mates = list(self.mates.values())
+        if self._order is None:
+            self._order = tuple(self.mates.values())  # not a copy per message: N of them a tick
+        mates = self._order
         k = self._scan[1] if self._scan is not None and self._scan[0] == tick else 0
         while k < len(mates) and not self._awaited(mates[k], tick):
             k += 1

@@ -39,6 +39,13 @@ class QoS:
         return ", ".join(parts + [f"depth {self.depth}"])
 
 
+@functools.cache
+def _instance(pattern: str, robot: str) -> str:
+    """A per-robot topic's name for one robot, formed once (a robot node asks for each
+    teammate's on every message it gets: thousands a tick in a 50-robot container)."""
+    return pattern.replace(ROBOT, robot.strip("/"))
+
+
 @dataclass(frozen=True)
 class Topic:
     name: str  # "/clock", or a per-robot pattern "/{robot}/pose"
@@ -62,7 +69,7 @@ class Topic:
         if self.per_robot:
             if not robot:
                 raise ValueError(f"{self.name} needs a robot name")
-            return self.name.replace(ROBOT, robot.strip("/"))
+            return _instance(self.name, robot)
         return self.name
 
     def robot_of(self, name: str) -> str | None:

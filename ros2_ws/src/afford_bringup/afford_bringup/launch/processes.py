@@ -42,8 +42,12 @@ def ros_environment(python_path: list[str] | None = None) -> dict[str, str]:
 
 
 def die_with_parent() -> None:
-    """preexec_fn of a child: its own process group, and SIGTERM when the parent dies."""
+    """preexec_fn of a child: its own process group, SIGTERM when the parent dies, and
+    SIGINT at its default, which is how the launcher stops it. A launcher started in the
+    background by a script ignores SIGINT (POSIX shells do that to background jobs), and
+    its children would inherit that: every stop would wait out the grace and SIGKILL."""
     os.setpgrp()
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
