@@ -275,12 +275,15 @@ def test_a_robot_that_joins_late_takes_up_targets(ros_env):
     of the six targets of seed 0 need it, and the team completes all six."""
     from afford_bringup.launch.faults import FAULTS, run_fault, victim
 
-    config = _team(seed=0, rate_hz=10.0)
+    config = _team(seed=0)
     robot = victim(config, None)
     needed = [t for t in config.scenario.targets if t.requirement > sorted(r.capability for r in config.scenario.robots)[-2]]
     assert len(needed) == 4
     row = run_fault(config, FAULTS["late"], 0, robot, 5)
-    assert [what for _, who, what in row["robot_events"] if who == robot] == ["joined"], row
+    # Joined, and in the team at the end: a process that has just started may miss its
+    # first ticks on a loaded machine (CI once saw joined, lost, back at 10 Hz).
+    events = [what for _, who, what in row["robot_events"] if who == robot]
+    assert events[0] == "joined" and events[-1] in ("joined", "back"), row
     assert row["targets_completed"] == 6, row
 
 
