@@ -28,11 +28,14 @@ nearest other able robot, the fraction of robots able): the ablation of docs/map
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 from sim_node.errors import ConfigError
-from sim_node.rewards import RewardConfig
 
 from .affordance_params import DELTA, RHO
+
+if TYPE_CHECKING:  # sim_node.rewards imports torch; the CLI reads TrainConfig's defaults without it
+    from sim_node.rewards import RewardConfig
 
 VARIANTS = {
     "baseline": ("baseline", False),
@@ -78,6 +81,8 @@ class TrainConfig:
         return VARIANTS[self.variant][0]
 
     def rewards(self) -> RewardConfig:
+        from sim_node.rewards import RewardConfig
+
         return RewardConfig(step_bonus=self.step_bonus, global_bonus=VARIANTS[self.variant][1], delta=self.delta)
 
     def validate(self) -> TrainConfig:

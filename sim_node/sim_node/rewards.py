@@ -17,10 +17,8 @@ Read exactly as written:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # imported where it runs: RewardConfig is read by the CLI, without torch
-    import torch
+import torch
 
 VISIT_RADIUS = 0.1  # delta: a robot closer than this to its closest affordable target visits it
 
@@ -57,8 +55,6 @@ def visit_and_reward(
     (rewards [B, N], winner [B, M] long: the robot completing each target this step, -1
     if none, new visited, new credit). Inputs are not modified.
     """
-    import torch
-
     n = capabilities.shape[1]
     affordable = capabilities.unsqueeze(-1) >= requirements.unsqueeze(1)  # [B, N, M]
     masked = torch.where(affordable, distances, torch.full_like(distances, torch.inf))

@@ -32,6 +32,17 @@ from std_msgs.msg import Float32
 from sim_node import messages, ros_io, topics
 
 
+def _hear_the_world(node: Node, robots: list[str], on_clock=None, on_pose: dict | None = None) -> None:
+    """Subscribe `node` to /clock, the targets and every robot's pose, what the simulator's
+    `await_subscribers` asks of a node before tick 0; topics without a callback are unread."""
+    on_pose = on_pose or {}
+    node.create_subscription(Clock, topics.CLOCK.path(), on_clock or (lambda msg: None), ros_io.reader_qos(topics.CLOCK))
+    node.create_subscription(PointCloud2, topics.TARGETS.path(), lambda msg: None, ros_io.reader_qos(topics.TARGETS))
+    for name in robots:
+        callback = on_pose.get(name, lambda msg: None)
+        node.create_subscription(PoseStamped, topics.POSE.path(name), callback, ros_io.reader_qos(topics.POSE))
+
+
 class Garbage(Node):
     def __init__(self, pose_robot: str, capability_robot: str, robots: list[str], per_tick: int = 1):
         super().__init__("garbage")
@@ -40,10 +51,7 @@ class Garbage(Node):
         self.pub_pose = self.create_publisher(PoseStamped, topics.POSE.path(pose_robot), ros_io.writer_qos(topics.POSE))
         self.pub_cap = self.create_publisher(Float32, topics.CAPABILITY.path(capability_robot), ros_io.writer_qos(topics.CAPABILITY))
         self.pub_cmd = self.create_publisher(TwistStamped, topics.CMD_VEL.path(pose_robot), ros_io.writer_qos(topics.CMD_VEL))
-        self.create_subscription(Clock, topics.CLOCK.path(), self.on_clock, ros_io.reader_qos(topics.CLOCK))
-        self.create_subscription(PointCloud2, topics.TARGETS.path(), lambda msg: None, ros_io.reader_qos(topics.TARGETS))
-        for name in robots:
-            self.create_subscription(PoseStamped, topics.POSE.path(name), lambda msg: None, ros_io.reader_qos(topics.POSE))
+        _hear_the_world(self, robots, on_clock=self.on_clock)
         self.sent = 0
 
     def on_clock(self, msg: Clock) -> None:
@@ -67,12 +75,10 @@ class Impostor(Node):
     def __init__(self, robot: str, robots: list[str] = ()):
         super().__init__("impostor")
         self.pub = self.create_publisher(TwistStamped, topics.CMD_VEL.path(robot), ros_io.writer_qos(topics.CMD_VEL))
-        self.create_subscription(PoseStamped, topics.POSE.path(robot), self.on_pose, ros_io.reader_qos(topics.POSE))
-        if robots:
-            self.create_subscription(Clock, topics.CLOCK.path(), lambda msg: None, ros_io.reader_qos(topics.CLOCK))
-            self.create_subscription(PointCloud2, topics.TARGETS.path(), lambda msg: None, ros_io.reader_qos(topics.TARGETS))
-        for name in (n for n in robots if n != robot):
-            self.create_subscription(PoseStamped, topics.POSE.path(name), lambda msg: None, ros_io.reader_qos(topics.POSE))
+        if robots:  # awaitable: the whole world, its victim's pose answered
+            _hear_the_world(self, sorted(set(robots) | {robot}), on_pose={robot: self.on_pose})
+        else:
+            self.create_subscription(PoseStamped, topics.POSE.path(robot), self.on_pose, ros_io.reader_qos(topics.POSE))
         self.sent = 0
 
     def on_pose(self, msg: PoseStamped) -> None:
