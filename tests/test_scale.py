@@ -58,6 +58,27 @@ def test_act_one_is_the_robots_action_of_act(policy):
         assert mine == team
 
 
+@pytest.mark.parametrize("policy", ["greedy", "affordance"])
+def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
+    """A container decides the robots it brings due together (TeamView.stack, act_rows):
+    the same actions and published affordances as each robot's batch-1 decision."""
+    from policies.base import team_affordance
+
+    p = make_policy(policy, {})
+    assert p.batch_key() == make_policy(policy, {}).batch_key() is not None
+    for seed in range(12):
+        egos = [(5 * k + seed) % 9 for k in range(6)]
+        views = [random_view(9, 14, 1000 * seed + k) for k in range(6)]
+        alone = [p.act_one(v, e) for v, e in zip(views, egos)]
+        alone_aff = torch.cat([team_affordance(v, ego=torch.tensor([e]))[:, 0] for v, e in zip(views, egos)])
+        stacked = TeamView.stack([random_view(9, 14, 1000 * seed + k) for k in range(6)])  # fresh: no shared cache
+        together = p.act_rows(stacked, torch.tensor(egos)).tolist()
+        assert together == alone
+        assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)
+    assert make_policy("affordance", {"rho": 1.0}).batch_key() != make_policy("affordance", {}).batch_key()
+    assert make_policy("mappo", {"checkpoint": CKPT}).batch_key() is None  # not batched (yet): decides alone
+
+
 def test_poses_read_in_place_equal_the_deserialized_ones():
     from rclpy.serialization import serialize_message
 
@@ -105,14 +126,14 @@ def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
     config = write_config(tmp_path, {
         "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21}, "episodes": 2,
         "stepping": {"mode": "lockstep", "deadline_s": 2.0}, "robots": {"robot_1": {"policy": "greedy"}},
-        "composition": {"robots_per_process": 2},
+        "composition": {"robots_per_process": 3},
     })  # fmt: skip
     result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(tmp_path / "run"))
-    for ros, ref in zip(result["episodes"], in_process_episodes(config)):
+    for ros, ref in zip(result["episodes"], in_process_episodes(config)):  # decisions taken together, a greedy among them
         assert (ros["visits"], ros["steps"]) == (ref["visits"], ref["steps"])
         assert sum(ros["missed_deadlines"].values()) == 0
     logs = sorted(p.name for p in (tmp_path / "run").glob("*.log"))
-    assert logs == ["container_robot_0-robot_1.log", "container_robot_2-robot_3.log", "container_robot_4.log", "sim.log"]
+    assert logs == ["container_robot_0-robot_2.log", "container_robot_3-robot_4.log", "sim.log"]
 
 
 def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):

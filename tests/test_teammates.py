@@ -76,3 +76,26 @@ def test_forget():
     m.forget("robot_1")
     m.set_pose("robot_1", 0, 0.0, 0.0)  # a late message from a teammate that left
     assert m.mates == {}
+
+
+def test_evidence_lowers_the_belief_of_a_mate_that_stands_on_a_target_it_claims():
+    import numpy as np
+
+    from sim_node.messages import Targets
+
+    m = TeamModel("robot_0")
+    for name, cap, (x, y) in [("robot_1", 0.9, (0.0, 0.0)), ("robot_2", 0.9, (0.5, 0.5)), ("robot_3", 0.2, (0.0, 0.0)),
+                              ("robot_4", 0.9, (1.0, 1.0)), ("robot_5", 0.9, (0.0, 0.3))]:  # fmt: skip
+        m.discover(name, 0)
+        m.set_capability(name, cap)
+        m.set_pose(name, 4, x, y)
+    targets = Targets(
+        4, np.array([[0.0, 0.01], [1.0, 1.0], [0.0, 0.5]], np.float32), np.array([0.5, 0.5, 0.5], np.float32),
+        np.array([False, True, False]), np.array([-1, 2, -1]),
+    )  # fmt: skip
+    # robot_1 on target 0 it affords, unvisited: caught; robot_2 and robot_5 too far from theirs;
+    # robot_3 does not claim it (0.2 < 0.5); robot_4 stands on a visited one
+    lowered = m.observe(targets, visit_radius=0.05)
+    assert [name for name, _ in lowered] == ["robot_1"]
+    assert lowered[0][1] == float(np.nextafter(np.float32(0.5), np.float32(0))) == m.mates["robot_1"].believed
+    assert m.mates["robot_2"].believed == 0.9 and m.observe(targets._replace(tick=5), 0.05) == []  # poses of another tick

@@ -21,8 +21,10 @@ the old policy keeps running.
 
 from __future__ import annotations
 
+import array
 import sys
 
+import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -75,6 +77,7 @@ class RobotNode(Node):
         self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
         self._now = 0
         self._pose_topic = topics.pose_topic(self._value("pose_reliability"))
+        self._world_subs: list = []  # what unsubscribes its own pose and the targets
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
 
@@ -83,6 +86,7 @@ class RobotNode(Node):
         self._prev_pose: tuple[int, float, float] | None = None
         self._acted_tick = -1
         self._wait_tick = -1  # tick whose teammate wait has run out
+        self._waiting = False  # the wait timer runs
         self._mate_subs: dict[str, list] = {}
         self._links: dict[str, ExchangeLink] = {}
         self._pending = None
@@ -94,10 +98,12 @@ class RobotNode(Node):
         self._pub_cmd = pub(TwistStamped, topics.CMD_VEL)
         self._pub_aff = pub(Float32MultiArray, topics.AFFORDANCE)
         # Poses come raw and are read in place (ros_io.read_raw_pose): N^2 of them per tick.
-        self.create_subscription(
-            PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic), raw=True
-        )
-        self.create_subscription(PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS))
+        self._world_subs = [
+            self._subscribe(
+                PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic), raw=True
+            ),
+            self._subscribe(PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS)),
+        ]
         # What each world kind tells its robots (a grid's map); continuous until one arrives.
         self._dynamics = ContinuousDynamics
         self._motion = OwnMotion(self._dynamics)  # its own motion over a slow link
@@ -125,10 +131,11 @@ class RobotNode(Node):
     def destroy_node(self) -> None:
         if self._hub is not None:
             self._hub.leave(self)
-        for unsubscribers in self._mate_subs.values():
+        for unsubscribers in [*self._mate_subs.values(), self._world_subs]:
             for unsubscribe in unsubscribers:
                 unsubscribe()
         self._mate_subs.clear()
+        self._world_subs.clear()
         super().destroy_node()
 
     def _publisher(self, msg_type, topic: topics.Topic):
@@ -182,11 +189,11 @@ class RobotNode(Node):
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             self._mate_subs[name] = [
-                self._subscribe_mate(
+                self._subscribe(
                     Float32, topics.CAPABILITY.path(name), lambda msg, n=name: self._on_mate_capability(n, msg),
                     ros_io.reader_qos(topics.CAPABILITY),
                 ),
-                self._subscribe_mate(
+                self._subscribe(
                     PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
                     ros_io.reader_qos(self._pose_topic), raw=True,
                 ),
@@ -198,9 +205,10 @@ class RobotNode(Node):
             self.get_logger().info(f"teammate {name} left at tick {tick}")
         self._refresh_world()
 
-    def _subscribe_mate(self, msg_type, topic: str, callback, qos, raw: bool = False):
-        """Subscribe to a teammate's topic, through the process's hub if it has one;
-        returns the function that unsubscribes."""
+    def _subscribe(self, msg_type, topic: str, callback, qos, raw: bool = False):
+        """Subscribe to a world or teammate topic, through the process's hub if it has one
+        (one subscription a process, and the decisions its messages bring due are taken
+        together: team_hub); returns the function that unsubscribes."""
         if self._hub is not None:
             return self._hub.subscribe(msg_type, topic, callback, qos, raw=raw)
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=raw)
@@ -239,13 +247,14 @@ class RobotNode(Node):
         except messages.MessageError as exc:
             self._warn.drop(topics.POSE.path(name), str(exc))
             return
-        topic = topics.POSE.path(name)
+        if self._radio.active:
+            self._via_radio(topics.POSE.path(name), tick, lambda: self._take_mate_pose(name, tick, x, y))
+        else:  # N^2 of these a tick: no closure, no topic name
+            self._take_mate_pose(name, tick, x, y)
 
-        def deliver():
-            self.model.set_pose(name, tick, x, y)
-            self._try_act()
-
-        self._via_radio(topic, tick, deliver)
+    def _take_mate_pose(self, name: str, tick: int, x: float, y: float) -> None:
+        self.model.set_pose(name, tick, x, y)
+        self._try_act()
 
     def _on_own_pose(self, data: bytes) -> None:
         try:
@@ -265,7 +274,7 @@ class RobotNode(Node):
 
     def _on_targets(self, msg: PointCloud2) -> None:
         try:
-            targets = messages.cloud_to_targets(msg)
+            targets = ros_io.read_targets(msg)
             self._check_same_targets(targets)
         except messages.MessageError as exc:
             self._warn.drop(topics.TARGETS.path(), str(exc))
@@ -312,7 +321,7 @@ class RobotNode(Node):
     # ------------------------------------------------------------------ deciding
 
     def _on_wait_over(self) -> None:
-        self._wait_timer.cancel()
+        self._stop_waiting()
         if self._pose is not None:
             self._wait_tick = self._pose[0]
             self._try_act()
@@ -323,17 +332,23 @@ class RobotNode(Node):
         tick = self._pose[0]
         if tick == self._acted_tick or self._targets.tick < tick:  # newer targets: a late own pose
             return
-        if tick == 0:
-            self._refresh_world()  # the graph may have changed since the last refresh
-        if self._describing - self._described:
-            return  # e.g. a grid world: wait for its map (latched, it comes)
         if self._wait_tick != tick and self.model.waits(tick):
-            if self._wait_timer.is_canceled():
+            if not self._waiting:
+                self._waiting = True
                 self._wait_timer.reset()
             return
-        self._wait_timer.cancel()
+        if tick == 0:
+            self._refresh_world()  # the graph may have changed since the last refresh (once it would act)
+        if self._describing - self._described:
+            return  # e.g. a grid world: wait for its map (latched, it comes)
+        self._stop_waiting()
         self._acted_tick = tick
         self._act(tick)
+
+    def _stop_waiting(self) -> None:
+        if self._waiting:  # (a flag: the timer's own check costs more, on every message)
+            self._waiting = False
+            self._wait_timer.cancel()
 
     def _act(self, tick: int) -> None:
         for name, belief in self.model.observe(self._targets, VISIT_RADIUS) if self._evidence else ():
@@ -366,9 +381,25 @@ class RobotNode(Node):
         return (at, x, y), (at - 1, px, py), targets, now
 
     def _command(self, tick: int, view, ego: int) -> None:
-        action = self._policy.act_one(view, ego)
-        aff = team_affordance(view, *self._published_affordance, ego=ego)[0, 0]
-        self._pub_aff.publish(Float32MultiArray(data=aff.tolist()))
+        if self._hub is not None and self._policy.batch_key() is not None:
+            self._hub.decide(self, tick, view, ego)  # with the other decisions this callback brought due
+            return
+        aff = team_affordance(view, *self._published_affordance, ego=torch.tensor([ego]))  # act_one's, where it computed one
+        self.answer(tick, self._policy.act_one(view, ego), aff[0, 0])
+
+    @property
+    def policy(self):
+        return self._policy
+
+    @property
+    def published_affordance(self) -> tuple[float, float]:
+        """(rho, delta) of the affordance it publishes."""
+        return self._published_affordance
+
+    def answer(self, tick: int, action: int, aff) -> None:
+        """Publish its decision for `tick`: the affordance vector and the command."""
+        # as float32 bytes: the message's list check costs more than the rest of publishing
+        self._pub_aff.publish(Float32MultiArray(data=array.array("f", aff.to(torch.float32).numpy().tobytes())))
         vx, vy = ACTIONS[action].tolist()
         self._motion.command(tick, vx, vy)
         self._pub_cmd.publish(messages.make_command(tick, vx, vy))

@@ -8,6 +8,13 @@ them instead: the hub holds one subscription per teammate topic (on its own node
 asked for the topic, in the order they asked. The robots still hear only what the
 contract gives them: their teammates' pose and capability topics.
 
+Its robots hear their own pose and the targets through it too, so every message of a tick
+comes into the process once, and the decisions a message brings due (in lockstep, the
+last pose of a tick completes most robots' views at once) are taken together at the end
+of its fan-out, one batched computation for the robots whose policies allow it
+(Policy.batch_key; batched_decisions.py): the same actions, a fraction of the small-tensor
+overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
+
 The hub also looks for teammates for all its robots at once (one graph look, then every
 robot's refresh in the same callback), so when the hub subscribes to a teammate every
 robot of the process has taken it into its team: the simulator's start check, which
@@ -25,6 +32,8 @@ from rclpy.qos import DurabilityPolicy
 
 from sim_node import topics
 
+from .batched_decisions import Decision, decide_together
+
 _names = itertools.count()
 
 
@@ -39,6 +48,8 @@ class TeamHub:
         self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
         self._latched: dict[tuple, object] = {}  # latched topics: the last message, for robots that ask later
+        self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
+        self._due: list[Decision] = []  # decisions brought due by the fan-out under way
 
     def join(self, robot) -> None:
         """A robot node of this process: its teammates are looked for with the others'."""
@@ -75,11 +86,28 @@ class TeamHub:
 
         return unsubscribe
 
+    def decide(self, robot, tick: int, view, ego: int) -> None:
+        """Robot node `robot` is to answer `tick` from `view` (its row `ego`): at the end of
+        the fan-out under way, with the others it brings due; at once outside one."""
+        self._due.append(Decision(robot, tick, view, ego))
+        if not self._fanning_out:
+            self._decide_due()
+
     def _fan_out(self, key: tuple, msg, latched: bool) -> None:
         if latched:
             self._latched[key] = msg
-        for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
-            callback(msg)
+        self._fanning_out += 1
+        try:
+            for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
+                callback(msg)
+        finally:
+            self._fanning_out -= 1
+        if not self._fanning_out and self._due:
+            self._decide_due()
+
+    def _decide_due(self) -> None:
+        due, self._due = self._due, []
+        decide_together([d for d in due if d.robot in self._robots])  # not one that left on the way
 
 
 def _qos_key(qos) -> tuple:

@@ -88,12 +88,15 @@ class TeamModel:
         xy = np.array([(m.x, m.y) for m in mates], dtype=targets.positions.dtype)  # the float32 of before
         d = np.hypot(targets.positions[None, :, 0] - xy[:, :1], targets.positions[None, :, 1] - xy[:, 1:])  # [K, M]
         closest = d.argmin(axis=1)
+        requirement = targets.requirements[closest].astype(np.float32)
+        believed = np.array([m.believed for m in mates], dtype=np.float64).astype(np.float32)
+        dist = d[np.arange(len(mates)), closest].astype(np.float64)  # compared in double, as Python floats were
+        caught = (dist < visit_radius) & ~targets.visited[closest] & (believed >= requirement)
         lowered = []
-        for m, j, dist in zip(mates, closest.tolist(), d[np.arange(len(mates)), closest].tolist()):
-            requirement = np.float32(targets.requirements[j])
-            if dist < visit_radius and not targets.visited[j] and np.float32(m.believed) >= requirement:
-                m.bound = float(np.nextafter(requirement, np.float32(0)))
-                lowered.append((m.name, m.bound))
+        for k in np.flatnonzero(caught).tolist():
+            m = mates[k]
+            m.bound = float(np.nextafter(requirement[k], np.float32(0)))
+            lowered.append((m.name, m.bound))
         return lowered
 
     def new_episode(self, tick: int = 0) -> None:

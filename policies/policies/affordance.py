@@ -43,7 +43,8 @@ def affordance(
     requirements [B, M] (> 0), visited [B, M] bool. `distances` [B, N, M] replaces the
     Euclidean robot-to-target distances (the grid world passes path lengths). `egos` [K]
     (row indices): only those robots' vectors, [B, K, M], the same numbers as their rows
-    of the full result at O(K N M) instead of O(N^2 M) (a robot node needs its own only).
+    of the full result at O(K N M) instead of O(N^2 M) (a robot node needs its own only);
+    [B, K]: rows per environment (the batch-1 views of several robot nodes, stacked).
     """
     if distances is None:
         distances = (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
@@ -54,21 +55,26 @@ def affordance(
     beta = cap / req  # [B, N, M]
     if egos is None:
         beta_e, dist_e, able_e = beta, distances, able
-        itself = torch.eye(n, dtype=torch.bool, device=beta.device)  # [i, m]
-    else:
+        itself = torch.eye(n, dtype=torch.bool, device=beta.device).view(1, n, n, 1)  # [1, i, m, 1]
+    elif egos.dim() == 1:
         beta_e, dist_e, able_e = beta[:, egos], distances[:, egos], able[:, egos]
-        itself = egos.view(-1, 1) == torch.arange(n, device=egos.device).view(1, -1)
+        itself = (egos.view(-1, 1) == torch.arange(n, device=egos.device).view(1, -1)).view(1, -1, n, 1)
+    else:
+        rows = egos.unsqueeze(-1).expand(-1, -1, beta.shape[-1])  # [B, K, M]
+        beta_e, dist_e, able_e = beta.gather(1, rows), distances.gather(1, rows), able.gather(1, rows)
+        itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, m, 1]
     alpha = beta_e / dist_e.clamp(min=delta)
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M].
     beta_i = beta_e.unsqueeze(2)
     beta_m = beta.unsqueeze(1)
     d_m = distances.unsqueeze(1)
-    near = (d_m < rho) & able.unsqueeze(1)
-    near = near & ~itself.view(1, *itself.shape, 1)
     scale = d_m / rho
-    factor = torch.where(beta_m > beta_i, scale * (beta_i / beta_m), scale * (1.0 + (beta_i - beta_m)))
-    alpha = alpha * torch.where(near, factor, torch.ones_like(factor)).prod(dim=2)
+    # (d_m / rho) * (beta_i / beta_m) or (d_m / rho) * (1 + (beta_i - beta_m)), in place on
+    # the [B, i, m, M] tensors (the same numbers, fewer of them: this is most of the cost)
+    factor = torch.where(beta_m > beta_i, beta_i / beta_m, (beta_i - beta_m).add_(1.0)).mul_(scale)
+    factor.masked_fill_(~((d_m < rho) & able.unsqueeze(1)), 1.0).masked_fill_(itself, 1.0)  # only near, able others
+    alpha = alpha * factor.prod(dim=2)
 
     alpha = torch.where(able_e & ~visited.unsqueeze(1), alpha, torch.zeros_like(alpha))
     total = alpha.sum(dim=-1, keepdim=True)

@@ -17,6 +17,7 @@ carries the exchange over ROS (afford_nodes.exchange_link), the same way for any
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Hashable
 from typing import ClassVar
 
 import torch
@@ -73,6 +74,18 @@ class Policy(ABC):
         robot's decision only (O(N) instead of O(N^2) per robot: teams of 50 and more)."""
         return int(self.act(view)[0, ego])
 
+    def batch_key(self) -> Hashable | None:
+        """Policies whose keys are equal (and not None) keep no state between ticks and act
+        alike on equal views: one of them may decide for all their robots at once
+        (act_rows), as a container of robot nodes does with the decisions that fall due in
+        the same callback. None (the default, and any policy with state): never batched."""
+        return None
+
+    def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        """The action of robot egos[b] in environment b, [B] long: for every b the same as
+        act_one of environment b's batch-1 view (batched robot nodes' decisions)."""
+        return self.act(view).gather(1, egos.view(-1, 1))[:, 0]
+
     @staticmethod
     def check_payload(sender: str, payload: dict) -> None:
         """For a policy that talks: raise ValueError (naming what is wrong) when a payload
@@ -86,18 +99,21 @@ class Policy(ABC):
 
 
 def team_affordance(
-    view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False, ego: int | None = None
+    view: TeamView, rho: float = RHO, delta: float = DELTA, euclidean: bool = False, ego: int | torch.Tensor | None = None
 ) -> torch.Tensor:
     """Algorithm 1 for every robot of the view, computed once per view and (rho, delta):
-    [B, N, M]; for robot `ego` (its row) only: [B, 1, M].
+    [B, N, M]; for robot `ego` (its row) only: [B, 1, M]; `ego` a tensor [B]: robot
+    ego[b] of environment b, [B, 1, M] (several robot nodes' views, stacked).
 
     Distances are the world's (path lengths on a grid; `euclidean` forces straight-line
     ones, the paper's literal reading). rho is in continuous-arena units; a world scales
     it by its dynamics' rho_scale (a grid: cells per arena unit)."""
     cache = view.__dict__.setdefault("_affordance_cache", {})
-    key = (float(rho), float(delta), bool(euclidean), ego)
-    if ego is not None and key[:3] + (None,) in cache:
-        return cache[key[:3] + (None,)][:, ego : ego + 1]
+    per_env = isinstance(ego, torch.Tensor)
+    key = (float(rho), float(delta), bool(euclidean), tuple(ego.tolist()) if per_env else ego)
+    full = cache.get(key[:3] + (None,))
+    if ego is not None and full is not None:
+        return full.gather(1, ego.view(-1, 1, 1).expand(-1, 1, full.shape[-1])) if per_env else full[:, ego : ego + 1]
     if key not in cache:
         cache[key] = affordance(
             view.positions,
@@ -108,6 +124,6 @@ def team_affordance(
             rho=rho * view.dynamics.rho_scale,
             delta=delta,
             distances=None if euclidean else view.distances(),
-            egos=None if ego is None else torch.tensor([ego]),
+            egos=None if ego is None else ego.view(-1, 1) if per_env else torch.tensor([ego]),
         )
     return cache[key]

@@ -25,35 +25,50 @@ class GoalPolicy(Policy):
     def goals(self, view: TeamView) -> torch.Tensor:
         """Target index per robot [B, N], -1 where the robot has nothing to do."""
 
-    def goal_of(self, view: TeamView, ego: int) -> torch.Tensor:
-        """Robot `ego`'s goal [B, 1]; override to choose it without the whole team's."""
-        return self.goals(view)[:, ego : ego + 1]
+    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        """The goal of robot egos[b] in environment b, [B, 1]; override to choose it
+        without the whole team's."""
+        return self.goals(view).gather(1, egos.view(-1, 1))
 
     def act(self, view: TeamView) -> torch.Tensor:
-        return self._steer(view, self.goals(view), slice(None))
+        return view.dynamics.steer(view.positions, view.prev_positions, *self._goal_positions(view, self.goals(view)))
 
     def act_one(self, view: TeamView, ego: int) -> int:
-        return int(self._steer(view, self.goal_of(view, ego), slice(ego, ego + 1))[0, 0])
+        return int(self.act_rows(view, torch.tensor([ego]))[0])
+
+    def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        rows = egos.view(-1, 1, 1).expand(-1, 1, 2)
+        goal_pos, has_goal = self._goal_positions(view, self.goal_rows(view, egos))
+        return view.dynamics.steer(view.positions.gather(1, rows), view.prev_positions.gather(1, rows), goal_pos, has_goal)[:, 0]
 
     @staticmethod
-    def _steer(view: TeamView, goal: torch.Tensor, rows: slice) -> torch.Tensor:
-        has_goal = goal >= 0
+    def _goal_positions(view: TeamView, goal: torch.Tensor):
         idx = goal.clamp(min=0).unsqueeze(-1).expand(-1, -1, 2)
-        goal_pos = view.target_positions.gather(1, idx)
-        return view.dynamics.steer(view.positions[:, rows], view.prev_positions[:, rows], goal_pos, has_goal)
+        return view.target_positions.gather(1, idx), goal >= 0
+
+
+def _rows(t: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
+    """t [B, N, ...] at rows [B, K] of each environment (all of them for None)."""
+    if rows is None:
+        return t
+    return t.gather(1, rows.view(*rows.shape, *([1] * (t.dim() - 2))).expand(*rows.shape, *t.shape[2:]))
 
 
 class Greedy(GoalPolicy):
     name = "greedy"
 
-    def goals(self, view: TeamView, rows: slice = slice(None)) -> torch.Tensor:
-        valid = (view.capabilities[:, rows].unsqueeze(-1) >= view.requirements.unsqueeze(1)) & ~view.visited.unsqueeze(1)
-        dist = torch.where(valid, view.distances()[:, rows], torch.inf)
+    def goals(self, view: TeamView, rows: torch.Tensor | None = None) -> torch.Tensor:
+        capable = _rows(view.capabilities, rows).unsqueeze(-1) >= view.requirements.unsqueeze(1)
+        valid = capable & ~view.visited.unsqueeze(1)
+        dist = torch.where(valid, _rows(view.distances(), rows), torch.inf)
         best = dist.argmin(dim=-1)
         return torch.where(valid.any(-1), best, -1)
 
-    def goal_of(self, view: TeamView, ego: int) -> torch.Tensor:
-        return self.goals(view, slice(ego, ego + 1))
+    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        return self.goals(view, egos.view(-1, 1))
+
+    def batch_key(self):
+        return (Greedy,)
 
 
 class AffordanceHeuristic(GoalPolicy):
@@ -63,11 +78,14 @@ class AffordanceHeuristic(GoalPolicy):
     def __init__(self, rho: float = RHO, delta: float = DELTA, euclidean: bool = False):
         self.rho, self.delta, self.euclidean = float(rho), float(delta), bool(euclidean)
 
-    def goals(self, view: TeamView, ego: int | None = None) -> torch.Tensor:
-        aff = team_affordance(view, self.rho, self.delta, self.euclidean, ego)
+    def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
+        aff = team_affordance(view, self.rho, self.delta, self.euclidean, egos)
         best = aff.argmax(dim=-1)  # first index on ties
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return torch.where(best_value > 0, best, -1)
 
-    def goal_of(self, view: TeamView, ego: int) -> torch.Tensor:
-        return self.goals(view, ego)
+    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        return self.goals(view, egos.view(-1))
+
+    def batch_key(self):
+        return (AffordanceHeuristic, self.rho, self.delta, self.euclidean)

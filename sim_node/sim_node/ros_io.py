@@ -37,6 +37,24 @@ def reader_qos(topic: Topic) -> QoSProfile:
     return qos_profile(topic.reader_qos)
 
 
+def read_once_per_message(read):
+    """read(msg), remembered for the last message object read (not when it raised): a
+    container's team hub hands one message object to each of its robots, so a pose or a
+    targets cloud is read once per process instead of once per robot. The value is shared:
+    its readers must not change it."""
+    last: list = [None, None]
+
+    def reader(msg):
+        if msg is last[0]:  # the same object (held here, so its id cannot be reused)
+            return last[1]
+        value = read(msg)
+        last[:] = msg, value
+        return value
+
+    return reader
+
+
+@read_once_per_message
 def read_raw_pose(data: bytes) -> tuple[int, float, float]:
     """(tick, x, y) of a raw subscription's serialized PoseStamped: read in place when it
     has the usual layout (messages.read_pose_cdr), else deserialized and read_pose'd.
@@ -49,6 +67,9 @@ def read_raw_pose(data: bytes) -> tuple[int, float, float]:
     except Exception as exc:  # rclpy's own error types for bytes that are not the type
         raise messages.MessageError(f"not a serialized PoseStamped ({exc})") from None
     return messages.read_pose(msg)
+
+
+read_targets = read_once_per_message(messages.cloud_to_targets)
 
 
 class RateLimitedWarnings:

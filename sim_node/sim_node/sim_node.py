@@ -207,11 +207,20 @@ class SimNode(Node):
             if not commanders:
                 robots.append(f"{n} (no cmd_vel publisher)")
                 continue
-            ready = commanders & self._subscribers(topics.POSE.path(n)) & hear_targets
+            process_of = {(i.node_name, i.node_namespace): _participant(i.endpoint_gid) for i in infos}
+            hear_pose = self._subscribers(topics.POSE.path(n))
+
+            def hears(node, topic, subscribers, process_of=process_of):  # through its node or its process's team hub
+                return node in subscribers or process_of.get(node) in self._participants(topic)
+
+            ready = {
+                c for c in commanders
+                if hears(c, topics.POSE.path(n), hear_pose) and hears(c, topics.TARGETS.path(), hear_targets)
+            }  # fmt: skip
             if not ready:
                 robots.append(f"{n} (its node does not subscribe to {topics.POSE.path(n)} and {topics.TARGETS.path()} yet)")
                 continue
-            processes = {_participant(i.endpoint_gid) for i in infos if (i.node_name, i.node_namespace) in ready}
+            processes = {process_of[c] for c in ready}
             lacking = self._teammates_unheard(n, ready, processes)
             if lacking is _HEARS_NONE:
                 quiet.append(n)
