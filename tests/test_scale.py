@@ -58,14 +58,16 @@ def test_act_one_is_the_robots_action_of_act(policy):
         assert mine == team
 
 
-@pytest.mark.parametrize("policy", ["greedy", "affordance"])
+@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
 def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
     """A container decides the robots it brings due together (TeamView.stack, act_rows):
     the same actions and published affordances as each robot's batch-1 decision."""
     from policies.base import team_affordance
+    from policies.observations import observe
 
-    p = make_policy(policy, {})
-    assert p.batch_key() == make_policy(policy, {}).batch_key() is not None
+    options = {"checkpoint": CKPT} if policy == "mappo" else {}
+    p = make_policy(policy, options)
+    assert p.batch_key() == make_policy(policy, options).batch_key() is not None
     for seed in range(12):
         egos = [(5 * k + seed) % 9 for k in range(6)]
         views = [random_view(9, 14, 1000 * seed + k) for k in range(6)]
@@ -75,8 +77,13 @@ def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
         together = p.act_rows(stacked, torch.tensor(egos)).tolist()
         assert together == alone
         assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)
+        if policy == "mappo":  # the actor's input too, bit for bit
+            one = [observe(random_view(9, 14, 1000 * seed + k), "affordance", ego=e) for k, e in enumerate(egos)]
+            both = observe(stacked, "affordance", ego=torch.tensor(egos))
+            for part in ("ego", "targets", "mates"):
+                assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
     assert make_policy("affordance", {"rho": 1.0}).batch_key() != make_policy("affordance", {}).batch_key()
-    assert make_policy("mappo", {"checkpoint": CKPT}).batch_key() is None  # not batched (yet): decides alone
+    assert make_policy("mappo", {"checkpoint": CKPT, "sample": True}).batch_key() is None  # its own generator: alone
 
 
 def test_poses_read_in_place_equal_the_deserialized_ones():
@@ -125,11 +132,12 @@ def test_composition_is_checked():
 def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
     config = write_config(tmp_path, {
         "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21}, "episodes": 2,
-        "stepping": {"mode": "lockstep", "deadline_s": 2.0}, "robots": {"robot_1": {"policy": "greedy"}},
-        "composition": {"robots_per_process": 3},
+        "stepping": {"mode": "lockstep", "deadline_s": 2.0}, "composition": {"robots_per_process": 3},
+        "robots": {"robot_0": {"policy": "mappo", "checkpoint": CKPT}, "robot_1": {"policy": "greedy"},
+                   "robot_2": {"policy": "mappo", "checkpoint": CKPT}},
     })  # fmt: skip
     result = run_team(config, tmp_path / "result.json", ros_env, "--run-dir", str(tmp_path / "run"))
-    for ros, ref in zip(result["episodes"], in_process_episodes(config)):  # decisions taken together, a greedy among them
+    for ros, ref in zip(result["episodes"], in_process_episodes(config)):  # two actors decide together, a greedy alone
         assert (ros["visits"], ros["steps"]) == (ref["visits"], ref["steps"])
         assert sum(ros["missed_deadlines"].values()) == 0
     logs = sorted(p.name for p in (tmp_path / "run").glob("*.log"))

@@ -7,6 +7,8 @@ distribution with a seeded generator instead (evaluation only).
 
 from __future__ import annotations
 
+import os
+
 import torch
 
 from sim_node.world import TeamView
@@ -27,6 +29,8 @@ class MappoPolicy(Policy):
             raise CheckpointError("policy mappo needs a checkpoint (set `checkpoint:` or --checkpoint)")
         self.actor, self.config = load_actor(checkpoint)
         self.checkpoint = checkpoint
+        stat = os.stat(checkpoint)
+        self._file_stamp = (stat.st_size, stat.st_mtime_ns)
         self.sample = sample
         self._seed = seed
         self._generator = torch.Generator().manual_seed(seed)
@@ -41,7 +45,16 @@ class MappoPolicy(Policy):
 
     @torch.no_grad()
     def act_one(self, view: TeamView, ego: int) -> int:
-        return int(self._choose(observe(view, self.config.layout, self.config.rho, self.config.delta, ego))[0])
+        return int(self.act_rows(view, torch.tensor([ego]))[0])
+
+    @torch.no_grad()
+    def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+        return self._choose(observe(view, self.config.layout, self.config.rho, self.config.delta, egos.view(-1)))
+
+    def batch_key(self):
+        """Argmax actors of the same checkpoint file as loaded (path, size, mtime) act alike;
+        sampling ones draw from each robot's own generator and are never batched."""
+        return None if self.sample else (MappoPolicy, self.checkpoint, self._file_stamp)
 
     def _choose(self, obs) -> torch.Tensor:
         logits = self.actor(obs.flat())

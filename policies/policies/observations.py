@@ -66,20 +66,37 @@ def _others(n: int) -> torch.Tensor:
     return k + (k >= torch.arange(n).unsqueeze(1)).long()  # skip the ego (no masking: compiles)
 
 
-def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, ego: int | None = None) -> Observation:
+def observe(
+    view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, ego: int | torch.Tensor | None = None
+) -> Observation:
     """The actor's observation of every robot of the view ([B, N, ...]), or of robot
-    `ego` only ([B, 1, ...], the same numbers as its row: what a robot node needs)."""
+    `ego` only ([B, 1, ...], the same numbers as its row: what a robot node needs); `ego`
+    a tensor [B]: robot ego[b] of environment b (several robot nodes' views, stacked)."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
-    rows = slice(None) if ego is None else slice(ego, ego + 1)
-    pos, cap = view.positions[:, rows], view.capabilities[:, rows]
+    n_all = view.positions.shape[1]
+    if isinstance(ego, torch.Tensor):
+        rows = ego.view(-1, 1)  # [B, 1]
+
+        def pick(t):  # [B, N, ...] -> [B, 1, ...]
+            return t.gather(1, rows.view(*rows.shape, *[1] * (t.dim() - 2)).expand(*rows.shape, *t.shape[2:]))
+
+        others = _others(n_all)[ego].unsqueeze(1)  # [B, 1, N-1]
+    else:
+        rows = slice(None) if ego is None else slice(ego, ego + 1)
+
+        def pick(t):
+            return t[:, rows]
+
+        others = _others(n_all)[rows]  # [N or 1, N-1]
+    pos, cap = pick(view.positions), pick(view.capabilities)
     b, n, _ = pos.shape
     m = view.target_positions.shape[1]
-    vel = (pos - view.prev_positions[:, rows]) / DT
+    vel = (pos - pick(view.prev_positions)) / DT
     me = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
 
     rel = view.target_positions.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, M, 2]
-    dist = view.distances()[:, rows].unsqueeze(-1)
+    dist = pick(view.distances()).unsqueeze(-1)
     req = view.requirements.view(b, 1, m, 1).expand(b, n, m, 1)
     capm = cap.view(b, n, 1, 1).expand(b, n, m, 1)
     vis = view.visited.view(b, 1, m, 1).expand(b, n, m, 1).to(pos.dtype)
@@ -88,9 +105,14 @@ def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA,
         parts.append(team_affordance(view, rho, delta, ego=ego).unsqueeze(-1))
     targets = torch.cat(parts, dim=-1)
 
-    others = _others(view.positions.shape[1])[rows]
-    mrel = view.positions[:, others] - pos.unsqueeze(2)  # [B, N, N-1, 2]
-    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), view.capabilities[:, others].unsqueeze(-1)], dim=-1)
+    if others.dim() == 3:  # each environment its own ego's teammates
+        idx = others.view(b, -1)
+        mate_pos = view.positions.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2)).view(b, 1, -1, 2)
+        mate_cap = view.capabilities.gather(1, idx).view(b, 1, -1)
+    else:
+        mate_pos, mate_cap = view.positions[:, others], view.capabilities[:, others]
+    mrel = mate_pos - pos.unsqueeze(2)  # [B, N, N-1, 2]
+    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), mate_cap.unsqueeze(-1)], dim=-1)
     return Observation(me, targets, mates)
 
 

@@ -148,12 +148,14 @@ def _run_processes(
     config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None,
     hosts: SimulatedHosts | None = None, cuts: _Partitions | None = None,
 ) -> None:  # fmt: skip
-    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path)))
+    names = config.scenario.robot_names
+    host_of = hosts.host_of(names) if hosts else {}
+    by_host = [[n for n in names if host_of.get(n, 0) == k] for k in range(hosts.k if hosts else 1)]
+    groups = [g for on in by_host for g in config.process_groups(on)]  # one robot process each
+    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path), processes=1 + len(groups)))
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     plan = plan or Plan()
     starts: dict[str, int] = {}
-    names = config.scenario.robot_names
-    host_of = hosts.host_of(names) if hosts else {}
 
     def on_host(name: str):
         return (hosts, host_of[name]) if hosts else None
@@ -177,8 +179,7 @@ def _run_processes(
     try:
         procs.start_module("sim", "sim_node.sim_node", ros_args, host=(hosts, 0) if hosts else None)
         if config.robots_per_process > 1:
-            by_host = [[n for n in names if host_of.get(n, 0) == k] for k in range(hosts.k if hosts else 1)]
-            for group in (g for on in by_host for g in config.process_groups(on)):
+            for group in groups:
                 start_container(group)
         for robot in config.scenario.robots if config.robots_per_process == 1 else ():
             if robot.name not in plan.late:

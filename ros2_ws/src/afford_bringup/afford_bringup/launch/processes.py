@@ -26,11 +26,17 @@ GRACE_S = 5.0
 _PR_SET_PDEATHSIG = 1
 
 
-def ros_environment(python_path: list[str] | None = None) -> dict[str, str]:
+def ros_environment(python_path: list[str] | None = None, processes: int = 1) -> dict[str, str]:
     """The environment of a node process: DDS discovery on this host unless set, Fast DDS
     with the project's participant profile (a dead process is noticed in 5 s) unless one is
-    named, unbuffered output, and `python_path` (users' policy modules) ahead of PYTHONPATH."""
+    named, unbuffered output, and `python_path` (users' policy modules) ahead of PYTHONPATH.
+    `processes` share this machine's cores: each gets its share as torch's (OMP's) thread
+    count unless OMP_NUM_THREADS is set. A container's batched decisions are tensors large
+    enough for torch to split over threads; processes that share the cores should not each
+    start a thread per core. (Measured: no difference at 100 robots on 4 simulated hosts,
+    where both cores are busy either way.)"""
     env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // max(1, processes))))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
