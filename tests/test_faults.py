@@ -459,3 +459,30 @@ def test_dead_reckoning_finds_the_command_latency_and_where_the_robot_will_be():
     line = torch.tensor([[0.1 * k, 0.0] for k in range(1, 8)])
     assert still.visits_on(line, 0.5, targets).tolist() == [True, False, False]
     assert still.visits_on(line[:3], 0.5, targets).tolist() == [False, False, False]
+
+
+def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
+    """A container weighs its robots' own poses in one batch (dead_reckoning.weigh): the
+    same errors and latency estimates, bit for bit, as each robot weighing its own."""
+    import torch
+
+    from afford_nodes.dead_reckoning import OwnMotion, weigh
+    from sim_node.dynamics import ACTIONS, ContinuousDynamics
+
+    rng = torch.Generator().manual_seed(3)
+    alone = [OwnMotion(ContinuousDynamics) for _ in range(4)]
+    together = [OwnMotion(ContinuousDynamics) for _ in range(4)]
+    for t in range(40):
+        for k in range(4):
+            x, y = (torch.rand(2, generator=rng) * 2 - 1).tolist()
+            command = ACTIONS[int(torch.randint(len(ACTIONS), (1,), generator=rng))].tolist()
+            for m in (alone[k], together[k]):
+                m.pose(t, x, y)
+                m.command(t, *command)
+            assert alone[k].lag >= 0  # reading the estimate weighs this robot's pose alone
+        if t % 3 == 0:  # the others hold several poses each, weighed in order, together
+            weigh(together)
+    weigh(together)
+    for a, b in zip(alone, together):
+        assert torch.equal(a.errors, b.errors) and a.lag == b.lag
+    assert any(m.errors.sum() > 0 for m in alone)

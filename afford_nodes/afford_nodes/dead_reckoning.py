@@ -13,6 +13,10 @@ from tick t-1 to t applied the command sent d ticks before, for the d the link h
 new pose is compared with the pose each hypothesis d = 0..MAX_LAG predicts, and the
 hypothesis with the least (decayed) error is the estimate. With no delay, d = 0 and a
 pose of the targets' tick, nothing changes: lockstep play is exactly as before.
+
+A pose is weighed when the estimate is next read, not when it comes, so that a container
+weighs the poses of all the robots it is about to decide for in one batched integrate
+(weigh(), team_hub): the same numbers as one robot at a time, in the same order.
 """
 
 from __future__ import annotations
@@ -34,13 +38,22 @@ class OwnMotion:
         self.poses: dict[int, tuple[float, float]] = {}  # tick -> own position heard
         self.sent: dict[int, tuple[float, float]] = {}  # tick answered -> command sent
         self.errors = torch.zeros(MAX_LAG + 1)
-        self.lag = 0  # estimated command latency (ticks)
+        self._lag = 0
+        self._unweighed: list[tuple] = []  # (previous two positions, commands by hypothesis, position), oldest first
+
+    @property
+    def lag(self) -> int:
+        """The estimated command latency (ticks), every pose heard weighed."""
+        if self._unweighed:
+            weigh([self])
+        return self._lag
 
     def reset(self) -> None:
         self.poses.clear()
         self.sent.clear()
         self.errors.zero_()
-        self.lag = 0
+        self._lag = 0
+        self._unweighed.clear()
 
     def command(self, tick: int, vx: float, vy: float) -> None:
         self.sent[tick] = (vx, vy)
@@ -56,24 +69,17 @@ class OwnMotion:
         p1, p2 = self.poses.get(tick - 1), self.poses.get(tick - 2)
         if p1 is None or p2 is None:
             return
-        lags = range(MAX_LAG + 1)
-        commands = [self.sent.get(tick - 1 - d, (0.0, 0.0)) for d in lags]
+        commands = [self.sent.get(tick - 1 - d, (0.0, 0.0)) for d in range(MAX_LAG + 1)]
         if len(set(commands)) == 1:
             return  # the same command whatever the latency: no evidence (and no tensor work)
-        start = torch.tensor([[p1] * len(lags)])
-        vel = (start - torch.tensor([[p2] * len(lags)])) / DT
-        predicted, _ = self.dynamics.integrate(start, vel, torch.tensor([commands]))
-        error = (predicted[0] - torch.tensor([x, y])).norm(dim=-1)
-        if float(error.max() - error.min()) < 1e-6:
-            return  # the predictions did not differ (a wall): no evidence
-        self.errors.mul_(DECAY).add_(error)
-        self.lag = int(self.errors.argmin())
+        self._unweighed.append((p1, p2, commands, (x, y)))
 
     def predict(self, tick: int, now: int):
         """(position, previous position, their tick, path) when a command sent at `now`
         acts, from its pose of `tick` (and the one before, for its velocity); path: the
         positions [K, 2] it passes after `tick`, up to that one."""
-        goal = now + self.lag
+        lag = self.lag
+        goal = now + lag
         here = self.poses[tick]
         before = self.poses.get(tick - 1, here)
         if goal <= tick:
@@ -82,7 +88,7 @@ class OwnMotion:
         vel = (pos - torch.tensor([[before]])) / DT
         path = []
         for t in range(tick, goal):
-            pos, vel = self.dynamics.integrate(pos, vel, self._commands([t - self.lag]))
+            pos, vel = self.dynamics.integrate(pos, vel, self._commands([t - lag]))
             path.append(pos[0, 0])
         prev = path[-2].tolist() if len(path) > 1 else here
         return tuple(path[-1].tolist()), tuple(prev), goal, torch.stack(path)
@@ -104,3 +110,28 @@ class OwnMotion:
             dist = self.dynamics.distances(p.view(1, 1, 2), target_positions)
             _, _, visited, _ = visit_and_reward(dist, capabilities, requirements, visited, torch.zeros(1, 1))
         return visited[0].numpy()
+
+
+def weigh(motions: list[OwnMotion]) -> None:
+    """Weigh the poses the motions have not weighed yet against every latency hypothesis:
+    the oldest of each together, one integrate per world's dynamics for all of them."""
+    while True:
+        groups: dict[int, list[OwnMotion]] = {}
+        for m in motions:
+            if m._unweighed:
+                groups.setdefault(id(m.dynamics), []).append(m)
+        if not groups:
+            return
+        for group in groups.values():
+            items = [m._unweighed.pop(0) for m in group]
+            hypotheses = MAX_LAG + 1
+            start = torch.tensor([[p1] * hypotheses for p1, _, _, _ in items])  # [R, L, 2]
+            vel = (start - torch.tensor([[p2] * hypotheses for _, p2, _, _ in items])) / DT
+            predicted, _ = group[0].dynamics.integrate(start, vel, torch.tensor([c for _, _, c, _ in items]))
+            error = (predicted - torch.tensor([[xy] for _, _, _, xy in items])).norm(dim=-1)  # [R, L]
+            spread = (error.max(dim=-1).values - error.min(dim=-1).values).tolist()
+            for m, e, differ in zip(group, error, spread):
+                if differ < 1e-6:
+                    continue  # the predictions did not differ (a wall): no evidence
+                m.errors.mul_(DECAY).add_(e)
+                m._lag = int(m.errors.argmin())

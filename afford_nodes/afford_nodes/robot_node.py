@@ -343,14 +343,18 @@ class RobotNode(Node):
             return  # e.g. a grid world: wait for its map (latched, it comes)
         self._stop_waiting()
         self._acted_tick = tick
-        self._act(tick)
+        if self._hub is not None:
+            self._hub.act(self, tick)  # with the others this message makes ready
+        else:
+            self.act(tick)
 
     def _stop_waiting(self) -> None:
         if self._waiting:  # (a flag: the timer's own check costs more, on every message)
             self._waiting = False
             self._wait_timer.cancel()
 
-    def _act(self, tick: int) -> None:
+    def act(self, tick: int) -> None:
+        """Decide for `tick` (ready: its own pose, the targets, its teammates heard or waited for)."""
         for name, belief in self.model.observe(self._targets, VISIT_RADIUS) if self._evidence else ():
             self.get_logger().warning(
                 f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
@@ -390,6 +394,10 @@ class RobotNode(Node):
     @property
     def policy(self):
         return self._policy
+
+    @property
+    def motion(self) -> OwnMotion:
+        return self._motion
 
     @property
     def published_affordance(self) -> tuple[float, float]:

@@ -11,7 +11,8 @@ contract gives them: their teammates' pose and capability topics.
 Its robots hear their own pose and the targets through it too, so every message of a tick
 comes into the process once, and the decisions a message brings due (in lockstep, the
 last pose of a tick completes most robots' views at once) are taken together at the end
-of its fan-out, one batched computation for the robots whose policies allow it
+of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
+then each robot's view, then one batched decision for the robots whose policies allow it
 (Policy.batch_key; batched_decisions.py): the same actions, a fraction of the small-tensor
 overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
 
@@ -33,6 +34,7 @@ from rclpy.qos import DurabilityPolicy
 from sim_node import topics
 
 from .batched_decisions import Decision, decide_together
+from .dead_reckoning import weigh
 
 _names = itertools.count()
 
@@ -48,8 +50,9 @@ class TeamHub:
         self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
         self._latched: dict[tuple, object] = {}  # latched topics: the last message, for robots that ask later
-        self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
-        self._due: list[Decision] = []  # decisions brought due by the fan-out under way
+        self._holding = 0  # fan-outs (or the acting on one) under way: decisions wait for their end
+        self._acting: list[tuple] = []  # (robot, tick): robots the fan-out under way made ready to act
+        self._due: list[Decision] = []  # their decisions, to take together
 
     def join(self, robot) -> None:
         """A robot node of this process: its teammates are looked for with the others'."""
@@ -86,28 +89,46 @@ class TeamHub:
 
         return unsubscribe
 
+    def act(self, robot, tick: int) -> None:
+        """Robot node `robot` is ready to act at `tick`: at the end of the fan-out under way,
+        with the others it makes ready; at once outside one."""
+        self._acting.append((robot, tick))
+        if not self._holding:
+            self._act_due()
+
     def decide(self, robot, tick: int, view, ego: int) -> None:
-        """Robot node `robot` is to answer `tick` from `view` (its row `ego`): at the end of
-        the fan-out under way, with the others it brings due; at once outside one."""
+        """Robot node `robot` is to answer `tick` from `view` (its row `ego`): with the
+        decisions of the robots acting together; at once outside a fan-out."""
         self._due.append(Decision(robot, tick, view, ego))
-        if not self._fanning_out:
+        if not self._holding:
             self._decide_due()
 
     def _fan_out(self, key: tuple, msg, latched: bool) -> None:
         if latched:
             self._latched[key] = msg
-        self._fanning_out += 1
+        self._holding += 1
         try:
             for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
                 callback(msg)
         finally:
-            self._fanning_out -= 1
-        if not self._fanning_out and self._due:
-            self._decide_due()
+            self._holding -= 1
+        if not self._holding and (self._acting or self._due):
+            self._act_due()
+
+    def _act_due(self) -> None:
+        acting, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
+        weigh([r.motion for r, _ in acting])
+        self._holding += 1
+        try:
+            for robot, tick in acting:
+                robot.act(tick)  # its view; a decision that can wait joins _due
+        finally:
+            self._holding -= 1
+        self._decide_due()
 
     def _decide_due(self) -> None:
         due, self._due = self._due, []
-        decide_together([d for d in due if d.robot in self._robots])  # not one that left on the way
+        decide_together([d for d in due if d.robot in self._robots])
 
 
 def _qos_key(qos) -> tuple:
