@@ -99,3 +99,31 @@ def test_evidence_lowers_the_belief_of_a_mate_that_stands_on_a_target_it_claims(
     assert [name for name, _ in lowered] == ["robot_1"]
     assert lowered[0][1] == float(np.nextafter(np.float32(0.5), np.float32(0))) == m.mates["robot_1"].believed
     assert m.mates["robot_2"].believed == 0.9 and m.observe(targets._replace(tick=5), 0.05) == []  # poses of another tick
+
+
+def test_views_built_together_are_each_robots_own_stacked():
+    """A container builds the views of the robots it decides together at once
+    (view.team_views): each one's rows, names and numbers as its own team_view."""
+    import numpy as np
+    import torch
+
+    from afford_nodes.teammates import Teammate
+    from afford_nodes.view import Heard, team_view, team_views
+    from sim_node.messages import Targets
+    from sim_node.world import TeamView
+
+    rng = np.random.default_rng(5)
+    heard = []
+    for k, ego in enumerate(["robot_3", "robot_0", "robot_10"]):
+        names = [n for n in ("robot_0", "robot_2", "robot_3", "robot_10") if n != ego]
+        mates = [Teammate(n, 0, capability=float(rng.random()), pose_tick=4, x=float(rng.random()), y=float(rng.random())) for n in names]
+        prev = (3, 0.1 * k, 0.2) if k != 1 else None
+        targets = Targets(4, rng.random((5, 2)).astype(np.float32), (rng.random(5) + 0.1).astype(np.float32), rng.random(5) < 0.4, -np.ones(5, int))
+        heard.append(Heard(ego, 0.3 + 0.1 * k, (4, 0.5, -0.5 * k), prev, mates, targets))
+    view, rows, names = team_views(heard)
+    alone = [team_view(*h) for h in heard]
+    assert rows == [a[1] for a in alone] == [2, 0, 3] and names == [a[2] for a in alone]
+    one = TeamView.stack([a[0] for a in alone])
+    for field in ("positions", "prev_positions", "capabilities", "target_positions", "requirements", "visited"):
+        assert torch.equal(getattr(view, field), getattr(one, field)), field
+    assert view.prev_positions[0, 2].tolist() == [0.0, 0.20000000298023224] and torch.equal(view.prev_positions[1], view.positions[1])

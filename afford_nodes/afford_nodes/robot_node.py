@@ -47,7 +47,7 @@ from .graph import publishing_robots
 from .settings import robot_options
 from .team_hub import TeamHub
 from .teammates import TeamModel
-from .view import team_view
+from .view import Heard, team_view
 
 
 class RobotNode(Node):
@@ -361,9 +361,11 @@ class RobotNode(Node):
                 f" below {belief:.4g} from tick {tick}"
             )
         pose, prev, targets, now = self._own_pose_now()
-        view, ego, names = team_view(
-            self.robot, self._capability, pose, prev, self.model.members(tick), targets, self._dynamics,
-        )  # fmt: skip
+        heard = Heard(self.robot, self._capability, pose, prev, self.model.members(tick), targets, self._dynamics)
+        if self._hub is not None and self._policy.batch_key() is not None:
+            self._hub.decide(self, now, heard)  # its view built and decided with the others this message brought due
+            return
+        view, ego, names = team_view(*heard)
         link = self._links.get(self._policy.exchange_topic or "")
         if link is not None:
             exchange = self._policy.start_exchange(view, ego, names, link.talking())
@@ -385,9 +387,6 @@ class RobotNode(Node):
         return (at, x, y), (at - 1, px, py), targets, now
 
     def _command(self, tick: int, view, ego: int) -> None:
-        if self._hub is not None and self._policy.batch_key() is not None:
-            self._hub.decide(self, tick, view, ego)  # with the other decisions this callback brought due
-            return
         aff = team_affordance(view, *self._published_affordance, ego=torch.tensor([ego]))  # act_one's, where it computed one
         self.answer(tick, self._policy.act_one(view, ego), aff[0, 0])
 

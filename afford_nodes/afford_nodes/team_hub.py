@@ -12,7 +12,7 @@ Its robots hear their own pose and the targets through it too, so every message 
 comes into the process once, and the decisions a message brings due (in lockstep, the
 last pose of a tick completes most robots' views at once) are taken together at the end
 of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
-then each robot's view, then one batched decision for the robots whose policies allow it
+then, for the robots whose policies allow it, their views built and decided in one batch
 (Policy.batch_key; batched_decisions.py): the same actions, a fraction of the small-tensor
 overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
 
@@ -96,10 +96,11 @@ class TeamHub:
         if not self._holding:
             self._act_due()
 
-    def decide(self, robot, tick: int, view, ego: int) -> None:
-        """Robot node `robot` is to answer `tick` from `view` (its row `ego`): with the
-        decisions of the robots acting together; at once outside a fan-out."""
-        self._due.append(Decision(robot, tick, view, ego))
+    def decide(self, robot, tick: int, heard) -> None:
+        """Robot node `robot` (of a policy with a batch_key) is to answer `tick` from what it
+        heard (view.Heard): with the decisions of the robots acting together; at once
+        outside a fan-out."""
+        self._due.append(Decision(robot, tick, heard))
         if not self._holding:
             self._decide_due()
 
@@ -121,7 +122,7 @@ class TeamHub:
         self._holding += 1
         try:
             for robot, tick in acting:
-                robot.act(tick)  # its view; a decision that can wait joins _due
+                robot.act(tick)  # a decision that can be taken together joins _due
         finally:
             self._holding -= 1
         self._decide_due()

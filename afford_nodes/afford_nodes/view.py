@@ -1,10 +1,14 @@
 """A robot's view of its team at one tick, built from what it heard: the teammate model
 (teammates.py), its own pose and capability, the targets, the world's dynamics. One pure
-function, used by the robot node, counterfactual replay and the rescoring of bags alike.
+function, used by the robot node, counterfactual replay and the rescoring of bags alike;
+team_views builds several robots' at once (a container deciding them together).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import numpy as np
 import torch
 
 from sim_node.dynamics import ContinuousDynamics, Dynamics
@@ -14,6 +18,18 @@ from sim_node.world import TeamView
 from .teammates import Teammate, natural_key
 
 Pose = tuple[int, float, float]  # (tick, x, y)
+
+
+class Heard(NamedTuple):
+    """What one robot knows at a tick: the inputs of its view."""
+
+    ego: str
+    capability: float
+    pose: Pose
+    prev_pose: Pose | None
+    mates: list[Teammate]
+    targets: Targets
+    dynamics: Dynamics = ContinuousDynamics
 
 
 def team_view(
@@ -30,22 +46,40 @@ def team_view(
     (robot_2 before robot_10), the order of the in-process rollout, so both compute the
     same numbers. Teammates' velocities are unknown (prev = current); the ego's previous
     position counts when it is of the tick before."""
-    rows = [(m.name, m.x, m.y, m.believed) for m in mates] + [(ego, pose[1], pose[2], capability)]
-    rows.sort(key=lambda r: natural_key(r[0]))
-    names = [r[0] for r in rows]
-    row = names.index(ego)
-    f32 = torch.float32
-    positions = torch.tensor([[[r[1], r[2]] for r in rows]], dtype=f32)
-    prev = positions.clone()
-    if prev_pose is not None and prev_pose[0] == pose[0] - 1:
-        prev[0, row, 0], prev[0, row, 1] = prev_pose[1], prev_pose[2]
+    view, rows, names = team_views([Heard(ego, capability, pose, prev_pose, mates, targets, dynamics)])
+    return view, rows[0], names[0]
+
+
+def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]]]:
+    """team_view of each robot, stacked in their order ([R, N, ...]; the same team size and
+    target count, one dynamics): (view, each one's row, each one's row names)."""
+    positions, previous, capabilities, egos, names_of = [], [], [], [], []
+    for h in robots:
+        rows = [(m.name, m.x, m.y, m.believed) for m in h.mates] + [(h.ego, h.pose[1], h.pose[2], h.capability)]
+        rows.sort(key=lambda r: natural_key(r[0]))
+        names = [r[0] for r in rows]
+        row = names.index(h.ego)
+        xy = [(r[1], r[2]) for r in rows]
+        before = list(xy)
+        if h.prev_pose is not None and h.prev_pose[0] == h.pose[0] - 1:
+            before[row] = (h.prev_pose[1], h.prev_pose[2])
+        positions.append(xy)
+        previous.append(before)
+        capabilities.append([r[3] for r in rows])
+        egos.append(row)
+        names_of.append(names)
+    f32 = np.float32  # Python floats rounded to float32, as torch.tensor(..., dtype=float32) does
+
+    def stacked(field: str):
+        return torch.from_numpy(np.stack([getattr(h.targets, field) for h in robots]))
+
     view = TeamView(
-        positions=positions,
-        prev_positions=prev,
-        capabilities=torch.tensor([[r[3] for r in rows]], dtype=f32),
-        target_positions=torch.from_numpy(targets.positions).to(f32).unsqueeze(0),
-        requirements=torch.from_numpy(targets.requirements).to(f32).unsqueeze(0),
-        visited=torch.from_numpy(targets.visited).unsqueeze(0),
-        dynamics=dynamics,
+        positions=torch.from_numpy(np.array(positions, dtype=f32)),
+        prev_positions=torch.from_numpy(np.array(previous, dtype=f32)),
+        capabilities=torch.from_numpy(np.array(capabilities, dtype=f32)),
+        target_positions=stacked("positions").to(torch.float32),
+        requirements=stacked("requirements").to(torch.float32),
+        visited=stacked("visited"),
+        dynamics=robots[0].dynamics,
     )
-    return view, row, names
+    return view, egos, names_of
