@@ -2,7 +2,8 @@
 
 Subscribes to its own /<r>/pose, to /world/targets, and to the pose and capability of
 every teammate it finds in the ROS graph (any namespace publishing `capability`; composed
-with other robot nodes in one process, through the process's team hub: team_hub.py); to each
+with other robot nodes in one process, all of these through the process's team hub, which
+also has the robots a message makes ready decide together: team_hub.py); to each
 world kind's description topic (a grid's /world/map: it waits for it when the simulator
 publishes one), and, when its policy talks, to that policy's exchange topic
 (exchange_link); nothing else. Each tick it builds its view of the team (view.team_view),
