@@ -99,6 +99,14 @@ def test_evidence_lowers_the_belief_of_a_mate_that_stands_on_a_target_it_claims(
     assert [name for name, _ in lowered] == ["robot_1"]
     assert lowered[0][1] == float(np.nextafter(np.float32(0.5), np.float32(0))) == m.mates["robot_1"].believed
     assert m.mates["robot_2"].believed == 0.9 and m.observe(targets._replace(tick=5), 0.05) == []  # poses of another tick
+    # a second robot weighing the same targets message (a container: the distances are remembered)
+    other = TeamModel("robot_9")
+    for name, cap, (x, y) in [("robot_1", 0.9, (0.0, 0.0)), ("robot_4", 0.9, (0.0, 0.5))]:
+        other.discover(name, 0)
+        other.set_capability(name, cap)
+        other.set_pose(name, 4, x, y)
+    assert m.observe(targets, 0.05) == []  # believed below the requirement now
+    assert [name for name, _ in other.observe(targets, 0.05)] == ["robot_1", "robot_4"]  # robot_4 on target 2, new here
 
 
 def test_views_built_together_are_each_robots_own_stacked():

@@ -82,21 +82,18 @@ class TeamModel:
     def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
         """Weigh the evidence of one tick's targets (messages.Targets) against teammates'
         poses of that tick; returns (name, new belief) for every teammate believed less."""
-        mates = [m for m in self.mates.values() if m.pose_tick == targets.tick and m.believed is not None]
+        tick = targets.tick
+        mates = [m for m in self.mates.values() if m.pose_tick == tick and m.capability is not None]  # believed known
         if not mates:
             return []
-        xy = np.array([(m.x, m.y) for m in mates], dtype=targets.positions.dtype)  # the float32 of before
-        d = np.hypot(targets.positions[None, :, 0] - xy[:, :1], targets.positions[None, :, 1] - xy[:, 1:])  # [K, M]
-        closest = d.argmin(axis=1)
-        requirement = targets.requirements[closest].astype(np.float32)
-        believed = np.array([m.believed for m in mates], dtype=np.float64).astype(np.float32)
-        dist = d[np.arange(len(mates)), closest].astype(np.float64)  # compared in double, as Python floats were
-        caught = (dist < visit_radius) & ~targets.visited[closest] & (believed >= requirement)
+        closest = _closest_targets(targets, [(m.x, m.y) for m in mates])
         lowered = []
-        for k in np.flatnonzero(caught).tolist():
-            m = mates[k]
-            m.bound = float(np.nextafter(requirement[k], np.float32(0)))
-            lowered.append((m.name, m.bound))
+        for m, (j, dist) in zip(mates, closest):
+            if dist < visit_radius and not targets.visited[j]:  # (rare: checked on, not vectorized)
+                requirement = np.float32(targets.requirements[j])
+                if np.float32(m.believed) >= requirement:
+                    m.bound = float(np.nextafter(requirement, np.float32(0)))
+                    lowered.append((m.name, m.bound))
         return lowered
 
     def new_episode(self, tick: int = 0) -> None:
@@ -141,3 +138,22 @@ class TeamModel:
             if m.capability is not None and m.pose_tick is not None and m.pose_tick <= tick and self._fresh(m, tick)
         ]
         return sorted(mates, key=lambda m: natural_key(m.name))
+
+
+_closest_of: list = [None, {}]  # [the targets message, {(x, y): (closest target, its distance)}]
+
+
+def _closest_targets(targets, positions: list[tuple[float, float]]) -> list[tuple[int, float]]:
+    """(index, distance) of the closest target of each position, remembered for the last
+    targets message: a container's robots ask it for the same teammates' poses (N^2 asks a
+    tick, N distinct positions). float32 distances, as the targets' positions are."""
+    if _closest_of[0] is not targets:  # (held here, so its id cannot be reused)
+        _closest_of[:] = targets, {}
+    known = _closest_of[1]
+    new = list(dict.fromkeys(p for p in positions if p not in known))
+    if new:
+        xy = np.array(new, dtype=targets.positions.dtype)
+        d = np.hypot(targets.positions[None, :, 0] - xy[:, :1], targets.positions[None, :, 1] - xy[:, 1:])  # [K, M]
+        j = d.argmin(axis=1)
+        known.update(zip(new, zip(j.tolist(), d[np.arange(len(new)), j].tolist())))
+    return [known[p] for p in positions]
