@@ -108,3 +108,14 @@ def one_error(proc, *fragments: str) -> str:
     for fragment in fragments:
         assert fragment in proc.stderr, (fragment, proc.stderr)
     return proc.stderr
+
+
+def stack_views(views):
+    """Several batch-1 TeamViews as one batched view, in their order (the reference the
+    batched robot-node paths are checked against)."""
+    import torch
+
+    from sim_node.world import TeamView
+
+    fields = ("positions", "prev_positions", "capabilities", "target_positions", "requirements", "visited")
+    return TeamView(**{f: torch.cat([getattr(v, f) for v in views]) for f in fields}, dynamics=views[0].dynamics)

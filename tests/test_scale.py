@@ -11,7 +11,7 @@ import time
 
 import pytest
 import torch
-from conftest import REPO, afford
+from conftest import REPO, afford, stack_views
 from test_ros_team import in_process_episodes, run_team, write_config
 
 from policies.affordance import affordance
@@ -60,7 +60,7 @@ def test_act_one_is_the_robots_action_of_act(policy):
 
 @pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
 def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
-    """A container decides the robots it brings due together (TeamView.stack, act_rows):
+    """A container decides the robots it brings due together (stacked views, act_rows):
     the same actions and published affordances as each robot's batch-1 decision."""
     from policies.base import team_affordance
     from policies.observations import observe
@@ -73,7 +73,7 @@ def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
         views = [random_view(9, 14, 1000 * seed + k) for k in range(6)]
         alone = [p.act_one(v, e) for v, e in zip(views, egos)]
         alone_aff = torch.cat([team_affordance(v, ego=torch.tensor([e]))[:, 0] for v, e in zip(views, egos)])
-        stacked = TeamView.stack([random_view(9, 14, 1000 * seed + k) for k in range(6)])  # fresh: no shared cache
+        stacked = stack_views([random_view(9, 14, 1000 * seed + k) for k in range(6)])  # fresh: no shared cache
         together = p.act_rows(stacked, torch.tensor(egos)).tolist()
         assert together == alone
         assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)

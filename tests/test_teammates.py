@@ -114,11 +114,11 @@ def test_views_built_together_are_each_robots_own_stacked():
     (view.team_views): each one's rows, names and numbers as its own team_view."""
     import numpy as np
     import torch
+    from conftest import stack_views
 
     from afford_nodes.teammates import Teammate
     from afford_nodes.view import Heard, team_view, team_views
     from sim_node.messages import Targets
-    from sim_node.world import TeamView
 
     rng = np.random.default_rng(5)
     heard = []
@@ -131,7 +131,7 @@ def test_views_built_together_are_each_robots_own_stacked():
     view, rows, names = team_views(heard)
     alone = [team_view(*h) for h in heard]
     assert rows == [a[1] for a in alone] == [2, 0, 3] and names == [a[2] for a in alone]
-    one = TeamView.stack([a[0] for a in alone])
+    one = stack_views([a[0] for a in alone])
     for field in ("positions", "prev_positions", "capabilities", "target_positions", "requirements", "visited"):
         assert torch.equal(getattr(view, field), getattr(one, field)), field
     assert view.prev_positions[0, 2].tolist() == [0.0, 0.20000000298023224] and torch.equal(view.prev_positions[1], view.positions[1])

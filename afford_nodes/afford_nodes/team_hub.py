@@ -50,7 +50,7 @@ class TeamHub:
         self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
         self._latched: dict[tuple, object] = {}  # latched topics: the last message, for robots that ask later
-        self._holding = 0  # fan-outs (or the acting on one) under way: decisions wait for their end
+        self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
         self._acting: list[tuple] = []  # (robot, tick): robots the fan-out under way made ready to act
         self._due: list[Decision] = []  # their decisions, to take together
 
@@ -93,43 +93,34 @@ class TeamHub:
         """Robot node `robot` is ready to act at `tick`: at the end of the fan-out under way,
         with the others it makes ready; at once outside one."""
         self._acting.append((robot, tick))
-        if not self._holding:
+        if not self._fanning_out:
             self._act_due()
 
     def decide(self, robot, tick: int, heard) -> None:
-        """Robot node `robot` (of a policy with a batch_key) is to answer `tick` from what it
-        heard (view.Heard): with the decisions of the robots acting together; at once
-        outside a fan-out."""
+        """Robot node `robot` (of a policy with a batch_key), acting in _act_due, is to
+        answer `tick` from what it heard (view.Heard): taken with the others once all have
+        acted."""
         self._due.append(Decision(robot, tick, heard))
-        if not self._holding:
-            self._decide_due()
 
     def _fan_out(self, key: tuple, msg, latched: bool) -> None:
         if latched:
             self._latched[key] = msg
-        self._holding += 1
+        self._fanning_out += 1
         try:
             for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
                 callback(msg)
         finally:
-            self._holding -= 1
-        if not self._holding and (self._acting or self._due):
+            self._fanning_out -= 1
+        if not self._fanning_out and self._acting:
             self._act_due()
 
     def _act_due(self) -> None:
         acting, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
         weigh([r.motion for r, _ in acting])
-        self._holding += 1
-        try:
-            for robot, tick in acting:
-                robot.act(tick)  # a decision that can be taken together joins _due
-        finally:
-            self._holding -= 1
-        self._decide_due()
-
-    def _decide_due(self) -> None:
+        for robot, tick in acting:
+            robot.act(tick)  # a decision that can be taken together joins _due
         due, self._due = self._due, []
-        decide_together([d for d in due if d.robot in self._robots])
+        decide_together(due)
 
 
 def _qos_key(qos) -> tuple:

@@ -84,7 +84,7 @@ class Policy(ABC):
     def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
         """The action of robot egos[b] in environment b, [B] long: for every b the same as
         act_one of environment b's batch-1 view (batched robot nodes' decisions)."""
-        return self.act(view).gather(1, egos.view(-1, 1))[:, 0]
+        return take_rows(self.act(view), egos.view(-1, 1))[:, 0]
 
     @staticmethod
     def check_payload(sender: str, payload: dict) -> None:
@@ -96,6 +96,12 @@ class Policy(ABC):
         robots in order; talking: those whose nodes publish on exchange_topic) must run
         before it acts at this tick, or None to act at once."""
         return None
+
+
+def take_rows(t: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """t [B, N, ...] at rows [B, K] of each environment: [B, K, ...] (each robot node's own
+    row of views stacked from several)."""
+    return t.gather(1, rows.view(*rows.shape, *([1] * (t.dim() - 2))).expand(*rows.shape, *t.shape[2:]))
 
 
 def team_affordance(
@@ -113,7 +119,7 @@ def team_affordance(
     key = (float(rho), float(delta), bool(euclidean), tuple(ego.tolist()) if per_env else ego)
     full = cache.get(key[:3] + (None,))
     if ego is not None and full is not None:
-        return full.gather(1, ego.view(-1, 1, 1).expand(-1, 1, full.shape[-1])) if per_env else full[:, ego : ego + 1]
+        return take_rows(full, ego.view(-1, 1)) if per_env else full[:, ego : ego + 1]
     if key not in cache:
         cache[key] = affordance(
             view.positions,

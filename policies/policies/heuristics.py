@@ -14,7 +14,7 @@ import torch
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
-from .base import Policy, team_affordance
+from .base import Policy, take_rows, team_affordance
 from .options import AFFORDANCE_OPTIONS
 
 
@@ -28,7 +28,7 @@ class GoalPolicy(Policy):
     def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
         """The goal of robot egos[b] in environment b, [B, 1]; override to choose it
         without the whole team's."""
-        return self.goals(view).gather(1, egos.view(-1, 1))
+        return take_rows(self.goals(view), egos.view(-1, 1))
 
     def act(self, view: TeamView) -> torch.Tensor:
         return view.dynamics.steer(view.positions, view.prev_positions, *self._goal_positions(view, self.goals(view)))
@@ -37,9 +37,9 @@ class GoalPolicy(Policy):
         return int(self.act_rows(view, torch.tensor([ego]))[0])
 
     def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
-        rows = egos.view(-1, 1, 1).expand(-1, 1, 2)
+        rows = egos.view(-1, 1)
         goal_pos, has_goal = self._goal_positions(view, self.goal_rows(view, egos))
-        return view.dynamics.steer(view.positions.gather(1, rows), view.prev_positions.gather(1, rows), goal_pos, has_goal)[:, 0]
+        return view.dynamics.steer(take_rows(view.positions, rows), take_rows(view.prev_positions, rows), goal_pos, has_goal)[:, 0]
 
     @staticmethod
     def _goal_positions(view: TeamView, goal: torch.Tensor):
@@ -47,20 +47,15 @@ class GoalPolicy(Policy):
         return view.target_positions.gather(1, idx), goal >= 0
 
 
-def _rows(t: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
-    """t [B, N, ...] at rows [B, K] of each environment (all of them for None)."""
-    if rows is None:
-        return t
-    return t.gather(1, rows.view(*rows.shape, *([1] * (t.dim() - 2))).expand(*rows.shape, *t.shape[2:]))
-
-
 class Greedy(GoalPolicy):
     name = "greedy"
 
     def goals(self, view: TeamView, rows: torch.Tensor | None = None) -> torch.Tensor:
-        capable = _rows(view.capabilities, rows).unsqueeze(-1) >= view.requirements.unsqueeze(1)
-        valid = capable & ~view.visited.unsqueeze(1)
-        dist = torch.where(valid, _rows(view.distances(), rows), torch.inf)
+        caps, dist = view.capabilities, view.distances()
+        if rows is not None:
+            caps, dist = take_rows(caps, rows), take_rows(dist, rows)
+        valid = (caps.unsqueeze(-1) >= view.requirements.unsqueeze(1)) & ~view.visited.unsqueeze(1)
+        dist = torch.where(valid, dist, torch.inf)
         best = dist.argmin(dim=-1)
         return torch.where(valid.any(-1), best, -1)
 

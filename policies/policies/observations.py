@@ -28,7 +28,7 @@ from sim_node.dynamics import DT
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
-from .base import team_affordance
+from .base import take_rows, team_affordance
 
 LAYOUTS = ("baseline", "affordance")
 EGO_FEATURES = 5
@@ -76,19 +76,22 @@ def observe(
         raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
     n_all = view.positions.shape[1]
     if isinstance(ego, torch.Tensor):
-        rows = ego.view(-1, 1)  # [B, 1]
+        rows, mate_rows = ego.view(-1, 1), _others(n_all)[ego]  # [B, 1], [B, N-1]
 
         def pick(t):  # [B, N, ...] -> [B, 1, ...]
-            return t.gather(1, rows.view(*rows.shape, *[1] * (t.dim() - 2)).expand(*rows.shape, *t.shape[2:]))
+            return take_rows(t, rows)
 
-        others = _others(n_all)[ego].unsqueeze(1)  # [B, 1, N-1]
+        def pick_mates(t):  # [B, N, ...] -> [B, 1, N-1, ...]
+            return take_rows(t, mate_rows).unsqueeze(1)
     else:
         rows = slice(None) if ego is None else slice(ego, ego + 1)
+        others = _others(n_all)[rows]  # [N or 1, N-1]
 
         def pick(t):
             return t[:, rows]
 
-        others = _others(n_all)[rows]  # [N or 1, N-1]
+        def pick_mates(t):
+            return t[:, others]
     pos, cap = pick(view.positions), pick(view.capabilities)
     b, n, _ = pos.shape
     m = view.target_positions.shape[1]
@@ -105,14 +108,8 @@ def observe(
         parts.append(team_affordance(view, rho, delta, ego=ego).unsqueeze(-1))
     targets = torch.cat(parts, dim=-1)
 
-    if others.dim() == 3:  # each environment its own ego's teammates
-        idx = others.view(b, -1)
-        mate_pos = view.positions.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2)).view(b, 1, -1, 2)
-        mate_cap = view.capabilities.gather(1, idx).view(b, 1, -1)
-    else:
-        mate_pos, mate_cap = view.positions[:, others], view.capabilities[:, others]
-    mrel = mate_pos - pos.unsqueeze(2)  # [B, N, N-1, 2]
-    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), mate_cap.unsqueeze(-1)], dim=-1)
+    mrel = pick_mates(view.positions) - pos.unsqueeze(2)  # [B, N, N-1, 2]
+    mates = torch.cat([mrel, mrel.norm(dim=-1, keepdim=True), pick_mates(view.capabilities).unsqueeze(-1)], dim=-1)
     return Observation(me, targets, mates)
 
 

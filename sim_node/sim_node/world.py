@@ -31,13 +31,6 @@ class TeamView:
     visited: torch.Tensor  # [B, M] bool
     dynamics: Dynamics = ContinuousDynamics
 
-    @classmethod
-    def stack(cls, views: list[TeamView]) -> TeamView:
-        """One view of several (the same team size, target count and dynamics), batched
-        in their order: several robot nodes' batch-1 views decided at once."""
-        fields = ("positions", "prev_positions", "capabilities", "target_positions", "requirements", "visited")
-        return cls(**{f: torch.cat([getattr(v, f) for v in views]) for f in fields}, dynamics=views[0].dynamics)
-
     def distances(self) -> torch.Tensor:
         """Robot-to-target distances [B, N, M] in the world's metric, computed once per view
         (a view is a snapshot: observations, Algorithm 1 and the heuristics all ask)."""
