@@ -118,7 +118,7 @@ def _robot_pid(domain: str, robot: str) -> int | None:
         if not proc.name.isdigit():
             continue
         try:
-            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").split()  # a forked node's title is one string
             env = (proc / "environ").read_bytes().split(b"\0")
         except OSError:
             continue

@@ -243,6 +243,7 @@ ROSDEP = {
     "matplotlib": "python3-matplotlib", "imageio": "python3-imageio", "imageio_ffmpeg": "python3-imageio-ffmpeg-pip",
     "tqdm": "python3-tqdm", "gymnasium": "python3-gymnasium-pip", "pettingzoo": "python3-pettingzoo-pip",
     "mcap": "python3-mcap-pip", "rosbags": "python3-rosbags-pip", "foxglove": "python3-foxglove-sdk-pip",
+    "setproctitle": "python3-setproctitle",
 }  # fmt: skip
 BENCH_ONLY = {"vmas", "mpe2"}
 

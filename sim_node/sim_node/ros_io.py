@@ -206,6 +206,11 @@ def spin_until(nodes, done, executor=None) -> None:
             executor.spin_once(timeout_sec=0.1)
     except ExternalShutdownException:
         pass
+    except Exception:
+        # A signal shut the context down while a callback ran: its next rcl call fails
+        # ("context is invalid") and the error comes out here. That is a stop, not a fault.
+        if rclpy.ok():
+            raise
     finally:
         for node in nodes:
             executor.remove_node(node)

@@ -27,6 +27,7 @@
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <exec_depend>python3-setproctitle</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from .forkserver import PRELOAD, ForkedProcess, ForkServer
+
 SHM = Path("/dev/shm")
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds.xml")  # a 5 s participant lease
 GRACE_S = 5.0
@@ -58,7 +60,7 @@ def die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def stop_group(proc: subprocess.Popen, grace_s: float = GRACE_S) -> int:
+def stop_group(proc: subprocess.Popen | ForkedProcess, grace_s: float = GRACE_S) -> int:
     """SIGINT to the child's process group, SIGKILL if it is not gone after grace_s."""
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
@@ -73,30 +75,55 @@ def stop_group(proc: subprocess.Popen, grace_s: float = GRACE_S) -> int:
 
 
 class NodeProcesses:
-    """Named child processes, each logging into `log_dir/<name>.log` (or the terminal)."""
+    """Named child processes, each logging into `log_dir/<name>.log` (or the terminal).
 
-    def __init__(self, log_dir: Path, verbose: bool = False, env: dict | None = None):
-        self.log_dir, self.verbose = Path(log_dir), verbose
+    `python -m` nodes are forked from a server that has imported their modules already
+    (forkserver.py: one per simulated host), unless `fork` is false or AFFORD_FORK=0 is
+    set: each then is a fresh interpreter, as `ros2 run` starts it."""
+
+    def __init__(self, log_dir: Path, verbose: bool = False, env: dict | None = None, fork: bool | None = None, preload=PRELOAD):
+        self.log_dir, self.verbose, self.preload = Path(log_dir), verbose, preload
         self.env = env or ros_environment()
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.fork = os.environ.get("AFFORD_FORK", "1") != "0" if fork is None else fork
+        self.procs: dict[str, subprocess.Popen | ForkedProcess] = {}
+        self._servers: dict[int | None, ForkServer] = {}  # by simulated host (None: this one)
         self._logs = []
 
-    def start(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
+    def _log(self, name: str):
         log = None if self.verbose else open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115  (closed in stop())
         if log is not None:
             self._logs.append(log)
+        return log
+
+    def start(self, name: str, argv: list[str], env: dict | None = None, pass_fds=()) -> subprocess.Popen:
+        log = self._log(name)
         self.procs[name] = subprocess.Popen(
-            argv, env=env or self.env, stdout=log, stderr=subprocess.STDOUT if log else None, preexec_fn=die_with_parent
-        )
+            argv, env=env or self.env, stdout=log, stderr=subprocess.STDOUT if log else None, stdin=subprocess.DEVNULL,
+            preexec_fn=die_with_parent, pass_fds=pass_fds,
+        )  # fmt: skip
         return self.procs[name]
 
-    def start_module(self, name: str, module: str, args: list[str], host=None) -> subprocess.Popen:
+    def start_module(self, name: str, module: str, args: list[str], host=None) -> subprocess.Popen | ForkedProcess:
         """`python -m module args`; on a simulated host, `host` = (SimulatedHosts, k)."""
+        env = self.env if host is None else host[0].environment(host[1], self.env)
+        if self.fork:
+            log = None if self.verbose else self.log_dir / f"{name}.log"
+            self.procs[name] = self._server(host, env).spawn(module, args, log, env)
+            return self.procs[name]
         argv = [sys.executable, "-m", module, *args]
-        if host is None:
-            return self.start(name, argv)
-        hosts, k = host
-        return self.start(name, hosts.command(k, argv), env=hosts.environment(k, self.env))
+        return self.start(name, argv if host is None else host[0].command(host[1], argv), env=env)
+
+    def _server(self, host, env: dict) -> ForkServer:
+        k = None if host is None else host[1]
+        if k not in self._servers:
+            label = "forkserver" if k is None else f"forkserver_host{k}"
+
+            def popen(argv, fds):
+                return self.start(label, argv if host is None else host[0].command(k, argv), env=env, pass_fds=fds)
+
+            self._servers[k] = ForkServer(popen, env, self.preload)
+            del self.procs[label]  # not a node: stopped after them, in stop()
+        return self._servers[k]
 
     def log_tail(self, name: str, lines: int = 15) -> str:
         path = self.log_dir / f"{name}.log"
@@ -108,7 +135,8 @@ class NodeProcesses:
 
     def stop(self) -> None:
         """Stop every child: all interrupted at once, and whatever is left after one
-        GRACE_S in all killed (a wait per child could add up to GRACE_S each)."""
+        GRACE_S in all killed (a wait per child could add up to GRACE_S each); then the
+        fork servers, whose children are gone."""
         for p in self.procs.values():
             if p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
@@ -116,6 +144,9 @@ class NodeProcesses:
         deadline = time.monotonic() + GRACE_S
         for p in self.procs.values():
             stop_group(p, grace_s=max(0.0, deadline - time.monotonic()))
+        for server in self._servers.values():
+            server.close()
+        self._servers = {}
         for log in self._logs:
             log.close()
         self._logs = []
