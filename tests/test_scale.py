@@ -141,7 +141,7 @@ def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
         assert (ros["visits"], ros["steps"]) == (ref["visits"], ref["steps"])
         assert sum(ros["missed_deadlines"].values()) == 0
     logs = sorted(p.name for p in (tmp_path / "run").glob("*.log"))
-    assert logs == ["container_robot_0-robot_2.log", "container_robot_3-robot_4.log", "forkserver.log", "sim.log"]
+    assert logs == ["container_robot_0-robot_2.log", "container_robot_3-robot_4.log", "sim.log"]  # containers are not forked
 
 
 def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):

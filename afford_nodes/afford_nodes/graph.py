@@ -4,29 +4,52 @@ Nodes composed in one process share its DDS participant and so one graph: the sa
 answer for every robot node of a container. Listing the graph's topics costs about 4 ms
 with 50 robots, so 50 composed robots looking every 0.2 s would spend the whole of a
 core on it; here the first node to ask in a period looks, and the others take its answer.
+
+While the answer does not change, the wait before the next look doubles, up to the
+quiet period; a change brings it back to the short period. One process per robot makes N
+processes list a graph of O(N^2) endpoints: at 30 robot processes the looks every 0.2 s
+halved the lockstep tick rate (3.6 against 6.3 ticks/s with every 1 s, docs/scale.md).
+A teammate that comes or goes in a quiet graph is seen up to one quiet period later.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 from sim_node import topics
 
 _CAPABILITY_TYPE = "std_msgs/msg/Float32"
-_looked: dict[int, tuple[object, float, frozenset[str]]] = {}  # id(context) -> (context, when, robots)
 
 
-def publishing_robots(node, max_age_s: float) -> frozenset[str]:
+@dataclass
+class _Look:
+    context: object
+    when: float
+    robots: frozenset[str]
+    wait_s: float  # until the next look
+
+
+_looked: dict[int, _Look] = {}  # by id(context)
+
+
+def publishing_robots(node, period_s: float, quiet_period_s: float | None = None) -> frozenset[str]:
     """Names of the robots whose capability topic has a publisher (the node's own too),
-    as seen at most max_age_s ago by a node of the same process and context."""
+    as seen by a node of the same process and context at most period_s / 2 ago, or up to
+    quiet_period_s ago while the answer has not changed."""
     key, now = id(node.context), time.monotonic()
     seen = _looked.get(key)
-    if seen is not None and seen[0] is node.context and now - seen[1] < max_age_s:
-        return seen[2]
+    if seen is not None and seen.context is not node.context:
+        seen = None
+    if seen is not None and now - seen.when < seen.wait_s:
+        return seen.robots
     robots = set()
     for topic, types in node.get_topic_names_and_types():
         name = topics.CAPABILITY.robot_of(topic)
         if name and _CAPABILITY_TYPE in types and node.count_publishers(topic) > 0:
             robots.add(name)
-    _looked[key] = (node.context, now, frozenset(robots))
-    return _looked[key][2]
+    short = period_s / 2
+    longest = max(short, quiet_period_s if quiet_period_s is not None else short)
+    wait = min(longest, 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
+    _looked[key] = _Look(node.context, now, frozenset(robots), wait)
+    return _looked[key].robots

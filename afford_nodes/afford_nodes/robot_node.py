@@ -186,7 +186,7 @@ class RobotNode(Node):
 
     def refresh_team(self) -> None:
         tick = self._pose[0] if self._pose else 0
-        present = publishing_robots(self, self._value("graph_period_s") / 2) - {self.robot}
+        present = publishing_robots(self, self._value("graph_period_s"), self._value("graph_quiet_period_s")) - {self.robot}
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             self._mate_subs[name] = [

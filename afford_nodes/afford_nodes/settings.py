@@ -20,6 +20,8 @@ NODE_SETTINGS: tuple[Option, ...] = (
     Option("stale_ticks", int, 3, "drop a teammate whose pose is older than this many ticks", check=non_negative),
     Option("teammate_wait_s", float, 0.3, "longest wait for teammates' poses (wall seconds)", check=positive),
     Option("graph_period_s", float, 0.2, "how often to look for teammates in the ROS graph (s)", check=positive),
+    Option("graph_quiet_period_s", float, 1.0, "how often at least while the graph does not change (s; graph.py)",
+           check=positive),
     Option("evidence", bool, True, "believe a teammate less when it stands on a target it claims to afford and leaves it"),
     Option("pose_reliability", str, "reliable", "poses read reliable or best_effort (as the simulator writes them)",
            choices=("reliable", "best_effort")),

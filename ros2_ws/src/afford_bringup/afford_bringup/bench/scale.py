@@ -4,7 +4,8 @@ For each team size (targets twice the robots), policy and mode (`single-process`
 node composed in one process; `processes`: one process per node; `hosts`: the team split
 over --hosts simulated hosts, `afford team --hosts`, each host's robots in one container) it runs one lockstep episode (ticks per
 second) and one realtime episode at --rate-hz (missed deadlines, decision latency,
-achieved rate, messages and CPU per tick, memory, start-up). CPU and memory are sampled
+achieved rate, messages and CPU per tick, memory, start-up); the realtime one first, so
+that a size whose episode does not finish still has its memory in the row. CPU and memory are sampled
 from /proc over the launcher and every process it started (process_sampler); CPU per
 tick is taken over the realtime episode's window only (start-up excluded), memory is
 the peak PSS summed over the processes.
@@ -62,9 +63,11 @@ def run(args) -> dict:
             for policy in args.policies:
                 try:
                     row = measure(n, mode, policy, args, checkpoint)
-                except AffordError as exc:  # a size past what this mode can play: say so, go on
-                    row = {"robots": n, "mode": mode, "policy": policy, "failed": str(exc).splitlines()[0]}
-                    print(f"{n:>6} {mode:>14} {policy:>10} failed: {row['failed']}", flush=True)
+                except (AffordError, _Failed) as exc:  # a size past what this mode can play: say so, go on
+                    row = {"robots": n, "mode": mode, "policy": policy, "failed": str(exc).splitlines()[0],
+                           **getattr(exc, "measured", {})}  # fmt: skip
+                    held = f" (PSS {row['pss_mb']:.0f} MB at its peak)" if "pss_mb" in row else ""
+                    print(f"{n:>6} {mode:>14} {policy:>10} failed: {row['failed']}{held}", flush=True)
                 else:
                     print(_line(row), flush=True)
                 rows.append(row)
@@ -131,19 +134,35 @@ def _config(n: int, policy: str, args, checkpoint, stepping: dict, per_process: 
     )  # fmt: skip
 
 
+class _Failed(Exception):
+    """A run that did not finish, with what was measured of it."""
+
+    def __init__(self, exc, sampler, n: int):
+        super().__init__(str(exc))
+        self.measured = {"pss_mb": round(sampler.peak_pss_mb, 1), "pss_mb_per_robot": round(sampler.peak_pss_mb / n, 1),
+                         "processes": sampler.peak_processes}  # fmt: skip
+
+
 def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     from afford_bringup.launch.launcher import run_team
     from afford_bringup.launch.process_sampler import ProcessSampler
+    from sim_node.errors import AffordError
 
     kwargs = {"single_process": mode == "single-process", "start_timeout_s": args.start_timeout}
     per_process = 1
     if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
         kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
-    lock = run_team(_config(n, policy, args, checkpoint, {"mode": "lockstep"}, per_process), **kwargs)
     launched = time.monotonic()
-    with ProcessSampler() as sampler:
+    with ProcessSampler() as sampler:  # the realtime episode first: memory and start-up even if it fails
         realtime = {"mode": "realtime", "rate_hz": args.rate_hz}
-        rt = run_team(_config(n, policy, args, checkpoint, realtime, per_process), **kwargs)
+        try:
+            rt = run_team(_config(n, policy, args, checkpoint, realtime, per_process), **kwargs)
+        except AffordError as exc:
+            raise _Failed(exc, sampler, n) from None
+    try:
+        lock = run_team(_config(n, policy, args, checkpoint, {"mode": "lockstep"}, per_process), **kwargs)
+    except AffordError as exc:  # the realtime figures stand
+        lock = {"failed": str(exc).splitlines()[0]}
     start, wall = rt["started_monotonic_s"], rt["wall_time_s"]
     missed = sum(rt["missed_deadlines"].values())
     return {
@@ -151,7 +170,8 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
         "mode": mode,
         "policy": policy,
         "targets": 2 * n,
-        "lockstep_ticks_per_s": round(lock["steps"] / lock["wall_time_s"], 2),
+        "lockstep_ticks_per_s": round(lock["steps"] / lock["wall_time_s"], 2) if "failed" not in lock else None,
+        **({"lockstep_failed": lock["failed"]} if "failed" in lock else {}),
         "realtime_hz": round(rt["steps"] / wall, 2),
         "ticks": rt["steps"],
         "missed_share": round(missed / max(1, rt["steps"] * n), 4),

@@ -152,7 +152,11 @@ def _run_processes(
     host_of = hosts.host_of(names) if hosts else {}
     by_host = [[n for n in names if host_of.get(n, 0) == k] for k in range(hosts.k if hosts else 1)]
     groups = [g for on in by_host for g in config.process_groups(on)]  # one robot process each
-    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path), processes=1 + len(groups)))
+    # One process per robot: forked from a fork server (shared imports, fast start). A
+    # container per few robots gains nothing from it (a server's imports cost what the
+    # container's own would: 50 robots on 4 hosts were at tick 0 in 15 s forked, 8 s not).
+    fork = None if config.robots_per_process == 1 else False
+    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path), processes=1 + len(groups)), fork=fork)
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     plan = plan or Plan()
     starts: dict[str, int] = {}
