@@ -114,3 +114,15 @@ def test_node_processes_start_modules_forked_or_fresh_alike(modules, fork):
         assert set(procs.procs) == {"one"}  # the fork server is not one of the nodes
     finally:
         procs.stop()
+
+
+def test_a_server_that_cannot_import_says_why(modules):
+    from sim_node.errors import AffordError
+
+    tmp, env = modules
+    procs = NodeProcesses(tmp, env=env, preload=("heavy_mod", "no_such_module_here"))
+    try:
+        with pytest.raises(AffordError, match="(?s)exited with code 1 before starting child_mod.*No module named 'no_such_module_here'"):
+            procs.start_module("one", "child_mod", ["0"])
+    finally:
+        procs.stop()

@@ -33,6 +33,8 @@ import threading
 import time
 from pathlib import Path
 
+from sim_node.errors import AffordError
+
 # What the project's node processes import; the policies are imported by name when a
 # robot makes its policy (policies.registry), so the built-in ones are named here.
 PRELOAD = (
@@ -48,8 +50,8 @@ PRELOAD = (
 _PR_SET_PDEATHSIG = 1
 
 
-class ForkServerError(RuntimeError):
-    pass
+class ForkServerError(AffordError):
+    """The server could not start a child (it failed to import, or died)."""
 
 
 class ForkedProcess:
@@ -117,7 +119,9 @@ class ForkServer:
                 if rid in self._errors:
                     raise ForkServerError(self._errors.pop(rid))
                 if not self._alive:
-                    raise ForkServerError(f"the fork server exited with code {self.proc.poll()}")
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        self.proc.wait(timeout=5)
+                    raise ForkServerError(f"the fork server exited with code {self.proc.poll()} before starting {module}")
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise ForkServerError(f"the fork server did not start {module} within {timeout_s:.0f} s")

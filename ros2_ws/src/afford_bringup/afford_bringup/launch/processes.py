@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .forkserver import PRELOAD, ForkedProcess, ForkServer
+from .forkserver import PRELOAD, ForkedProcess, ForkServer, ForkServerError
 
 SHM = Path("/dev/shm")
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds.xml")  # a 5 s participant lease
@@ -108,7 +108,11 @@ class NodeProcesses:
         env = self.env if host is None else host[0].environment(host[1], self.env)
         if self.fork:
             log = None if self.verbose else self.log_dir / f"{name}.log"
-            self.procs[name] = self._server(host, env).spawn(module, args, log, env)
+            try:
+                self.procs[name] = self._server(host, env).spawn(module, args, log, env)
+            except ForkServerError as exc:  # its imports failed, most likely: say what it said
+                label = "forkserver" if host is None else f"forkserver_host{host[1]}"
+                raise ForkServerError(f"{exc}:\n{self.log_tail(label)}") from None
             return self.procs[name]
         argv = [sys.executable, "-m", module, *args]
         return self.start(name, argv if host is None else host[0].command(host[1], argv), env=env)
