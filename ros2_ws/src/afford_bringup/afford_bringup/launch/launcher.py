@@ -154,7 +154,7 @@ def _run_processes(
     groups = [g for on in by_host for g in config.process_groups(on)]  # one robot process each
     # One process per robot: forked from a fork server (shared imports, fast start). A
     # container per few robots gains nothing from it (a server's imports cost what the
-    # container's own would: 50 robots on 4 hosts were at tick 0 in 15 s forked, 8 s not).
+    # container's own would: 30 robots on 4 hosts were at tick 0 in 14 s forked, 8 s not).
     fork = None if config.robots_per_process == 1 else False
     procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path), processes=1 + len(groups)), fork=fork)
     ros_args = ["--ros-args", "--params-file", str(params_file)]
