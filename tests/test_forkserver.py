@@ -126,3 +126,36 @@ def test_a_server_that_cannot_import_says_why(modules):
             procs.start_module("one", "child_mod", ["0"])
     finally:
         procs.stop()
+
+
+STUCK = """
+import sys, time
+from rclpy.node import Node
+from sim_node import ros_io
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__("stuck")
+        print("up", flush=True)
+
+    def destroy_node(self):  # as an entity still in use by an executor thread would
+        time.sleep(60)
+
+sys.exit(ros_io.run_node("stuck", Stuck))
+"""
+
+
+def test_a_node_stopped_by_a_signal_cannot_hang_in_its_shutdown(tmp_path, ros_env):
+    from sim_node.ros_io import SHUTDOWN_GRACE_S
+
+    (tmp_path / "stuck.py").write_text(STUCK)
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "stuck.py")], env=ros_env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        started = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=SHUTDOWN_GRACE_S + 10) == -signal.SIGALRM
+        assert time.monotonic() - started >= SHUTDOWN_GRACE_S - 0.5
+    finally:
+        proc.kill()
+        proc.wait()

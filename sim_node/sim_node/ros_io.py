@@ -151,6 +151,9 @@ def wait_acked(node, timeout_s: float = 2.0) -> None:
             return
 
 
+SHUTDOWN_GRACE_S = 3  # the launcher SIGKILLs after 5 s (launch/processes.py GRACE_S)
+
+
 def run_node(label: str, make_node, done=lambda node: False, args=None) -> int:
     """The main() of a node process: init, build, spin until done(node) or a signal, then
     (once done) wait for subscribers' acks and shut down. A configuration error, or a node
@@ -186,6 +189,12 @@ def run_nodes(label: str, make_nodes, done=lambda nodes: False, args=None) -> in
     except KeyboardInterrupt:
         pass
     finally:
+        if not rclpy.ok():
+            # A signal stopped the node (the launcher's SIGINT, or SIGTERM when the launcher
+            # died). Destroying its entities can block for good on one still in use by an
+            # executor thread (seen: a robot orphaned by a killed launcher, stuck for 30 min
+            # in Subscription.destroy); the default SIGALRM ends the process then.
+            signal.alarm(SHUTDOWN_GRACE_S)
         for node in reversed(nodes):
             node.destroy_node()
         if rclpy.ok():
