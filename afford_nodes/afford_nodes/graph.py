@@ -33,7 +33,7 @@ class _Look:
 _looked: dict[int, _Look] = {}  # by id(context)
 
 
-def publishing_robots(node, period_s: float, quiet_period_s: float | None = None) -> frozenset[str]:
+def publishing_robots(node, period_s: float, quiet_period_s: float) -> frozenset[str]:
     """Names of the robots whose capability topic has a publisher (the node's own too),
     as seen by a node of the same process and context at most period_s / 2 ago, or up to
     quiet_period_s ago while the answer has not changed."""
@@ -49,7 +49,6 @@ def publishing_robots(node, period_s: float, quiet_period_s: float | None = None
         if name and _CAPABILITY_TYPE in types and node.count_publishers(topic) > 0:
             robots.add(name)
     short = period_s / 2
-    longest = max(short, quiet_period_s if quiet_period_s is not None else short)
-    wait = min(longest, 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
+    wait = min(max(short, quiet_period_s), 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
     _looked[key] = _Look(node.context, now, frozenset(robots), wait)
     return _looked[key].robots

@@ -111,8 +111,7 @@ class NodeProcesses:
             try:
                 self.procs[name] = self._server(host, env).spawn(module, args, log, env)
             except ForkServerError as exc:  # its imports failed, most likely: say what it said
-                label = "forkserver" if host is None else f"forkserver_host{host[1]}"
-                raise ForkServerError(f"{exc}:\n{self.log_tail(label)}") from None
+                raise ForkServerError(f"{exc}:\n{self.log_tail(_server_log(host))}") from None
             return self.procs[name]
         argv = [sys.executable, "-m", module, *args]
         return self.start(name, argv if host is None else host[0].command(host[1], argv), env=env)
@@ -120,7 +119,7 @@ class NodeProcesses:
     def _server(self, host, env: dict) -> ForkServer:
         k = None if host is None else host[1]
         if k not in self._servers:
-            label = "forkserver" if k is None else f"forkserver_host{k}"
+            label = _server_log(host)
 
             def popen(argv, fds):
                 return self.start(label, argv if host is None else host[0].command(k, argv), env=env, pass_fds=fds)
@@ -154,6 +153,11 @@ class NodeProcesses:
         for log in self._logs:
             log.close()
         self._logs = []
+
+
+def _server_log(host) -> str:
+    """The log name of the fork server of `host` ((SimulatedHosts, k), or None: this one)."""
+    return "forkserver" if host is None else f"forkserver_host{host[1]}"
 
 
 def proc_stat(pid: int) -> tuple[int, float] | None:
