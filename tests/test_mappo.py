@@ -248,6 +248,29 @@ def test_shipped_checkpoints_complete_unseen_scenarios(name):
     assert stats["target_rate"] >= 0.96 and stats["avg_steps"] <= 45
 
 
+def test_compact_play_asks_only_about_unfinished_episodes_and_changes_no_result():
+    """Evaluation stops computing finished episodes (play's compact): the argmax actor's
+    and a heuristic's results are the same numbers, and act sees fewer rows once some are done."""
+    from policies.heuristics import Greedy
+    from sim_node.episode import rollout_batch
+
+    scenarios = [generate_continuous(5, 5, seed=3_000_000 + k) for k in range(40)]
+    for policy in (MappoPolicy(str(SHIPPED / "affordance_mappo.pt")), Greedy()):
+        assert policy.acts_per_environment()
+        rows = []
+
+        def act(view, policy=policy, rows=rows):
+            rows.append(view.positions.shape[0])
+            return policy.act(view)
+
+        full = rollout_batch(scenarios, policy.act)
+        part = rollout_batch(scenarios, act, compact=True)
+        assert torch.equal(full["steps"], part["steps"]) and torch.equal(full["completed"], part["completed"])
+        assert math.isclose(full["avg_reward"], part["avg_reward"], rel_tol=1e-9)
+        # one row per unfinished environment, each tick (the steps before tick t + 1 > steps)
+        assert rows == [int((full["steps"] > t).sum()) for t in range(len(rows))] and rows[-1] < rows[0]
+
+
 def _afford(*args):
     import subprocess
     import sys

@@ -81,6 +81,12 @@ class Policy(ABC):
         the same callback. None (the default, and any policy with state): never batched."""
         return None
 
+    def acts_per_environment(self) -> bool:
+        """True when act() on some environments of a batch decides each as it would in the
+        whole batch (nothing kept per environment): evaluation then stops asking about the
+        finished ones (sim_node.episode.play's compact). Stateless policies are."""
+        return self.batch_key() is not None
+
     def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
         """The action of robot egos[b] in environment b, [B] long: for every b the same as
         act_one of environment b's batch-1 view (batched robot nodes' decisions)."""

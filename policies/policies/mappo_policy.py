@@ -56,6 +56,9 @@ class MappoPolicy(Policy):
         sampling ones draw from each robot's own generator and are never batched."""
         return None if self.sample else (MappoPolicy, self.checkpoint, self._file_stamp)
 
+    def acts_per_environment(self) -> bool:
+        return True  # sampling too: its generator is shared by the batch, not kept per environment
+
     def _choose(self, obs) -> torch.Tensor:
         logits = self.actor(obs.flat())
         if self.sample:

@@ -87,18 +87,30 @@ def play(
     world: World,
     act: Callable[[TeamView], torch.Tensor],
     on_tick: Callable[[World, TeamView], None] | None = None,
+    compact: bool = False,
 ) -> torch.Tensor:
     """Step `world` until every episode of its batch is done, `act` deciding each tick from
     the world's view; `on_tick(world, view)` sees every tick, the final one included.
+    compact: `act` is asked only about the unfinished environments (for a policy with no
+    state per environment; the world ignores a finished one's actions anyway), so a batch
+    waiting on a few long episodes costs what they cost.
     Returns each environment's total reward (summed over robots) [B]."""
     total = torch.zeros(world.batch, dtype=torch.float64)
     while True:
         view = world.view()
         if on_tick is not None:
             on_tick(world, view)
-        if bool(world.done.all()):
+        done = world.done
+        if bool(done.all()):
             return total
-        total += world.step(act(view)).rewards.sum(-1).double()
+        if compact and bool(done.any()):
+            running = (~done).nonzero().squeeze(-1)
+            part = act(view.rows(running))
+            actions = part.new_zeros((world.batch, *part.shape[1:]))
+            actions[running] = part
+        else:
+            actions = act(view)
+        total += world.step(actions).rewards.sum(-1).double()
 
 
 def rollout(
@@ -117,11 +129,12 @@ def rollout_batch(
     scenarios: list[Scenario],
     act: Callable[[TeamView], torch.Tensor],
     rewards: RewardConfig | None = None,
+    compact: bool = False,
 ) -> dict:
-    """Play many same-sized scenarios at once; returns target_rate, avg_steps, avg_reward
-    (summed over robots, per episode) and the per-episode tensors."""
+    """Play many same-sized scenarios at once (compact: as in play); returns target_rate,
+    avg_steps, avg_reward (summed over robots, per episode) and the per-episode tensors."""
     world = make_world(scenarios, rewards)
-    total = play(world, act)
+    total = play(world, act, compact=compact)
     return {
         "target_rate": float(world.visited.float().mean()),
         "avg_steps": float(world.t.float().mean()),

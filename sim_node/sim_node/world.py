@@ -39,6 +39,17 @@ class TeamView:
             cached = self.__dict__["_distances"] = self.dynamics.distances(self.positions, self.target_positions)
         return cached
 
+    def rows(self, index: torch.Tensor) -> TeamView:
+        """The view of environments `index` only (their distances too, when computed)."""
+        part = TeamView(
+            self.positions[index], self.prev_positions[index], self.capabilities[index],
+            self.target_positions[index], self.requirements[index], self.visited[index], self.dynamics,
+        )  # fmt: skip
+        cached = self.__dict__.get("_distances")
+        if cached is not None:
+            part.__dict__["_distances"] = cached[index]
+        return part
+
 
 @dataclass
 class StepResult:
