@@ -9,6 +9,7 @@ env steps and wall seconds trained, and the evaluation history.
 
 from __future__ import annotations
 
+import functools
 import subprocess
 from pathlib import Path
 
@@ -28,6 +29,7 @@ class CheckpointError(AffordError):
     """A checkpoint file is missing, unreadable or not what the user asked for."""
 
 
+@functools.cache  # a git subprocess per save would fork the trainer after every evaluation
 def revision() -> str:
     try:
         out = subprocess.run(
