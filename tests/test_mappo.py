@@ -78,6 +78,28 @@ def test_one_network_for_any_team_size(tmp_path):
         assert actions.shape == (1, n) and actions.dtype == torch.long and int(actions.max()) < 5
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_encoders_fast_backward_gives_nn_linears_gradients(compiled):
+    """NarrowInputLinear forms its weight gradient the other way round (a faster BLAS
+    product); the gradients of weight, bias and input are nn.Linear's, eager and compiled."""
+    from policies.mappo_net import NarrowInputLinear
+
+    torch.manual_seed(0)
+    fast, ref = NarrowInputLinear(9, 64), torch.nn.Linear(9, 64)
+    ref.load_state_dict(fast.state_dict())  # the same parameter names: checkpoints load in either
+    x = torch.randn(300, 5, 9, requires_grad=True)
+    w = torch.randn(300, 5, 64)
+    grads = []
+    for layer in (fast, ref):
+        x.grad = None
+        fn = lambda v, layer=layer: (torch.relu(layer(v)) * w).sum()  # noqa: E731
+        (torch.compile(fn) if compiled and layer is fast else fn)(x).backward()
+        grads.append((layer.weight.grad, layer.bias.grad, x.grad.clone()))
+    for got, want in zip(*grads):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
+    assert grads[0][0].abs().sum() > 0
+
+
 def test_value_norm_tracks_mean_and_std():
     vn = ValueNorm(beta=0.9)
     g = torch.Generator().manual_seed(0)

@@ -20,10 +20,37 @@ from .observations import Observation
 HIDDEN = 64
 
 
+class _NarrowInputLinear(torch.autograd.Function):
+    """x @ w^T + b whose weight gradient is formed as (x^T g)^T: for a layer of few inputs
+    (an entity's 4 to 9 features) over tens of thousands of rows, the BLAS product g^T x
+    that autograd's linear asks for runs at 1-2 GFLOP/s on this CPU, 6-8x slower than the
+    same product the other way round (measured; it was 45% of a PPO update)."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):
+        ctx.save_for_backward(x, weight)
+        return nn.functional.linear(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        g = grad.reshape(-1, grad.shape[-1])
+        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
+        grad_w = (x.reshape(-1, x.shape[-1]).t() @ g).t()
+        return grad_x, grad_w, g.sum(0)
+
+
+class NarrowInputLinear(nn.Linear):
+    """nn.Linear (the same parameters, so the same checkpoints) with the fast backward above."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _NarrowInputLinear.apply(x, self.weight, self.bias)
+
+
 class EntityAttention(nn.Module):
     def __init__(self, entity_features: int, hidden: int):
         super().__init__()
-        self.encode = nn.Sequential(nn.Linear(entity_features, hidden), nn.ReLU())
+        self.encode = nn.Sequential(NarrowInputLinear(entity_features, hidden), nn.ReLU())
         self.query = nn.Linear(hidden, hidden)
         self.key = nn.Linear(hidden, hidden)
         self.scale = 1.0 / math.sqrt(hidden)
@@ -50,7 +77,7 @@ class EntityNet(nn.Module):
 
     def __init__(self, ego_features: int, target_features: int, mate_features: int, out: int, hidden: int = HIDDEN):
         super().__init__()
-        self.ego = nn.Sequential(nn.Linear(ego_features, hidden), nn.ReLU())
+        self.ego = nn.Sequential(NarrowInputLinear(ego_features, hidden), nn.ReLU())
         self.targets = EntityAttention(target_features, hidden)
         self.mates = EntityAttention(mate_features, hidden)
         self.mlp = nn.Sequential(

@@ -217,17 +217,21 @@ class Trainer:
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
         count = 0
         params = list(self.actor.parameters()) + list(self.critic.parameters())
+        whole = slice(None)
         for _ in range(c.epochs):
-            order = torch.randperm(total, generator=self.gen)
+            # one minibatch is the whole batch: its losses are means, so the order of its
+            # rows does not matter and gathering them in a random order would copy it for nothing
+            order = torch.randperm(total, generator=self.gen) if c.minibatches > 1 else None
             for k in range(c.minibatches):
-                rows = order[k * size : (k + 1) * size]
-                dist = torch.distributions.Categorical(logits=self.update_actor(batch.obs.index(rows)))
+                rows = whole if order is None else order[k * size : (k + 1) * size]
+                obs, state = (batch.obs, batch.state) if order is None else (batch.obs.index(rows), batch.state.index(rows))
+                dist = torch.distributions.Categorical(logits=self.update_actor(obs))
                 logp = dist.log_prob(batch.actions[rows])
                 ratio = (logp - batch.logp[rows]).exp()
                 a = adv[rows]
                 policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
                 entropy = dist.entropy().mean()
-                value = self.update_critic(batch.state.index(rows)).squeeze(-1)
+                value = self.update_critic(state).squeeze(-1)
                 old, ret = batch.values[rows], batch.returns[rows]
                 clipped = old + (value - old).clamp(-c.clip, c.clip)
                 value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
