@@ -216,6 +216,24 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout
 
 
+def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():
+    from afford_bringup.bench.train import _interleaved, _with_autograd_linear
+    from policies import mappo_net
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import Trainer
+
+    config = TrainConfig(variant="affordance", envs=4, rollout=3, epochs=1).validate()
+    peer = _with_autograd_linear(lambda: Trainer(config))
+    assert type(peer.actor.targets.encode[0]) is torch.nn.Linear and type(peer.critic.ego[0]) is torch.nn.Linear
+    assert mappo_net.NarrowInputLinear is not torch.nn.Linear  # restored
+    ours = Trainer(config)
+    assert isinstance(ours.actor.targets.encode[0], mappo_net.NarrowInputLinear)
+    res = _interleaved({"ours": ours, "peer": peer}, 2)
+    assert ours.updates == peer.updates == 3 and set(res) == {"ours", "peer"}
+    for r in res.values():
+        assert r["env_steps_per_s"] == pytest.approx(r["env_steps_per_iteration"] / (r["rollout_s"] + r["update_s"]))
+
+
 def test_a_ros_team_plays_the_mpe_world_as_in_process(tmp_path, ros_env):
     """The simulator node and the robot nodes take the mpe world from the scenario: a
     lockstep team's visits equal the in-process rollout's, and they differ from the

@@ -6,6 +6,8 @@ machine puts on it.
 Measured in one run, so the ratios mean something on a noisy machine:
 - `before`: the recipe before the study (50-step rollouts, 4 minibatches, eager);
 - `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
+- `compiled_linear`: `compiled` with nn.Linear's own backward in the entity and ego
+  encoders (the network before NarrowInputLinear), timed interleaved with `compiled`;
 - `side_by_side`: what `afford study` does, one one-thread run per core at once (the
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
@@ -51,6 +53,40 @@ def _iterations(trainer, iterations: int) -> dict:
     c, u = sorted(collect)[len(collect) // 2], sorted(update)[len(update) // 2]
     steps = trainer.config.envs * trainer.config.rollout
     return {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
+
+
+def _interleaved(trainers: dict, iterations: int) -> dict:
+    """_iterations for several trainers, one iteration of each in turn (a peer in the same
+    minutes: this machine's speed drifts by tens of percent)."""
+    times = {name: ([], []) for name in trainers}
+    for trainer in trainers.values():
+        trainer.update(trainer.collect())  # warm-up (and compilation)
+    for _ in range(iterations):
+        for name, trainer in trainers.items():
+            start = time.perf_counter()
+            batch = trainer.collect()
+            middle = time.perf_counter()
+            trainer.update(batch)
+            times[name][0].append(middle - start)
+            times[name][1].append(time.perf_counter() - middle)
+    out = {}
+    for name, (collect, update) in times.items():
+        c, u = sorted(collect)[len(collect) // 2], sorted(update)[len(update) // 2]
+        steps = trainers[name].config.envs * trainers[name].config.rollout
+        out[name] = {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
+    return out
+
+
+def _with_autograd_linear(make):
+    """make() with the encoders built from nn.Linear (autograd's own weight gradient)."""
+    from policies import mappo_net
+
+    fast = mappo_net.NarrowInputLinear
+    mappo_net.NarrowInputLinear = __import__("torch").nn.Linear
+    try:
+        return make()
+    finally:
+        mappo_net.NarrowInputLinear = fast
 
 
 def _one_run(args_tuple) -> dict:
@@ -189,8 +225,15 @@ def run(args) -> dict:
     print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
           f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
     if not args.quick:
-        out["compiled"] = _iterations(Trainer(_config(args, compile=True)), args.iterations)
-        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s")
+        pair = _interleaved(
+            {"compiled": Trainer(_config(args, compile=True)),
+             "compiled_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True)))},
+            args.iterations,
+        )  # fmt: skip
+        out.update(pair)
+        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s  (update {out['compiled']['update_s']:.2f} s)")
+        print(f"  with nn.Linear's backward in the encoders {out['compiled_linear']['env_steps_per_s']:>5.0f} env steps/s"
+              f"  (update {out['compiled_linear']['update_s']:.2f} s, the same minutes)")  # fmt: skip
         workers = os.cpu_count() or 1
         out["side_by_side"] = _side_by_side(args, workers)
         print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
