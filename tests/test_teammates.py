@@ -135,3 +135,14 @@ def test_views_built_together_are_each_robots_own_stacked():
     for field in ("positions", "prev_positions", "capabilities", "target_positions", "requirements", "visited"):
         assert torch.equal(getattr(view, field), getattr(one, field)), field
     assert view.prev_positions[0, 2].tolist() == [0.0, 0.20000000298023224] and torch.equal(view.prev_positions[1], view.positions[1])
+
+
+def test_a_discovery_server_client_that_would_hear_part_of_its_team_is_warned():
+    from afford_nodes.graph import discovery_server_warning
+
+    assert discovery_server_warning({}) is None  # simple discovery
+    assert discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811", "ROS_SUPER_CLIENT": "TRUE"}) is None
+    assert discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811", "ROS_SUPER_CLIENT": "1"}) is None
+    for super_client in ("", "FALSE", "yes"):
+        said = discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811", "ROS_SUPER_CLIENT": super_client})
+        assert said is not None and "ROS_SUPER_CLIENT=TRUE" in said

@@ -32,6 +32,22 @@ class _Look:
 
 _looked: dict[int, _Look] = {}  # by id(context)
 
+_FASTDDS_TRUE = ("TRUE", "true", "True", "1")  # what Fast DDS takes for ROS_SUPER_CLIENT
+
+
+def discovery_server_warning(env) -> str | None:
+    """Robots find teammates by listing the graph. A Fast DDS discovery-server client is
+    told only of the endpoints it matches, so it would hear a part of its team, silently
+    (measured: 124 messages a tick at 30 robots against 1,036); a super client is told of
+    every endpoint. `env`: the process environment."""
+    if env.get("ROS_DISCOVERY_SERVER") and env.get("ROS_SUPER_CLIENT", "") not in _FASTDDS_TRUE:
+        return (
+            "ROS_DISCOVERY_SERVER is set but ROS_SUPER_CLIENT is not TRUE: a discovery-server client sees "
+            "only the endpoints it matches, and this robot finds its teammates in the graph, so it will "
+            "hear only some of them; set ROS_SUPER_CLIENT=TRUE"
+        )
+    return None
+
 
 def publishing_robots(node, period_s: float, quiet_period_s: float) -> frozenset[str]:
     """Names of the robots whose capability topic has a publisher (the node's own too),

@@ -23,6 +23,7 @@ the old policy keeps running.
 from __future__ import annotations
 
 import array
+import os
 import sys
 
 import torch
@@ -44,7 +45,7 @@ from sim_node.world_kinds import KINDS
 
 from .dead_reckoning import OwnMotion
 from .exchange_link import ExchangeLink
-from .graph import publishing_robots
+from .graph import discovery_server_warning, publishing_robots
 from .settings import robot_options
 from .team_hub import TeamHub
 from .teammates import TeamModel
@@ -81,6 +82,8 @@ class RobotNode(Node):
         self._world_subs: list = []  # what unsubscribes its own pose and the targets
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
+        if (said := discovery_server_warning(os.environ)) is not None:
+            self.get_logger().warning(said)
 
         self._targets: messages.Targets | None = None  # the last valid cloud
         self._pose: tuple[int, float, float] | None = None

@@ -6,8 +6,9 @@ machine puts on it.
 Measured in one run, so the ratios mean something on a noisy machine:
 - `before`: the recipe before the study (50-step rollouts, 4 minibatches, eager);
 - `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
-- `compiled_linear`: `compiled` with nn.Linear's own backward in the entity and ego
-  encoders (the network before NarrowInputLinear), timed interleaved with `compiled`;
+- `one_thread`: one compiled run of one torch thread (what each of the study's runs is)
+  against the same with nn.Linear's own backward in the entity and ego encoders (the
+  network before NarrowInputLinear), their iterations interleaved;
 - `side_by_side`: what `afford study` does, one one-thread run per core at once (the
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
@@ -225,15 +226,19 @@ def run(args) -> dict:
     print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
           f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
     if not args.quick:
-        pair = _interleaved(
-            {"compiled": Trainer(_config(args, compile=True)),
-             "compiled_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True)))},
-            args.iterations,
+        out["compiled"] = _iterations(Trainer(_config(args, compile=True)), args.iterations)
+        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s")
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        out["one_thread"] = _interleaved(
+            {"ours": Trainer(_config(args, compile=True)),
+             "nn_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True)))},
+            args.iterations + 2,
         )  # fmt: skip
-        out.update(pair)
-        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s  (update {out['compiled']['update_s']:.2f} s)")
-        print(f"  with nn.Linear's backward in the encoders {out['compiled_linear']['env_steps_per_s']:>5.0f} env steps/s"
-              f"  (update {out['compiled_linear']['update_s']:.2f} s, the same minutes)")  # fmt: skip
+        torch.set_num_threads(threads)
+        ours, peer = out["one_thread"]["ours"], out["one_thread"]["nn_linear"]
+        print(f"one thread  {ours['env_steps_per_s']:>8.0f} env steps/s  (update {ours['update_s']:.2f} s; with nn.Linear's"
+              f" backward in the encoders {peer['env_steps_per_s']:.0f}, update {peer['update_s']:.2f} s, interleaved)")  # fmt: skip
         workers = os.cpu_count() or 1
         out["side_by_side"] = _side_by_side(args, workers)
         print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
