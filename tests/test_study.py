@@ -202,9 +202,13 @@ def test_eval_plays_an_mpe_checkpoint_in_its_world(quick_study, tmp_path):
 
 
 def test_bench_train_reports_figures_and_the_bound(tmp_path):
-    ran = afford_here("bench", "train", "--quick", "--iterations", "1", "--json", str(tmp_path / "b.json"))
+    ran = afford_here("bench", "train", "--quick", "--iterations", "1", "--learning", "240", "--json", str(tmp_path / "b.json"))
     assert ran.returncode == 0, ran.stderr
     res = json.loads((tmp_path / "b.json").read_text())
+    for name in ("ours", "mlp_peer"):  # two updates of 120 env steps each, evaluated after each
+        learned = res["learning"][name]
+        assert learned["env_steps"] == 240 and learned["passed_at_env_steps"] is None and learned["train_s"] > 0
+        assert 0 <= learned["last"]["sample_targets"] <= 5
     assert res["config"]["epochs"] == 10 and res["config"]["lr"] == 3e-4
     for key in ("before", "eager", "mlp_peer"):
         r = res[key]

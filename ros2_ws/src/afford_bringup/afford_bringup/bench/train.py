@@ -13,6 +13,11 @@ Measured in one run, so the ratios mean something on a noisy machine:
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
   flattened observation (the network of BenchMARL's and MAPPO's MPE baselines), eager;
+- `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
+  study's recipe (two threads, evaluated on 100 sampled episodes every update) up to STEPS
+  env steps each: the env steps and training seconds at which each first has 4.75
+  targets and episodes under 100 steps, or None (a cheaper network is faster only if it
+  learns as fast);
 - `profile`: seconds per part of one iteration (rollout, and per network part of an
   update's forward and backward) and the top operators of an update;
 - `bound`: FLOPs per env step of the update (counted by torch's FlopCounterMode) against
@@ -30,6 +35,8 @@ def add_options(parser) -> None:
 
     parser.add_argument("--iterations", type=count, default=4, help="timed PPO iterations per configuration (default 4)")
     parser.add_argument("--variant", default="affordance", help="the variant trained (default affordance)")
+    parser.add_argument("--learning", type=count, metavar="STEPS", default=None,
+                        help="also train ours and the MLP peer up to STEPS env steps each: when each passes the thresholds")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="a tiny batch, no compile and no side-by-side runs (for tests)")
 
 
@@ -124,12 +131,47 @@ def _side_by_side(args, workers: int) -> dict:
 
 
 def _mlp_peer(args) -> dict:
-    """Swap the trainer's networks for 2 x 64 MLPs over the flattened observation."""
-    import torch
+    return _iterations(_with_mlp_networks(__import__("policies.mappo_train").mappo_train.Trainer(_config(args))), args.iterations)
 
+
+def _learning(args, steps: int) -> dict:
+    """Train ours and the MLP peer with the study's recipe until both thresholds (4.75
+    targets, under 100 steps, sampled actions) or `steps` env steps."""
+    from afford_bringup.study.plan import FULL, THRESHOLDS
     from policies.mappo_train import Trainer
 
-    trainer = Trainer(_config(args))
+    def passed(row):
+        return row["sample_targets"] >= THRESHOLDS["targets"][0] and row["sample_steps"] <= THRESHOLDS["steps"][0]
+
+    recipe = {"eval_every": FULL.envs * FULL.rollout, "eval_episodes": FULL.eval_episodes, "eval_argmax": False}
+    if args.quick:
+        recipe["eval_episodes"] = 4
+    out = {}
+    for name, make in (("ours", lambda: Trainer(_config(args, compile=not args.quick, **recipe))),
+                       ("mlp_peer", lambda: _with_mlp_networks(Trainer(_config(args, **recipe))))):  # fmt: skip
+        trainer, train_s, row = make(), 0.0, None
+        while trainer.env_steps < steps:
+            start = time.perf_counter()
+            trainer.update(trainer.collect())
+            train_s += time.perf_counter() - start
+            row = trainer.evaluate()
+            if passed(row):
+                break
+        out[name] = {
+            "passed_at_env_steps": row["env_steps"] if row and passed(row) else None,
+            "train_s": round(train_s, 1),
+            "env_steps": trainer.env_steps,
+            "last": {k: row[k] for k in ("sample_targets", "sample_steps")} if row else None,
+        }
+    return out
+
+
+def _with_mlp_networks(trainer):
+    """The trainer with 2 x 64 MLPs over the flattened observation as actor and critic."""
+    import torch
+
+    from policies.mappo_net import init_output
+
     batch = trainer.collect()
 
     def width(o):
@@ -148,9 +190,12 @@ def _mlp_peer(args) -> dict:
 
     trainer.actor = trainer.update_actor = Flat(width(batch.obs), 5)
     trainer.critic = trainer.update_critic = Flat(width(batch.state), 1)
+    init_output(trainer.actor.mlp[-1], 0.01)  # as the trainer's own networks
+    init_output(trainer.critic.mlp[-1], 1.0)
     params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
     trainer.optimizer = torch.optim.Adam(params, lr=trainer.config.lr, eps=1e-5)
-    return _iterations(trainer, args.iterations)
+    trainer.env_steps = 0  # the batch above was a look at the shapes
+    return trainer
 
 
 def _profile(args) -> dict:
@@ -244,6 +289,11 @@ def run(args) -> dict:
         print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
     out["mlp_peer"] = _mlp_peer(args)
     print(f"MLP peer    {out['mlp_peer']['env_steps_per_s']:>8.0f} env steps/s  (2 x 64 MLPs, same PPO iteration, eager)")
+    if args.learning:
+        out["learning"] = _learning(args, args.learning)
+        for name, r in out["learning"].items():
+            at = f"at {r['passed_at_env_steps']:,} env steps" if r["passed_at_env_steps"] else f"not within {r['env_steps']:,} env steps"
+            print(f"learning {name:<9} 4.75 targets and < 100 steps {at}, {r['train_s']} s of training (last: {r['last']})")
     out["profile"] = _profile(args)
     for part, seconds in out["profile"]["per_minibatch_s"].items():
         print(f"  {part:<34} {seconds * 1000:>7.1f} ms per minibatch of {out['profile']['rows_per_minibatch']} samples")
