@@ -323,10 +323,10 @@ def _table3_claims(t3: dict) -> str:
         helps = glob[0] > glob[1]
         out.append(
             f"With the global reward read as {reading}: the standard-reward models complete"
-            f" {'more' if holds else 'not more'} targets than the global ones ({min(std):.1f}% at least, against"
-            f" {max(glob):.1f}% at most; the paper: more), and the affordance observation"
-            f" {'raises' if helps else 'does not raise'} the global variant's target rate ({glob[0]:.1f}% against"
-            f" {glob[1]:.1f}%; the paper: 91.4% against 71.7%)."
+            f" {'more' if holds else 'not more'} targets than the global ones ({min(std):.2f}% at least, against"
+            f" {max(glob):.2f}% at most; the paper: more), and the affordance observation"
+            f" {'raises' if helps else 'does not raise'} the global variant's target rate ({glob[0]:.2f}% against"
+            f" {glob[1]:.2f}%; the paper: 91.4% against 71.7%)."
         )
     return " ".join(out)
 
