@@ -23,7 +23,10 @@ MIXED_TEAM = {
     "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21},
     "stepping": {"mode": "lockstep", "deadline_s": 2.0},
     "episodes": 3,
-    "default": {"policy": "affordance"},
+    # Lockstep equals the in-process rollout when every teammate's pose comes within
+    # teammate_wait_s; the default 0.3 s was once exceeded under the whole suite's load
+    # (two affordance robots decided a tick without a teammate). Below the 2 s deadline.
+    "default": {"policy": "affordance", "teammate_wait_s": 1.5},
     "robots": {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "greedy"}},
 }
 

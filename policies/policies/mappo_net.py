@@ -24,7 +24,7 @@ class _NarrowInputLinear(torch.autograd.Function):
     """x @ w^T + b whose weight gradient is formed as (x^T g)^T: for a layer of few inputs
     (an entity's 4 to 9 features) over tens of thousands of rows, the BLAS product g^T x
     that autograd's linear asks for runs at 1-2 GFLOP/s on this CPU, 6-8x slower than the
-    same product the other way round (measured; it was 45% of a PPO update)."""
+    same product the other way round (measured: 28% of a one-thread PPO update)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias):

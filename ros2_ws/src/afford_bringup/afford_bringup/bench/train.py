@@ -87,10 +87,12 @@ def _interleaved(trainers: dict, iterations: int) -> dict:
 
 def _with_autograd_linear(make):
     """make() with the encoders built from nn.Linear (autograd's own weight gradient)."""
+    import torch
+
     from policies import mappo_net
 
     fast = mappo_net.NarrowInputLinear
-    mappo_net.NarrowInputLinear = __import__("torch").nn.Linear
+    mappo_net.NarrowInputLinear = torch.nn.Linear
     try:
         return make()
     finally:
@@ -131,7 +133,9 @@ def _side_by_side(args, workers: int) -> dict:
 
 
 def _mlp_peer(args) -> dict:
-    return _iterations(_with_mlp_networks(__import__("policies.mappo_train").mappo_train.Trainer(_config(args))), args.iterations)
+    from policies.mappo_train import Trainer
+
+    return _iterations(_with_mlp_networks(Trainer(_config(args))), args.iterations)
 
 
 def _learning(args, steps: int) -> dict:
