@@ -24,8 +24,9 @@ MIXED_TEAM = {
     "stepping": {"mode": "lockstep", "deadline_s": 2.0},
     "episodes": 3,
     # Lockstep equals the in-process rollout when every teammate's pose comes within
-    # teammate_wait_s; the default 0.3 s was once exceeded under the whole suite's load
-    # (two affordance robots decided a tick without a teammate). Below the 2 s deadline.
+    # teammate_wait_s; under the whole suite's load the garbage test once failed with two
+    # affordance robots a tick late (most likely a wait of 0.3 s, the default, run out). Below
+    # the 2 s deadline.
     "default": {"policy": "affordance", "teammate_wait_s": 1.5},
     "robots": {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "greedy"}},
 }
