@@ -49,18 +49,7 @@ def _config(args, **extra):
 
 def _iterations(trainer, iterations: int) -> dict:
     """Median seconds of rollout and update over `iterations` after one warm-up."""
-    trainer.update(trainer.collect())  # warm-up (and compilation)
-    collect, update = [], []
-    for _ in range(iterations):
-        start = time.perf_counter()
-        batch = trainer.collect()
-        middle = time.perf_counter()
-        trainer.update(batch)
-        collect.append(middle - start)
-        update.append(time.perf_counter() - middle)
-    c, u = sorted(collect)[len(collect) // 2], sorted(update)[len(update) // 2]
-    steps = trainer.config.envs * trainer.config.rollout
-    return {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
+    return _interleaved({"one": trainer}, iterations)["one"]
 
 
 def _interleaved(trainers: dict, iterations: int) -> dict:
