@@ -154,6 +154,7 @@ def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
     rows = json.loads(out.read_text())["scale"]
     assert [(r["robots"], r["mode"]) for r in rows] == [(2, "single-process"), (2, "processes"), (4, "single-process"), (4, "processes")]
     for r in rows:
+        assert r["discovery"] == "multicast"
         assert r["lockstep_ticks_per_s"] > 0 and 0 <= r["missed_share"] <= 1
         assert 0 < r["latency_ms_p50"] <= r["latency_ms_p99"]
         assert r["cpu_s_per_tick"] > 0 and r["pss_mb"] > 50 and r["startup_s"] > 0
@@ -162,6 +163,63 @@ def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
     by = {(r["robots"], r["mode"]): r for r in rows}
     assert by[(4, "processes")]["processes"] >= 6  # the launcher, the simulator and four robots
     assert by[(4, "processes")]["messages_per_tick"] > by[(4, "single-process")]["messages_per_tick"]
+
+
+@pytest.mark.parametrize("per_process", [1, 3])
+def test_a_team_under_a_discovery_server_plays_the_in_process_episode(per_process, tmp_path, ros_env):
+    """Robots that are plain clients of a discovery server are told only of the endpoints
+    they match, so they subscribe to their listed teammates by name (one process each, or
+    through a container's hub); the episode is the one of simple discovery."""
+    config = write_config(tmp_path, {**HOSTS_TEAM, "composition": {"robots_per_process": per_process}})
+    run = tmp_path / "run"
+    result = run_team(config, tmp_path / "result.json", ros_env, "--discovery", "server", "--run-dir", str(run))
+    ref = in_process_episodes(config)[0]
+    assert (result["visits"], result["steps"], result["credit"]) == (ref["visits"], ref["steps"], ref["credit"])
+    assert sum(result["missed_deadlines"].values()) == 0
+    served = (run / "discovery_server.log").read_text()
+    assert "Server is running" in served and "Server shut down" in served  # started for the run, stopped after it
+    params = (run / "params.yaml").read_text()
+    assert params.count("teammates: robot_0,robot_1,robot_2,robot_3,robot_4") == 5
+    assert not any("ROS_SUPER_CLIENT" in log.read_text() for log in run.glob("*robot_*.log"))  # no robot warned
+
+
+def test_listed_teammates_are_looked_up_by_name():
+    from afford_nodes import graph
+
+    class Node:  # what publishing_robots asks of a node
+        context = object()
+        publishers = {"/robot_1/capability": 1, "/robot_2/capability": 0, "/robot_9/capability": 1}
+
+        def count_publishers(self, topic):
+            return self.publishers.get(topic, 0)
+
+        def get_topic_names_and_types(self):
+            raise AssertionError("a listed team is not looked for in the graph")
+
+    listed = frozenset({"robot_0", "robot_1", "robot_2"})
+    assert graph.publishing_robots(Node(), 0.2, 1.0, listed) == {"robot_1"}  # robot_9 publishes but is not listed
+
+
+def test_teammates_and_discovery_are_checked(tmp_path):
+    from afford_bringup.launch.launcher import run_team as launch
+    from afford_bringup.launch.team_config import parse
+    from afford_nodes.settings import roster
+    from sim_node.errors import AffordError, ConfigError
+
+    assert roster(" robot_0, robot_1  robot_2,") == {"robot_0", "robot_1", "robot_2"} and roster(" ") is None
+    base = {"scenario": {"robots": 3, "targets": 3, "seed": 1}}
+    with pytest.raises(ConfigError, match="teammates.*not a robot name: 'robot-1'"):
+        parse({**base, "default": {"teammates": "robot_0, robot-1"}})
+    config = parse(base)
+    for kwargs, text in [
+        ({"discovery": "peers"}, "--discovery peers .* give --hosts"),
+        ({"discovery": "server", "single_process": True}, "not with --single-process"),
+        ({"discovery": "server", "hosts": 2}, "not with --hosts"),
+        ({"discovery": "gossip"}, "expected one of multicast, peers, server"),
+    ]:
+        with pytest.raises(AffordError, match=text):
+            launch(config, run_dir=tmp_path / "run", **kwargs)
+    assert not list((tmp_path / "run").glob("*.log"))  # refused before anything started
 
 
 def _netns() -> list[str]:

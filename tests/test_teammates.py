@@ -146,3 +146,5 @@ def test_a_discovery_server_client_that_would_hear_part_of_its_team_is_warned():
     for super_client in ("", "FALSE", "yes"):
         said = discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811", "ROS_SUPER_CLIENT": super_client})
         assert said is not None and "ROS_SUPER_CLIENT=TRUE" in said
+    # a robot told its teammates' names subscribes to them by name: it hears them all as a plain client
+    assert discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811"}, listed=True) is None

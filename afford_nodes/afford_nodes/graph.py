@@ -30,40 +30,45 @@ class _Look:
     wait_s: float  # until the next look
 
 
-_looked: dict[int, _Look] = {}  # by id(context)
+_looked: dict[tuple, _Look] = {}  # by (id(context), the robots looked for)
 
 _FASTDDS_TRUE = ("TRUE", "true", "True", "1")  # what Fast DDS takes for ROS_SUPER_CLIENT
 
 
-def discovery_server_warning(env) -> str | None:
-    """Robots find teammates by listing the graph. A Fast DDS discovery-server client is
-    told only of the endpoints it matches, so it would hear a part of its team, silently
-    (measured: 124 messages a tick at 30 robots against 1,036); a super client is told of
-    every endpoint. `env`: the process environment."""
-    if env.get("ROS_DISCOVERY_SERVER") and env.get("ROS_SUPER_CLIENT", "") not in _FASTDDS_TRUE:
+def discovery_server_warning(env, listed: bool = False) -> str | None:
+    """Robots find teammates by listing the graph, unless `listed` (told their names). A
+    Fast DDS discovery-server client is told only of the endpoints it matches, so it would
+    hear a part of its team, silently (measured: 124 messages a tick at 30 robots against
+    1,036); a super client is told of every endpoint. `env`: the process environment."""
+    if not listed and env.get("ROS_DISCOVERY_SERVER") and env.get("ROS_SUPER_CLIENT", "") not in _FASTDDS_TRUE:
         return (
             "ROS_DISCOVERY_SERVER is set but ROS_SUPER_CLIENT is not TRUE: a discovery-server client sees "
             "only the endpoints it matches, and this robot finds its teammates in the graph, so it will "
-            "hear only some of them; set ROS_SUPER_CLIENT=TRUE"
+            "hear only some of them; set ROS_SUPER_CLIENT=TRUE, or list them in the teammates parameter"
         )
     return None
 
 
-def publishing_robots(node, period_s: float, quiet_period_s: float) -> frozenset[str]:
+def publishing_robots(node, period_s: float, quiet_period_s: float, among: frozenset[str] | None = None) -> frozenset[str]:
     """Names of the robots whose capability topic has a publisher (the node's own too),
     as seen by a node of the same process and context at most period_s / 2 ago, or up to
-    quiet_period_s ago while the answer has not changed."""
-    key, now = id(node.context), time.monotonic()
+    quiet_period_s ago while the answer has not changed. `among`: only these robots,
+    looked up by name (a discovery-server client knows only the endpoints it matches, so
+    a node subscribes to their capability topics first); None: every robot in the graph."""
+    key, now = (id(node.context), among), time.monotonic()
     seen = _looked.get(key)
     if seen is not None and seen.context is not node.context:
         seen = None
     if seen is not None and now - seen.when < seen.wait_s:
         return seen.robots
-    robots = set()
-    for topic, types in node.get_topic_names_and_types():
-        name = topics.CAPABILITY.robot_of(topic)
-        if name and _CAPABILITY_TYPE in types and node.count_publishers(topic) > 0:
-            robots.add(name)
+    if among is not None:
+        robots = {name for name in among if node.count_publishers(topics.CAPABILITY.path(name)) > 0}
+    else:
+        robots = set()
+        for topic, types in node.get_topic_names_and_types():
+            name = topics.CAPABILITY.robot_of(topic)
+            if name and _CAPABILITY_TYPE in types and node.count_publishers(topic) > 0:
+                robots.add(name)
     short = period_s / 2
     wait = min(max(short, quiet_period_s), 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
     _looked[key] = _Look(node.context, now, frozenset(robots), wait)

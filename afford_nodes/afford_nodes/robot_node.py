@@ -46,7 +46,7 @@ from sim_node.world_kinds import KINDS
 from .dead_reckoning import OwnMotion
 from .exchange_link import ExchangeLink
 from .graph import discovery_server_warning, publishing_robots
-from .settings import robot_options
+from .settings import robot_options, roster
 from .team_hub import TeamHub
 from .teammates import TeamModel
 from .view import Heard, team_view
@@ -82,7 +82,8 @@ class RobotNode(Node):
         self._world_subs: list = []  # what unsubscribes its own pose and the targets
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
-        if (said := discovery_server_warning(os.environ)) is not None:
+        self._roster = roster(self._value("teammates"))  # None: teammates from the graph
+        if (said := discovery_server_warning(os.environ, listed=self._roster is not None)) is not None:
             self.get_logger().warning(said)
 
         self._targets: messages.Targets | None = None  # the last valid cloud
@@ -92,6 +93,7 @@ class RobotNode(Node):
         self._wait_tick = -1  # tick whose teammate wait has run out
         self._waiting = False  # the wait timer runs
         self._mate_subs: dict[str, list] = {}
+        self._capabilities: dict[str, float] = {}  # teammates' last capabilities heard
         self._links: dict[str, ExchangeLink] = {}
         self._pending = None
         self.decisions = 0
@@ -124,6 +126,9 @@ class RobotNode(Node):
         self._wait_timer = self.create_timer(self._value("teammate_wait_s"), self._on_wait_over, clock=steady, autostart=False)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        # Listed teammates' capabilities are heard from the start: a discovery-server client
+        # learns of a publisher only through a subscription of its own (graph.py).
+        self._world_subs += [self._capability_subscription(name) for name in sorted((self._roster or set()) - {self.robot})]
         if hub is None:
             self.create_timer(self._value("graph_period_s"), self.refresh_team, clock=steady)
             self.refresh_team()
@@ -189,25 +194,31 @@ class RobotNode(Node):
 
     def refresh_team(self) -> None:
         tick = self._pose[0] if self._pose else 0
-        present = publishing_robots(self, self._value("graph_period_s"), self._value("graph_quiet_period_s")) - {self.robot}
+        period, quiet = self._value("graph_period_s"), self._value("graph_quiet_period_s")
+        present = publishing_robots(self, period, quiet, self._roster) - {self.robot}
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
-            self._mate_subs[name] = [
-                self._subscribe(
-                    Float32, topics.CAPABILITY.path(name), lambda msg, n=name: self._on_mate_capability(n, msg),
-                    ros_io.reader_qos(topics.CAPABILITY),
-                ),
-                self._subscribe(
-                    PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
-                    ros_io.reader_qos(self._pose_topic), raw=True,
-                ),
-            ]  # fmt: skip
+            if name in self._capabilities:  # a listed teammate's, heard before it was seen
+                self.model.set_capability(name, self._capabilities[name])
+            pose = self._subscribe(
+                PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
+                ros_io.reader_qos(self._pose_topic), raw=True,
+            )  # fmt: skip
+            self._mate_subs[name] = [pose] if self._roster is not None else [pose, self._capability_subscription(name)]
         for name in set(self._mate_subs) - present:
             for unsubscribe in self._mate_subs.pop(name):
                 unsubscribe()
+            if self._roster is None:
+                self._capabilities.pop(name, None)
             self.model.forget(name)
             self.get_logger().info(f"teammate {name} left at tick {tick}")
         self._refresh_world()
+
+    def _capability_subscription(self, name: str):
+        return self._subscribe(
+            Float32, topics.CAPABILITY.path(name), lambda msg, n=name: self._on_mate_capability(n, msg),
+            ros_io.reader_qos(topics.CAPABILITY),
+        )  # fmt: skip
 
     def _subscribe(self, msg_type, topic: str, callback, qos, raw: bool = False):
         """Subscribe to a world or teammate topic, through the process's hub if it has one
@@ -240,6 +251,7 @@ class RobotNode(Node):
             return
 
         def deliver():
+            self._capabilities[name] = value
             self.model.set_capability(name, value)
             self._try_act()
 

@@ -6,9 +6,25 @@ and their checks. No ROS here.
 
 from __future__ import annotations
 
+import re
+
 from policies.options import DELTA_OPTION, RHO_OPTION, Option, non_negative, positive
 from policies.registry import builtin_options, options_of
 from sim_node import links
+
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")  # a scenario's robot name (scenario._NAME)
+
+
+def roster(text: str) -> frozenset[str] | None:
+    """The robots a `teammates` setting lists (comma- or space-separated), or None when it
+    is empty: teammates are then found in the ROS graph."""
+    names = frozenset(re.split(r"[\s,]+", text.strip())) - {""}
+    return names or None
+
+
+def _roster_problem(text: str) -> str | None:
+    bad = sorted(n for n in roster(text) or () if not _NAME.fullmatch(n))
+    return f"not a robot name: {bad[0]!r}" if bad else None
 
 # The injected link (sim_node/links.py), the simulator's commands taking the same settings.
 LINK_SETTINGS: tuple[Option, ...] = tuple(
@@ -22,6 +38,8 @@ NODE_SETTINGS: tuple[Option, ...] = (
     Option("graph_period_s", float, 0.2, "how often to look for teammates in the ROS graph (s)", check=positive),
     Option("graph_quiet_period_s", float, 1.0, "how often at least while the graph does not change (s; graph.py)",
            check=positive),
+    Option("teammates", str, "", "the only robots to hear, comma-separated (empty: any robot found in the ROS graph; "
+           "set it under a discovery server, whose clients are not told of others' endpoints)", check=_roster_problem),
     Option("evidence", bool, True, "believe a teammate less when it stands on a target it claims to afford and leaves it"),
     Option("pose_reliability", str, "reliable", "poses read reliable or best_effort (as the simulator writes them)",
            choices=("reliable", "best_effort")),

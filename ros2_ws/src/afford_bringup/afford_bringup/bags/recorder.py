@@ -245,7 +245,7 @@ class TeamRecording:
 
     def __init__(
         self, bag: str | Path | None, robot_names: list[str], run_dir: Path, foxglove_port: int | None = None,
-        world: str = "continuous", exchanges: list[str] = (), python_path: list[str] = (),
+        world: str = "continuous", exchanges: list[str] = (), python_path: list[str] = (), dds_env: dict | None = None,
     ):  # fmt: skip
         import subprocess
 
@@ -263,7 +263,7 @@ class TeamRecording:
         argv = [sys.executable, "-m", "afford_bringup.bags.recorder", *sink, "--status-file", str(self.status),
                 "--world", world, *(["--exchanges", *exchanges] if exchanges else []), "--team-robots", *robot_names]  # fmt: skip
         self.proc = subprocess.Popen(
-            argv, env=ros_environment(list(python_path)), stdout=self._log, stderr=subprocess.STDOUT,
+            argv, env={**ros_environment(list(python_path)), **(dds_env or {})}, stdout=self._log, stderr=subprocess.STDOUT,
             preexec_fn=die_with_parent,
         )  # fmt: skip
         deadline = time.monotonic() + self.READY_TIMEOUT_S

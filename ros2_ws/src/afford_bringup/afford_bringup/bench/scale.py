@@ -34,6 +34,10 @@ def add_options(parser) -> None:
     parser.add_argument(
         "--checkpoint", default="policies/checkpoints/affordance_mappo.pt", help="the mappo robots' actor (default: the shipped one)"
     )
+    parser.add_argument(
+        "--discovery", choices=("multicast", "server"), default="multicast",
+        help="the processes mode's DDS discovery: simple (multicast, the default) or a discovery server (afford team --discovery)",
+    )  # fmt: skip
     parser.add_argument("--png", metavar="FILE", help="plot latency, CPU and messages per tick against robots here")
     parser.add_argument("--start-timeout", type=positive, default=120.0, help="seconds to wait for a team (default 120)")
 
@@ -152,6 +156,8 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     per_process = 1
     if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
         kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
+    discovery = getattr(args, "discovery", "multicast") if mode == "processes" else "multicast"
+    kwargs["discovery"] = discovery
     launched = time.monotonic()
     with ProcessSampler() as sampler:  # the realtime episode first: memory and start-up even if it fails
         realtime = {"mode": "realtime", "rate_hz": args.rate_hz}
@@ -169,6 +175,7 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
         "robots": n,
         "mode": mode,
         "policy": policy,
+        "discovery": discovery,
         "targets": 2 * n,
         "lockstep_ticks_per_s": round(lock["steps"] / lock["wall_time_s"], 2) if "failed" not in lock else None,
         **({"lockstep_failed": lock["failed"]} if "failed" in lock else {}),

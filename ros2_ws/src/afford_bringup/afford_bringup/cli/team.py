@@ -31,6 +31,8 @@ def _team(args) -> int:
     mode = "single process" if args.single_process else "one process per node" if k == 1 else f"{k} robots per process"
     if args.hosts:
         mode += f", on {args.hosts} simulated hosts ({args.discovery} discovery)"
+    elif args.discovery == "server":
+        mode += ", under a discovery server"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
     for tick, do, host in result.get("partitions", ()):
         print(f"tick {tick}: host {host}'s link {'cut' if do == 'cut' else 'restored'}")
@@ -72,8 +74,12 @@ def add_verbs(verbs) -> None:
         "--hosts", type=count, metavar="K",
         help="run the simulator and the robots on K simulated hosts (network namespaces on one bridge, DDS over UDP; root)",
     )  # fmt: skip
-    p.add_argument("--discovery", choices=("multicast", "peers"), default="multicast",
-                   help="--hosts: DDS discovery by multicast (default) or unicast to every host (a network without multicast)")  # fmt: skip
+    p.add_argument(
+        "--discovery", choices=("multicast", "peers", "server"), default="multicast",
+        help="DDS discovery: multicast (simple discovery, the default); with --hosts, peers: unicast to every host (a"
+        " network without multicast); on this host, server: a Fast DDS discovery server for the team, whose robots"
+        " are told their teammates' names (a large team of processes starts faster)",
+    )  # fmt: skip
     p.add_argument(
         "--partition", type=partition, action="append", metavar="HOST:FROM:TO",
         help="--hosts, realtime: cut host HOST's link at tick FROM and restore it at tick TO (repeatable)",

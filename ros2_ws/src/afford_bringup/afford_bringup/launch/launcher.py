@@ -30,11 +30,13 @@ import yaml
 from sim_node.errors import AffordError
 from sim_node.scenario import save
 
+from . import discovery_server
 from .hosts import SimulatedHosts
 from .processes import NodeProcesses, clean_stale_shm, ros_environment
 from .team_config import TeamConfig
 
 START_TIMEOUT_S = 30.0
+DISCOVERY = ("multicast", "peers", "server")  # run_team's `discovery`
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,7 @@ def _due(a: Action, tick: int, last: float) -> bool:
 
 def _run_processes(
     config: TeamConfig, run_dir: Path, params_file: Path, verbose: bool, timeout_s: float, plan: Plan | None = None,
-    hosts: SimulatedHosts | None = None, cuts: _Partitions | None = None,
+    hosts: SimulatedHosts | None = None, cuts: _Partitions | None = None, dds_env: dict | None = None,
 ) -> None:  # fmt: skip
     names = config.scenario.robot_names
     host_of = hosts.host_of(names) if hosts else {}
@@ -156,7 +158,9 @@ def _run_processes(
     # container per few robots gains nothing from it (a server's imports cost what the
     # container's own would: 30 robots on 4 hosts were at tick 0 in 14 s forked, 8 s not).
     fork = None if config.robots_per_process == 1 else False
-    procs = NodeProcesses(run_dir, verbose, ros_environment(list(config.python_path), processes=1 + len(groups)), fork=fork)
+    env = {**ros_environment(list(config.python_path), processes=1 + len(groups)), **(dds_env or {})}
+    procs = NodeProcesses(run_dir, verbose, env, fork=fork)
+    robot_env = discovery_server.robot_environment(env)  # a plain client of a discovery server
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     plan = plan or Plan()
     starts: dict[str, int] = {}
@@ -168,12 +172,12 @@ def _run_processes(
         starts[name] = starts.get(name, -1) + 1
         log = name if not starts[name] else f"{name}.{starts[name]}"  # a restart logs anew
         args = ["--ros-args", "-r", f"__ns:=/{name}", *ros_args[1:]]
-        procs.start_module(log, "afford_nodes.robot_node", args, host=on_host(name))
+        procs.start_module(log, "afford_nodes.robot_node", args, host=on_host(name), env=robot_env)
         procs.procs[name] = procs.procs[log]
 
     def start_container(group: list[str]) -> None:
         log = f"container_{group[0]}" + (f"-{group[-1]}" if len(group) > 1 else "")
-        procs.start_module(log, "afford_nodes.container", [*group, *ros_args], host=on_host(group[0]))
+        procs.start_module(log, "afford_nodes.container", [*group, *ros_args], host=on_host(group[0]), env=robot_env)
         for name in group:
             procs.procs[name] = procs.procs[log]
             aliases.add(name)  # its robots' names: the container's process (its log is the container's)
@@ -298,7 +302,9 @@ def run_team(
     `plan`: faults to inject (afford faults); what was done lands in plan.applied.
     `hosts`: K > 0 runs the team on K simulated hosts (hosts.py; the simulator on host 0,
     the robots in K contiguous blocks), discovering each other by `discovery`
-    (multicast, or peers: unicast to every host's address). `partitions`: (host, tick
+    (multicast, or peers: unicast to every host's address). On this host, `discovery`
+    "server" runs a Fast DDS discovery server for the team (discovery_server.py; the
+    robots are told their teammates' names) instead of simple discovery. `partitions`: (host, tick
     from, tick to): host's link cut at `from` and restored at `to` (realtime stepping);
     the result's `partitions` lists [tick, "cut" | "restore", host] as done. `placement`:
     {robot: host} for robots placed otherwise than in blocks (afford faults' partition)."""
@@ -307,7 +313,9 @@ def run_team(
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
         where = _Hosts(hosts, discovery, tuple(partitions), tuple(sorted((placement or {}).items())))
-        result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where)
+        serving = _check_discovery(where, single_process, plan)
+        with discovery_server.running(run_dir, serving) as dds_env:
+            result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where, dds_env)
     except BaseException as exc:
         if not keep and isinstance(exc, AffordError) and any(run_dir.glob("*.log")):
             raise AffordError(f"{exc}\n(the run's logs are kept in {run_dir})") from None
@@ -348,8 +356,29 @@ class _Partitions:
             self.applied.append([tick, do, k])
 
 
-def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None, where=_Hosts()) -> dict:
+def _check_discovery(where: _Hosts, single_process: bool, plan: Plan | None) -> bool:
+    """Whether the team gets a discovery server of its own (AffordError: not with these)."""
+    if where.discovery not in DISCOVERY:
+        raise AffordError(f"discovery: expected one of {', '.join(DISCOVERY)}, got {where.discovery!r}")
+    if where.discovery == "peers" and not where.k:
+        raise AffordError("--discovery peers sends discovery to every simulated host's address: give --hosts")
+    if where.discovery != "server":
+        return False
+    clash = [what for what, on in (("--hosts", where.k), ("--single-process", single_process), ("faults", plan is not None)) if on]
+    if clash:
+        raise AffordError(f"--discovery server serves a team of processes on this host, not with {clash[0]}")
+    return True
+
+
+def _run(
+    config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan=None, where=_Hosts(),
+    dds_env: dict | None = None,
+) -> dict:  # fmt: skip
     params = node_parameters(config, run_dir, start_timeout_s)
+    if dds_env:  # a discovery-server client is told of the endpoints it matches: robots subscribe by name
+        for name in config.scenario.robot_names:
+            node = params[f"/{name}/robot_node"]
+            node["teammates"] = node["teammates"] or ",".join(config.scenario.robot_names)  # a config's own list stands
     if where.k:
         clash = [what for what, on in (("--single-process", single_process), ("--record", record), ("--foxglove", foxglove is not None),
                                        ("--await", bool(await_nodes)), ("faults", plan is not None)) if on]  # fmt: skip
@@ -378,7 +407,7 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
     recording = live = None
     names = [r.name for r in config.scenario.robots]
     talking = sorted({t for t in (_exchange_topic(rc.policy) for rc in config.robots.values()) if t})
-    team = {"world": config.scenario.world, "exchanges": talking, "python_path": list(config.python_path)}
+    team = {"world": config.scenario.world, "exchanges": talking, "python_path": list(config.python_path), "dds_env": dds_env}
     if foxglove is not None:
         from afford_bringup.bags.foxglove import NODE_NAME as FOXGLOVE_NODE
         from afford_bringup.bags.recorder import TeamRecording
@@ -415,7 +444,7 @@ def _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxg
             try:
                 hosts = SimulatedHosts(where.k, run_dir, where.discovery, dict(where.placement)) if where.k else None
                 cuts = _Partitions(hosts, where.partitions, run_dir / "tick") if where.partitions else None
-                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts)
+                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts, dds_env)
             except OSError as exc:
                 raise AffordError(f"simulated hosts: {exc}") from None
             finally:

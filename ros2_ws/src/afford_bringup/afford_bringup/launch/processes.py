@@ -103,9 +103,13 @@ class NodeProcesses:
         )  # fmt: skip
         return self.procs[name]
 
-    def start_module(self, name: str, module: str, args: list[str], host=None) -> subprocess.Popen | ForkedProcess:
-        """`python -m module args`; on a simulated host, `host` = (SimulatedHosts, k)."""
-        env = self.env if host is None else host[0].environment(host[1], self.env)
+    def start_module(
+        self, name: str, module: str, args: list[str], host=None, env: dict | None = None,
+    ) -> subprocess.Popen | ForkedProcess:  # fmt: skip
+        """`python -m module args`, in `env` (default: the processes'); on a simulated host,
+        `host` = (SimulatedHosts, k)."""
+        env = env or self.env
+        env = env if host is None else host[0].environment(host[1], env)
         if self.fork:
             log = None if self.verbose else self.log_dir / f"{name}.log"
             try:
