@@ -214,7 +214,6 @@ def test_teammates_and_discovery_are_checked(tmp_path):
     for kwargs, text in [
         ({"discovery": "peers"}, "--discovery peers .* give --hosts"),
         ({"discovery": "server", "single_process": True}, "not with --single-process"),
-        ({"discovery": "server", "hosts": 2}, "not with --hosts"),
         ({"discovery": "gossip"}, "expected one of multicast, peers, server"),
     ]:
         with pytest.raises(AffordError, match=text):
@@ -265,14 +264,17 @@ def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
 
 
 @needs_hosts
-@pytest.mark.parametrize("discovery", ["multicast", "peers"])
+@pytest.mark.parametrize("discovery", ["multicast", "peers", "server"])
 def test_a_lockstep_episode_across_hosts_equals_the_single_host_one(discovery, tmp_path, ros_env):
     config = write_config(tmp_path, HOSTS_TEAM)
-    result = run_team(config, tmp_path / "result.json", ros_env, "--hosts", "3", "--discovery", discovery)
+    run = tmp_path / "run"
+    result = run_team(config, tmp_path / "result.json", ros_env, "--hosts", "3", "--discovery", discovery, "--run-dir", str(run))
     ref = in_process_episodes(config)[0]
     assert (result["visits"], result["steps"], result["credit"]) == (ref["visits"], ref["steps"], ref["credit"])
     assert sum(result["missed_deadlines"].values()) == 0
     assert not [ns for ns in _netns() if ns.startswith("afh")]
+    if discovery == "server":  # on host 0, the only way between hosts (no multicast route, no peers)
+        assert "Server Addresses:   UDPv4:[10." in (run / "discovery_server.log").read_text()
 
 
 @needs_hosts

@@ -77,8 +77,8 @@ def add_verbs(verbs) -> None:
     p.add_argument(
         "--discovery", choices=("multicast", "peers", "server"), default="multicast",
         help="DDS discovery: multicast (simple discovery, the default); with --hosts, peers: unicast to every host (a"
-        " network without multicast); on this host, server: a Fast DDS discovery server for the team, whose robots"
-        " are told their teammates' names (a large team of processes starts faster)",
+        " network without multicast); server: a Fast DDS discovery server for the team (on host 0 with --hosts), whose"
+        " robots are told their teammates' names (a large team of processes starts faster)",
     )  # fmt: skip
     p.add_argument(
         "--partition", type=partition, action="append", metavar="HOST:FROM:TO",

@@ -67,17 +67,20 @@ def robot_environment(env: dict[str, str]) -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def running(run_dir: Path, on: bool = True, address: str = "127.0.0.1"):
-    """A discovery server on `address` for as long as the block runs (stopped after it, on
-    an error or Ctrl-C too; its log is run_dir/discovery_server.log); yields what the
-    team's environments get (client_environment), or {} when not `on`."""
+def running(run_dir: Path, on: bool = True, address: str = "127.0.0.1", port: int | None = None, wrap=None):
+    """A discovery server on `address` (at `port`, default a free one) for as long as the
+    block runs (stopped after it, on an error or Ctrl-C too; its log is
+    run_dir/discovery_server.log); yields what the team's environments get
+    (client_environment), or {} when not `on`. `wrap(argv)`: the command that runs argv
+    where the address is (a simulated host's namespace)."""
     if not on:
         yield {}
         return
     from .processes import die_with_parent, stop_group
 
-    port = free_udp_port(address)
+    port = port or free_udp_port(address)
     argv, needs = server_command(address, port)
+    argv = wrap(argv) if wrap else argv
     with open(Path(run_dir) / "discovery_server.log", "wb") as log:
         proc = subprocess.Popen(
             argv, env={**os.environ, **needs}, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

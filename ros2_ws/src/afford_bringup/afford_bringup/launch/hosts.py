@@ -8,7 +8,8 @@ never this machine's own interfaces. Each host's DDS is bound to its eth0 by a F
 profile written for it (UDPv4 only: no shared memory between hosts, no data sharing), with
 multicast discovery on the bridge or, where `discovery="peers"`, unicast to every host's
 address (what a network without multicast needs; ROS_STATIC_PEERS does the same for real
-machines, README).
+machines, README), or where `discovery="server"` a discovery server on host 0 (the
+launcher starts it: discovery_server.py), again without multicast.
 
 Names carry the launcher's pid, so that a later run can tell and remove what a killed one
 left (sweep_stale). Everything goes in close(), which the launcher calls in a finally: after
@@ -78,8 +79,8 @@ class SimulatedHosts:
         why = hosts_refused()
         if why:
             raise OSError(why)
-        if discovery not in ("multicast", "peers"):
-            raise ValueError(f"discovery: expected multicast or peers, got {discovery!r}")
+        if discovery not in ("multicast", "peers", "server"):
+            raise ValueError(f"discovery: expected multicast, peers or server, got {discovery!r}")
         sweep_stale()
         pid = os.getpid()
         self.k, self.discovery = k, discovery

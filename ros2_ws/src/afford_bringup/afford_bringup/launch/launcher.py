@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import yaml
@@ -37,6 +38,7 @@ from .team_config import TeamConfig
 
 START_TIMEOUT_S = 30.0
 DISCOVERY = ("multicast", "peers", "server")  # run_team's `discovery`
+HOST_SERVER_PORT = 11811  # Fast DDS's default; host 0's namespace is new, so it is free
 
 
 @dataclass(frozen=True)
@@ -302,9 +304,10 @@ def run_team(
     `plan`: faults to inject (afford faults); what was done lands in plan.applied.
     `hosts`: K > 0 runs the team on K simulated hosts (hosts.py; the simulator on host 0,
     the robots in K contiguous blocks), discovering each other by `discovery`
-    (multicast, or peers: unicast to every host's address). On this host, `discovery`
-    "server" runs a Fast DDS discovery server for the team (discovery_server.py; the
-    robots are told their teammates' names) instead of simple discovery. `partitions`: (host, tick
+    (multicast; peers: unicast to every host's address; server: a discovery server on
+    host 0). On this host, `discovery` "server" runs a Fast DDS discovery server for the
+    team (discovery_server.py; the robots are told their teammates' names) instead of
+    simple discovery. `partitions`: (host, tick
     from, tick to): host's link cut at `from` and restored at `to` (realtime stepping);
     the result's `partitions` lists [tick, "cut" | "restore", host] as done. `placement`:
     {robot: host} for robots placed otherwise than in blocks (afford faults' partition)."""
@@ -364,10 +367,10 @@ def _check_discovery(where: _Hosts, single_process: bool, plan: Plan | None) -> 
         raise AffordError("--discovery peers sends discovery to every simulated host's address: give --hosts")
     if where.discovery != "server":
         return False
-    clash = [what for what, on in (("--hosts", where.k), ("--single-process", single_process), ("faults", plan is not None)) if on]
+    clash = [what for what, on in (("--single-process", single_process), ("faults", plan is not None)) if on]
     if clash:
-        raise AffordError(f"--discovery server serves a team of processes on this host, not with {clash[0]}")
-    return True
+        raise AffordError(f"--discovery server serves a team of processes, not with {clash[0]}")
+    return not where.k  # on simulated hosts, the server is on host 0 (_run)
 
 
 def _run(
@@ -375,7 +378,7 @@ def _run(
     dds_env: dict | None = None,
 ) -> dict:  # fmt: skip
     params = node_parameters(config, run_dir, start_timeout_s)
-    if dds_env:  # a discovery-server client is told of the endpoints it matches: robots subscribe by name
+    if where.discovery == "server":  # a discovery-server client is told of the endpoints it matches: robots subscribe by name
         for name in config.scenario.robot_names:
             node = params[f"/{name}/robot_node"]
             node["teammates"] = node["teammates"] or ",".join(config.scenario.robot_names)  # a config's own list stands
@@ -444,7 +447,10 @@ def _run(
             try:
                 hosts = SimulatedHosts(where.k, run_dir, where.discovery, dict(where.placement)) if where.k else None
                 cuts = _Partitions(hosts, where.partitions, run_dir / "tick") if where.partitions else None
-                _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts, dds_env)
+                serving = hosts is not None and where.discovery == "server"
+                on_host_0 = {"address": hosts.addresses[0], "port": HOST_SERVER_PORT, "wrap": partial(hosts.command, 0)} if serving else {}
+                with discovery_server.running(run_dir, serving, **on_host_0) as host_dds:
+                    _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts, dds_env or host_dds)
             except OSError as exc:
                 raise AffordError(f"simulated hosts: {exc}") from None
             finally:
