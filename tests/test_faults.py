@@ -461,6 +461,39 @@ def test_dead_reckoning_finds_the_command_latency_and_where_the_robot_will_be():
     assert still.visits_on(line[:3], 0.5, targets).tolist() == [False, False, False]
 
 
+def test_the_targets_visited_on_a_path_are_algorithm_2_point_by_point():
+    """OwnMotion.visits_on takes Algorithm 2 at every point of the path at once; the flags
+    equal those of the rule applied point after point, on random paths near targets."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from afford_nodes.dead_reckoning import OwnMotion
+    from sim_node.dynamics import ContinuousDynamics
+    from sim_node.rewards import visit_and_reward
+
+    g = torch.Generator().manual_seed(4)
+    motion, changed = OwnMotion(ContinuousDynamics), 0
+    for _ in range(300):
+        m, k = int(torch.randint(1, 7, (1,), generator=g)), int(torch.randint(1, 5, (1,), generator=g))
+        positions = torch.rand(m, 2, generator=g) * 0.4
+        targets = SimpleNamespace(
+            positions=positions.numpy(), requirements=(torch.rand(m, generator=g) * 0.8 + 0.1).numpy(),
+            visited=(torch.rand(m, generator=g) < 0.3).numpy(),
+        )  # fmt: skip
+        capability = float(torch.rand(1, generator=g))
+        path = torch.rand(k, 2, generator=g) * 0.4  # within the targets' square: visits happen
+        visited = torch.as_tensor(targets.visited).unsqueeze(0)
+        for p in path:  # the rule point after point
+            dist = ContinuousDynamics.distances(p.view(1, 1, 2), positions.unsqueeze(0))
+            caps = torch.tensor([[capability]])
+            _, _, visited, _ = visit_and_reward(dist, caps, torch.as_tensor(targets.requirements).unsqueeze(0), visited, torch.zeros(1, 1))
+        together = motion.visits_on(path, capability, targets)
+        assert together.tolist() == visited[0].tolist()
+        changed += together.tolist() != targets.visited.tolist()
+    assert changed > 50  # most cases visit something: the comparison is not of unchanged flags
+
+
 def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
     """A container weighs its robots' own poses in one batch (dead_reckoning.weigh): the
     same errors and latency estimates, bit for bit, as each robot weighing its own."""

@@ -96,20 +96,25 @@ class OwnMotion:
     def visits_on(self, path: torch.Tensor, capability: float, targets) -> np.ndarray:
         """The targets' visited flags once this robot has gone along `path`."""
         visited = torch.as_tensor(targets.visited).unsqueeze(0)
-        target_positions = torch.as_tensor(targets.positions).unsqueeze(0)
-        requirements = torch.as_tensor(targets.requirements).unsqueeze(0)
-        capabilities = torch.tensor([[capability]], dtype=requirements.dtype)
         if len(path) == 0:
             return visited[0].numpy()
+        target_positions = torch.as_tensor(targets.positions).unsqueeze(0)
+        requirements = torch.as_tensor(targets.requirements).unsqueeze(0)
         # Algorithm 2 visits only within its radius of an affordable target: where no point
-        # of the path comes that close, nothing changes (one distance matrix, not K steps).
+        # of the path comes that close, nothing changes.
         reach = self.dynamics.distances(path.view(1, -1, 2), target_positions)[0]  # [K, M]
         if not bool(((reach < VISIT_RADIUS) & (requirements[0] <= capability)).any()):
             return visited[0].numpy()
-        for p in path:
-            dist = self.dynamics.distances(p.view(1, 1, 2), target_positions)
-            _, _, visited, _ = visit_and_reward(dist, capabilities, requirements, visited, torch.zeros(1, 1))
-        return visited[0].numpy()
+        # Alone on its path, at each point it visits its nearest affordable target when that
+        # is near and unvisited. Whether it was visited decides only whether it is visited
+        # anew, so the flags after the path are those before it and every point's near
+        # nearest: Algorithm 2 on the K points at once, each against the flags before.
+        k = len(path)
+        capabilities = torch.full((k, 1), capability, dtype=requirements.dtype)
+        _, winner, _, _ = visit_and_reward(
+            reach.unsqueeze(1), capabilities, requirements.expand(k, -1), visited.expand(k, -1), torch.zeros(k, 1)
+        )  # fmt: skip
+        return (visited[0] | (winner >= 0).any(0)).numpy()
 
 
 def weigh(motions: list[OwnMotion]) -> None:

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import torch
 
+from sim_node.dynamics import euclidean
+
 from .affordance_params import DELTA as DELTA
 from .affordance_params import RHO as RHO
 
@@ -47,7 +49,7 @@ def affordance(
     [B, K]: rows per environment (the batch-1 views of several robot nodes, stacked).
     """
     if distances is None:
-        distances = (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
+        distances = euclidean(positions, target_positions)
     n = capabilities.shape[1]
     cap = capabilities.unsqueeze(-1)  # [B, N, 1]
     req = requirements.unsqueeze(1)  # [B, 1, M]

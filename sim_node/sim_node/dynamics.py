@@ -58,6 +58,16 @@ def action_of(vx: float, vy: float) -> int:
     return int((ACTIONS - torch.tensor([vx, vy])).norm(dim=-1).argmin())
 
 
+def euclidean(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
+    """Straight-line distances [B, N, M] of positions [B, N, 2] to targets [B, M, 2]. One
+    hypot of the two coordinate differences: the same numbers as the norm of the
+    difference vectors to within an ulp, and 7x faster (a norm over a last dimension of 2
+    runs a reduction per element; [25, 100, 200]: 1.4 ms against 10.7 on one thread)."""
+    dx = positions[..., 0].unsqueeze(-1) - target_positions[..., 0].unsqueeze(-2)
+    dy = positions[..., 1].unsqueeze(-1) - target_positions[..., 1].unsqueeze(-2)
+    return torch.hypot(dx, dy)
+
+
 class ContinuousDynamics:
     """Motion model shared by the world step and by policies that plan one step ahead."""
 
@@ -75,7 +85,7 @@ class ContinuousDynamics:
     @staticmethod
     def distances(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
         """Euclidean robot-to-target distances [B, N, M]."""
-        return (positions.unsqueeze(2) - target_positions.unsqueeze(1)).norm(dim=-1)
+        return euclidean(positions, target_positions)
 
     @classmethod
     def steer(cls, positions, prev_positions, goals, has_goal) -> torch.Tensor:

@@ -36,7 +36,8 @@ def add_options(parser) -> None:
     )
     parser.add_argument(
         "--discovery", choices=("multicast", "server"), default="multicast",
-        help="the processes mode's DDS discovery: simple (multicast, the default) or a discovery server (afford team --discovery)",
+        help="DDS discovery of the processes and hosts modes: simple (multicast, the default) or a discovery server"
+        " (afford team --discovery)",
     )  # fmt: skip
     parser.add_argument("--png", metavar="FILE", help="plot latency, CPU and messages per tick against robots here")
     parser.add_argument("--start-timeout", type=positive, default=120.0, help="seconds to wait for a team (default 120)")
@@ -156,7 +157,7 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     per_process = 1
     if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
         kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
-    discovery = getattr(args, "discovery", "multicast") if mode == "processes" else "multicast"
+    discovery = getattr(args, "discovery", "multicast") if mode != "single-process" else "multicast"
     kwargs["discovery"] = discovery
     launched = time.monotonic()
     with ProcessSampler() as sampler:  # the realtime episode first: memory and start-up even if it fails
