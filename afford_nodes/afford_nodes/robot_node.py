@@ -421,8 +421,11 @@ class RobotNode(Node):
 
     def answer(self, tick: int, action: int, aff) -> None:
         """Publish its decision for `tick`: the affordance vector and the command."""
-        # as float32 bytes: the message's list check costs more than the rest of publishing
-        self._pub_aff.publish(Float32MultiArray(data=array.array("f", aff.to(torch.float32).numpy().tobytes())))
+        # only for someone who listens (a recorder, a viewer): 25 robots of a container
+        # hearing 100 teammates spent 1.5% of its time on it; as float32 bytes, because the
+        # message's list check costs more than the rest of publishing
+        if self._pub_aff.get_subscription_count():
+            self._pub_aff.publish(Float32MultiArray(data=array.array("f", aff.to(torch.float32).numpy().tobytes())))
         vx, vy = ACTIONS[action].tolist()
         self._motion.command(tick, vx, vy)
         self._pub_cmd.publish(messages.make_command(tick, vx, vy))
