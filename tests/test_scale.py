@@ -170,7 +170,8 @@ def test_a_team_under_a_discovery_server_plays_the_in_process_episode(per_proces
     """Robots that are plain clients of a discovery server are told only of the endpoints
     they match, so they subscribe to their listed teammates by name (one process each, or
     through a container's hub); the episode is the one of simple discovery."""
-    config = write_config(tmp_path, {**HOSTS_TEAM, "composition": {"robots_per_process": per_process}})
+    team = {**HOSTS_TEAM, "composition": {"robots_per_process": per_process}, "default": {"teammate_wait_s": 1.5}}
+    config = write_config(tmp_path, team)  # a wait that no load runs out (lockstep equality: docs/foundation.md)
     run = tmp_path / "run"
     result = run_team(config, tmp_path / "result.json", ros_env, "--discovery", "server", "--run-dir", str(run))
     ref = in_process_episodes(config)[0]
@@ -198,6 +199,28 @@ def test_listed_teammates_are_looked_up_by_name():
 
     listed = frozenset({"robot_0", "robot_1", "robot_2"})
     assert graph.publishing_robots(Node(), 0.2, 1.0, listed) == {"robot_1"}  # robot_9 publishes but is not listed
+
+
+def test_a_hubs_round_gives_every_robot_the_same_graph_answer():
+    """The robots of a container look for teammates in one round of the hub, at one `now`:
+    a cached answer that would expire between two of them by the clock does not, so none
+    takes a new teammate a round after the others (the simulator, which sees the hub
+    subscribe, once started before one of them had: a flaky lockstep episode)."""
+    from afford_nodes import graph
+
+    class Node:
+        context = object()
+        publishers = {"/robot_1/capability": 1}
+
+        def count_publishers(self, topic):
+            return self.publishers.get(topic, 0)
+
+    listed, t = frozenset({"robot_0", "robot_1", "robot_2"}), 1000.0
+    first = graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t)
+    assert first == {"robot_1"}
+    Node.publishers["/robot_2/capability"] = 1  # robot_2 comes while the round goes on
+    assert graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t) == first  # the round's answer
+    assert graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t + 0.1) == {"robot_1", "robot_2"}  # the next round
 
 
 def test_teammates_and_discovery_are_checked(tmp_path):

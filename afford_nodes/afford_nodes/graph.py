@@ -49,13 +49,20 @@ def discovery_server_warning(env, listed: bool = False) -> str | None:
     return None
 
 
-def publishing_robots(node, period_s: float, quiet_period_s: float, among: frozenset[str] | None = None) -> frozenset[str]:
+def publishing_robots(
+    node, period_s: float, quiet_period_s: float, among: frozenset[str] | None = None, now: float | None = None,
+) -> frozenset[str]:  # fmt: skip
     """Names of the robots whose capability topic has a publisher (the node's own too),
     as seen by a node of the same process and context at most period_s / 2 ago, or up to
     quiet_period_s ago while the answer has not changed. `among`: only these robots,
     looked up by name (a discovery-server client knows only the endpoints it matches, so
-    a node subscribes to their capability topics first); None: every robot in the graph."""
-    key, now = (id(node.context), among), time.monotonic()
+    a node subscribes to their capability topics first); None: every robot in the graph.
+    `now` (time.monotonic()'s): the same for every robot of a team hub's round, so that
+    they all take the same answer (were the cached one to expire between two of them, one
+    robot would take a teammate into its team a round later than the others; the
+    simulator, which sees the hub subscribe, would start before it has)."""
+    key = (id(node.context), among)
+    now = time.monotonic() if now is None else now
     seen = _looked.get(key)
     if seen is not None and seen.context is not node.context:
         seen = None

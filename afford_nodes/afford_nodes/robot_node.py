@@ -192,10 +192,12 @@ class RobotNode(Node):
 
     # ------------------------------------------------------------------ topics
 
-    def refresh_team(self) -> None:
+    def refresh_team(self, now: float | None = None) -> None:
+        """Take the robots now publishing into its team and let go of those gone; `now`:
+        the team hub's round (graph.publishing_robots)."""
         tick = self._pose[0] if self._pose else 0
         period, quiet = self._value("graph_period_s"), self._value("graph_quiet_period_s")
-        present = publishing_robots(self, period, quiet, self._roster) - {self.robot}
+        present = publishing_robots(self, period, quiet, self._roster, now) - {self.robot}
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             if name in self._capabilities:  # a listed teammate's, heard before it was seen

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import time
 
 from rclpy.qos import DurabilityPolicy
 
@@ -63,8 +64,9 @@ class TeamHub:
             self._robots.remove(robot)
 
     def refresh(self) -> None:
+        now = time.monotonic()  # one round: every robot takes the same graph answer
         for robot in tuple(self._robots):
-            robot.refresh_team()
+            robot.refresh_team(now)
 
     def subscribe(self, msg_type, topic: str, callback, qos, raw: bool = False):
         """Have callback(msg) called for every message on `topic`; returns the function
