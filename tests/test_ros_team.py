@@ -21,13 +21,16 @@ from sim_node.episode import rollout
 MIXED_TEAM = {
     # Three generated episodes: three seeds in one run, the team keeping its capabilities.
     "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21},
-    "stepping": {"mode": "lockstep", "deadline_s": 2.0},
+    "stepping": {"mode": "lockstep", "deadline_s": 5.0},
     "episodes": 3,
     # Lockstep equals the in-process rollout when every teammate's pose comes within
-    # teammate_wait_s; under the whole suite's load the garbage test once failed with two
-    # affordance robots a tick late (most likely a wait of 0.3 s, the default, run out). Below
-    # the 2 s deadline.
-    "default": {"policy": "affordance", "teammate_wait_s": 1.5},
+    # teammate_wait_s and every command within the deadline. Under the whole suite's load
+    # the garbage test failed twice in clean-clone rehearsals (at 0.3 s and then at 1.5 s of
+    # wait, 2 s of deadline): robots a tick late, in the second run four of the five
+    # missing one tick's deadline; the cause was not found (docs/foundation.md). The wait
+    # and the deadline leave room for a late message on a loaded machine; they cost
+    # nothing when none is late.
+    "default": {"policy": "affordance", "teammate_wait_s": 4.0},
     "robots": {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "greedy"}},
 }
 
