@@ -201,6 +201,15 @@ def test_listed_teammates_are_looked_up_by_name():
     assert graph.publishing_robots(Node(), 0.2, 1.0, listed) == {"robot_1"}  # robot_9 publishes but is not listed
 
 
+def test_a_discovery_server_that_cannot_start_is_said(tmp_path, monkeypatch):
+    from afford_bringup.launch import discovery_server
+    from sim_node.errors import AffordError
+
+    monkeypatch.setattr(discovery_server, "server_command", lambda address, port: (["sh", "-c", "echo port 11811 in use; exit 3"], {}))
+    with pytest.raises(AffordError, match="exited with code 3(.|\n)*port 11811 in use"), discovery_server.running(tmp_path):
+        pass
+
+
 def test_a_hubs_round_gives_every_robot_the_same_graph_answer():
     """The robots of a container look for teammates in one round of the hub, at one `now`:
     a cached answer that would expire between two of them by the clock does not, so none

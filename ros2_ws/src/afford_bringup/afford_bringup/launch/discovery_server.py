@@ -81,15 +81,18 @@ def running(run_dir: Path, on: bool = True, address: str = "127.0.0.1", port: in
     port = port or free_udp_port(address)
     argv, needs = server_command(address, port)
     argv = wrap(argv) if wrap else argv
-    with open(Path(run_dir) / "discovery_server.log", "wb") as log:
+    log_path = Path(run_dir) / "discovery_server.log"
+    with open(log_path, "wb") as log:
         proc = subprocess.Popen(
             argv, env={**os.environ, **needs}, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             preexec_fn=die_with_parent,
         )  # fmt: skip
         try:
-            time.sleep(0.2)
+            time.sleep(0.2)  # a server that cannot start (its port taken, a library missing) is gone by then
             if proc.poll() is not None:
-                raise AffordError(f"the discovery server exited with code {proc.returncode}: {' '.join(argv)}")
+                log.flush()
+                said = log_path.read_text(errors="replace").strip().splitlines()[-5:]
+                raise AffordError(f"the discovery server exited with code {proc.returncode}: {' '.join(argv)}\n" + "\n".join(said))
             yield client_environment(f"{address}:{port}")
         finally:
             stop_group(proc)
