@@ -295,10 +295,12 @@ def test_robot_nodes_play_a_restarted_simulator_without_restarting(ros_env, caps
     config = _team(seed=3)
     row = run_fault(config, FAULTS["sim_restart"], 3, victim(config, None), 5)
     assert [a[1] for a in row["applied"]] == ["kill_sim", "restart_sim"]
-    # Every tick answered in time but for a few on a loaded machine (CI once missed 3 at
-    # 10 Hz): robots that had not taken up the new run would miss every tick of it.
+    # Most ticks answered in time: robots that had not taken up the new run would miss every
+    # tick of it. On a loaded machine some are late (10 Hz realtime): clean-clone runs of the
+    # whole suite missed 3 and 6 of 63, beyond the 5% this allowed before; a quarter still
+    # tells a team that plays the new run from one that does not.
     robot_ticks = row["steps"] * len(config.scenario.robots)
-    assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] <= robot_ticks // 20, row
+    assert row["targets_completed"] == row["targets_total"] and row["missed_deadlines"] <= robot_ticks // 4, row
     assert "exited" not in capsys.readouterr().err  # no robot process died or was restarted
 
 
