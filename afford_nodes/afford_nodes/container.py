@@ -11,17 +11,16 @@ of one per robot). The team YAML chooses it: `composition: {robots_per_process: 
 
 from __future__ import annotations
 
-import re
 import sys
-
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     names, ros_args = argv[:cut], argv[cut:]
-    bad = [n for n in names if not _NAME.match(n)]
+    from sim_node.scenario import ROBOT_NAME
+
+    bad = [n for n in names if not ROBOT_NAME.match(n)]
     if not names or bad:
         print(f"robot_container: error: name the robots it hosts (robot names, got {bad or 'none'})", file=sys.stderr)
         return 2

@@ -11,8 +11,7 @@ import re
 from policies.options import DELTA_OPTION, RHO_OPTION, Option, non_negative, positive
 from policies.registry import builtin_options, options_of
 from sim_node import links
-
-_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")  # a scenario's robot name (scenario._NAME)
+from sim_node.scenario import ROBOT_NAME
 
 
 def roster(text: str) -> frozenset[str] | None:
@@ -23,7 +22,7 @@ def roster(text: str) -> frozenset[str] | None:
 
 
 def _roster_problem(text: str) -> str | None:
-    bad = sorted(n for n in roster(text) or () if not _NAME.fullmatch(n))
+    bad = sorted(n for n in roster(text) or () if not ROBOT_NAME.match(n))
     return f"not a robot name: {bad[0]!r}" if bad else None
 
 # The injected link (sim_node/links.py), the simulator's commands taking the same settings.

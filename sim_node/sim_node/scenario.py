@@ -28,7 +28,7 @@ from .world_kinds import KINDS, WORLDS
 
 CAPABILITY_RANGE = (0.3, 1.0)
 DEFAULT_MAX_STEPS = 200
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+ROBOT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")  # a ROS name token: a robot's namespace
 _DECIMALS = 4  # generated files are for people to read and edit
 
 
@@ -199,7 +199,7 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
         where = f"{source}: robots[{i}]"
         _keys(r, where, {"name", "x", "y", "capability"})
         name = r["name"]
-        if not isinstance(name, str) or not _NAME.match(name):
+        if not isinstance(name, str) or not ROBOT_NAME.match(name):
             raise ScenarioError(f"{where}.name: expected a ROS name token like 'robot_0', got {name!r}")
         x, y = _number(r["x"], f"{where}.x"), _number(r["y"], f"{where}.y")
         cap = _number(r["capability"], f"{where}.capability")

@@ -157,7 +157,7 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     per_process = 1
     if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
         kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
-    discovery = getattr(args, "discovery", "multicast") if mode != "single-process" else "multicast"
+    discovery = args.discovery if mode != "single-process" else "multicast"
     kwargs["discovery"] = discovery
     launched = time.monotonic()
     with ProcessSampler() as sampler:  # the realtime episode first: memory and start-up even if it fails
