@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 
+import pytest
 from conftest import REPO
 
 SCENARIO = REPO / "ros2_ws" / "demo_scenario.json"
@@ -521,3 +522,63 @@ def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
     for a, b in zip(alone, together):
         assert torch.equal(a.errors, b.errors) and a.lag == b.lag
     assert any(m.errors.sum() > 0 for m in alone)
+
+
+@pytest.mark.parametrize("world", ["continuous", "grid"])
+def test_dead_reckoning_of_several_robots_together_equals_one_by_one(world):
+    """A container's robots that answer from a predicted pose predict together
+    (dead_reckoning.reckon_together): the same poses, paths and visited flags, bit for bit,
+    as each robot's own reckon, for robots of different latencies, histories and horizons,
+    some with nothing to predict, some passing targets they visit."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import torch
+
+    from afford_nodes.dead_reckoning import OwnMotion, reckon_together, weigh
+    from sim_node.dynamics import ACTIONS, ContinuousDynamics
+
+    if world == "grid":
+        from sim_node.grid import GridDynamics, GridMap
+
+        dynamics = GridDynamics(GridMap(np.zeros((12, 12), dtype=bool)))
+        scale, offset, drift = 1.0, 2.0, 0.0  # whole cells
+    else:
+        dynamics, scale, offset, drift = ContinuousDynamics, 0.08, 0.0, 0.008
+    g = torch.Generator().manual_seed(11)
+
+    class Targets(SimpleNamespace):
+        def _replace(self, **kw):
+            return Targets(**{**vars(self), **kw})
+
+    moved = visited = 0
+    for trial in range(30):
+        m = int(torch.randint(3, 9, (1,), generator=g))
+        targets = Targets(
+            positions=(torch.randint(0, 8, (m, 2), generator=g) * scale + offset).float().numpy(),
+            requirements=(torch.rand(m, generator=g) * 0.8 + 0.1).numpy(),
+            visited=(torch.rand(m, generator=g) < 0.3).numpy(),
+        )  # fmt: skip
+        motions, requests = [], []
+        for r in range(6):
+            motion = OwnMotion(dynamics)
+            start = (torch.randint(0, 8, (2,), generator=g) * scale + offset).float()
+            ticks = int(torch.randint(3, 20, (1,), generator=g))
+            for t in range(ticks):
+                motion.pose(t, *(start + t * drift * (r % 3)).tolist())
+                motion.command(t, *ACTIONS[int(torch.randint(len(ACTIONS), (1,), generator=g))].tolist())
+            motion.errors[int(torch.randint(0, 5, (1,), generator=g))] = -1.0  # a latency of 0 to 4
+            weigh([motion])
+            motion._lag = int(motion.errors.argmin())
+            tick = ticks - 1
+            now = tick + int(torch.randint(0, 4, (1,), generator=g)) * (r != 0)  # robot 0: maybe nothing to predict
+            motions.append(motion)
+            requests.append((motion, tick, now, float(torch.rand(1, generator=g)), targets))
+        together = reckon_together(requests)
+        for (motion, tick, now, capability, t), (pose, prev, after) in zip(requests, together):
+            alone = motion.reckon(tick, now, capability, t)
+            assert alone[0] == pose and alone[1] == prev
+            assert np.array_equal(alone[2].visited, after.visited)
+            moved += pose[0] > tick
+            visited += not np.array_equal(after.visited, t.visited)
+    assert moved > 60 and visited > 5  # predictions and visits on the way, not only poses as heard

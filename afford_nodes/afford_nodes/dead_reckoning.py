@@ -59,9 +59,6 @@ class OwnMotion:
         self.sent[tick] = (vx, vy)
         self.sent.pop(tick - KEEP, None)
 
-    def _commands(self, ticks) -> torch.Tensor:
-        return torch.tensor([[self.sent.get(t, (0.0, 0.0)) for t in ticks]])  # [1, H, 2]
-
     def pose(self, tick: int, x: float, y: float) -> None:
         """Its own pose of `tick`; with the two before it, it tells the latency."""
         self.poses[tick] = (x, y)
@@ -78,43 +75,108 @@ class OwnMotion:
         """(position, previous position, their tick, path) when a command sent at `now`
         acts, from its pose of `tick` (and the one before, for its velocity); path: the
         positions [K, 2] it passes after `tick`, up to that one."""
-        lag = self.lag
-        goal = now + lag
-        here = self.poses[tick]
-        before = self.poses.get(tick - 1, here)
-        if goal <= tick:
-            return here, before, tick, torch.zeros(0, 2)
-        pos = torch.tensor([[here]])
-        vel = (pos - torch.tensor([[before]])) / DT
-        path = []
-        for t in range(tick, goal):
-            pos, vel = self.dynamics.integrate(pos, vel, self._commands([t - lag]))
-            path.append(pos[0, 0])
-        prev = path[-2].tolist() if len(path) > 1 else here
-        return tuple(path[-1].tolist()), tuple(prev), goal, torch.stack(path)
+        return predict_together([(self, tick, now)])[0]
 
     def visits_on(self, path: torch.Tensor, capability: float, targets) -> np.ndarray:
         """The targets' visited flags once this robot has gone along `path`."""
-        visited = torch.as_tensor(targets.visited).unsqueeze(0)
+        return visits_together([(self.dynamics, path, capability, targets)])[0]
+
+    def reckon(self, tick: int, now: int, capability: float, targets):
+        """((tick, x, y), (tick - 1, x, y), targets) to answer `now` from: where it will be
+        when that command acts, from its pose of `tick`, and the targets as it will have
+        visited them by then."""
+        return reckon_together([(self, tick, now, capability, targets)])[0]
+
+
+def reckon_together(requests: list[tuple]) -> list[tuple]:
+    """OwnMotion.reckon of several robots (motion, tick, now, capability, targets): a
+    container's robots that fall behind predict together, one integrate a tick for all of
+    them and one distance check for all their paths, instead of a few dozen small torch
+    calls each (18% of a 25-robot container's time at 100 robots on 4 hosts, measured);
+    the same numbers as one by one (the rows are independent: each robot moves alone)."""
+    predicted = predict_together([(m, tick, now) for m, tick, now, _, _ in requests])
+    visits = visits_together([(m.dynamics, path, c, t) for (m, _, _, c, t), (_, _, _, path) in zip(requests, predicted)])
+    return [
+        ((at, x, y), (at - 1, px, py), targets._replace(visited=v))
+        for ((x, y), (px, py), at, _), v, (_, _, _, _, targets) in zip(predicted, visits, requests)
+    ]
+
+
+def predict_together(requests: list[tuple]) -> list[tuple]:
+    """OwnMotion.predict(tick, now) of several motions (motion, tick, now), each world's
+    dynamics integrating all of them at once, tick after tick."""
+    out: list = [None] * len(requests)
+    groups: dict[int, list] = {}
+    for k, (m, tick, now) in enumerate(requests):
+        lag = m.lag
+        here = m.poses[tick]
+        before = m.poses.get(tick - 1, here)
+        if now + lag <= tick:
+            out[k] = (here, before, tick, torch.zeros(0, 2))
+        else:
+            groups.setdefault(id(m.dynamics), []).append((k, m, tick, lag, now + lag, here, before))
+    for group in groups.values():
+        pos = torch.tensor([[here] for *_, here, _ in group])  # [R, 1, 2]: one robot a row
+        vel = (pos - torch.tensor([[before] for *_, before in group])) / DT
+        steps, dynamics = max(goal - tick for _, _, tick, _, goal, _, _ in group), group[0][1].dynamics
+        path = []
+        for s in range(steps):  # (a row past its goal goes on moving: not read)
+            commands = torch.tensor([[m.sent.get(tick + s - lag, (0.0, 0.0))] for _, m, tick, lag, *_ in group])
+            pos, vel = dynamics.integrate(pos, vel, commands)
+            path.append(pos[:, 0])
+        paths = torch.stack(path, dim=1)  # [R, steps, 2]
+        for row, (k, _, tick, _, goal, here, _) in enumerate(group):
+            own = paths[row, : goal - tick]
+            prev = own[-2].tolist() if len(own) > 1 else here
+            out[k] = (tuple(own[-1].tolist()), tuple(prev), goal, own)
+    return out
+
+
+def visits_together(requests: list[tuple]) -> list[np.ndarray]:
+    """The targets' visited flags after each path (dynamics, path [K, 2], capability,
+    targets): OwnMotion.visits_on of each, the paths that come near no target they could
+    visit found in one distance computation per world and targets."""
+    out: list = [None] * len(requests)
+    groups: dict[tuple, list] = {}
+    for k, (dynamics, path, capability, targets) in enumerate(requests):
         if len(path) == 0:
-            return visited[0].numpy()
+            out[k] = np.asarray(targets.visited)
+        else:
+            groups.setdefault((id(dynamics), id(targets)), []).append(k)
+    for members in groups.values():
+        dynamics, _, _, targets = requests[members[0]]
         target_positions = torch.as_tensor(targets.positions).unsqueeze(0)
-        requirements = torch.as_tensor(targets.requirements).unsqueeze(0)
-        # Algorithm 2 visits only within its radius of an affordable target: where no point
-        # of the path comes that close, nothing changes.
-        reach = self.dynamics.distances(path.view(1, -1, 2), target_positions)[0]  # [K, M]
-        if not bool(((reach < VISIT_RADIUS) & (requirements[0] <= capability)).any()):
-            return visited[0].numpy()
-        # Alone on its path, at each point it visits its nearest affordable target when that
-        # is near and unvisited. Whether it was visited decides only whether it is visited
-        # anew, so the flags after the path are those before it and every point's near
-        # nearest: Algorithm 2 on the K points at once, each against the flags before.
-        k = len(path)
-        capabilities = torch.full((k, 1), capability, dtype=requirements.dtype)
-        _, winner, _, _ = visit_and_reward(
-            reach.unsqueeze(1), capabilities, requirements.expand(k, -1), visited.expand(k, -1), torch.zeros(k, 1)
-        )  # fmt: skip
-        return (visited[0] | (winner >= 0).any(0)).numpy()
+        requirements = torch.as_tensor(targets.requirements)
+        longest = max(len(requests[k][1]) for k in members)
+        # each path padded with its own last point, which changes none of its distances' minima
+        padded = torch.stack([_pad(requests[k][1], longest) for k in members])  # [R, K, 2]
+        reach = dynamics.distances(padded, target_positions)  # [R, K, M]
+        capabilities = torch.tensor([requests[k][2] for k in members], dtype=requirements.dtype)
+        near = ((reach < VISIT_RADIUS) & (requirements <= capabilities.view(-1, 1, 1))).flatten(1).any(1).tolist()
+        for row, k in enumerate(members):
+            visited = np.asarray(targets.visited)
+            # Algorithm 2 visits only within its radius of an affordable target: where no
+            # point of the path comes that close, nothing changes.
+            out[k] = _visits_near(reach[row, : len(requests[k][1])], requests[k][2], requirements, visited) if near[row] else visited
+    return out
+
+
+def _pad(path: torch.Tensor, length: int) -> torch.Tensor:
+    return torch.cat([path, path[-1:].expand(length - len(path), -1)]) if len(path) < length else path
+
+
+def _visits_near(reach: torch.Tensor, capability: float, requirements: torch.Tensor, visited: np.ndarray) -> np.ndarray:
+    """Alone on its path, at each point it visits its nearest affordable target when that
+    is near and unvisited. Whether it was visited decides only whether it is visited anew,
+    so the flags after the path are those before it and every point's near nearest:
+    Algorithm 2 on the K points (reach [K, M]) at once, each against the flags before."""
+    k = len(reach)
+    flags = torch.as_tensor(visited).unsqueeze(0)
+    capabilities = torch.full((k, 1), capability, dtype=requirements.dtype)
+    _, winner, _, _ = visit_and_reward(
+        reach.unsqueeze(1), capabilities, requirements.unsqueeze(0).expand(k, -1), flags.expand(k, -1), torch.zeros(k, 1)
+    )  # fmt: skip
+    return (flags[0] | (winner >= 0).any(0)).numpy()
 
 
 def weigh(motions: list[OwnMotion]) -> None:

@@ -371,14 +371,15 @@ class RobotNode(Node):
             self._waiting = False
             self._wait_timer.cancel()
 
-    def act(self, tick: int) -> None:
-        """Decide for `tick` (ready: its own pose, the targets, its teammates heard or waited for)."""
+    def act(self, tick: int, reckoned: tuple | None = None) -> None:
+        """Decide for `tick` (ready: its own pose, the targets, its teammates heard or waited
+        for); `reckoned`: its motion.reckon of reckoning(), when the hub took them together."""
         for name, belief in self.model.observe(self._targets, VISIT_RADIUS) if self._evidence else ():
             self.get_logger().warning(
                 f"{name} stood on a target it claims to afford and left it unvisited: believing its capability"
                 f" below {belief:.4g} from tick {tick}"
             )
-        pose, prev, targets, now = self._own_pose_now()
+        pose, prev, targets, now = self._own_pose_now(reckoned)
         heard = Heard(self.robot, self._capability, pose, prev, self.model.members(tick), targets, self._dynamics)
         if self._hub is not None and self._policy.batch_key() is not None:
             self._hub.decide(self, now, heard)  # its view built and decided with the others this message brought due
@@ -392,17 +393,25 @@ class RobotNode(Node):
                 return
         self._command(now, view, ego)
 
-    def _own_pose_now(self):
-        """(pose, previous pose, targets, tick to answer). Its own pose is of the targets'
-        tick and its commands act at once, except over a slow link: then it answers the
-        targets' tick from where it will be when that command acts, with the targets it
-        will have visited by then (dead_reckoning.py)."""
+    def reckoning(self) -> tuple | None:
+        """What its motion must reckon (motion.reckon's arguments) before it answers, or
+        None. Its own pose is of the targets' tick and its commands act at once, except over
+        a slow link (or a late robot): then it answers the targets' tick from where it will
+        be when that command acts, with the targets it will have visited by then
+        (dead_reckoning.py)."""
         tick, now = self._pose[0], self._targets.tick
         if now <= tick and self._motion.lag == 0:
-            return self._pose, self._prev_pose, self._targets, tick
-        (x, y), (px, py), at, path = self._motion.predict(tick, now)
-        targets = self._targets._replace(visited=self._motion.visits_on(path, self._capability, self._targets))
-        return (at, x, y), (at - 1, px, py), targets, now
+            return None
+        return tick, now, self._capability, self._targets
+
+    def _own_pose_now(self, reckoned: tuple | None = None):
+        """(pose, previous pose, targets, tick to answer): reckoning()'s, taken now unless
+        `reckoned` has it."""
+        asked = self.reckoning()
+        if asked is None:
+            return self._pose, self._prev_pose, self._targets, self._pose[0]
+        pose, prev, targets = reckoned if reckoned is not None else self._motion.reckon(*asked)
+        return pose, prev, targets, asked[1]
 
     def _command(self, tick: int, view, ego: int) -> None:
         aff = team_affordance(view, *self._published_affordance, ego=torch.tensor([ego]))  # act_one's, where it computed one

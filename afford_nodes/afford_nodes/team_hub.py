@@ -12,7 +12,8 @@ Its robots hear their own pose and the targets through it too, so every message 
 comes into the process once, and the decisions a message brings due (in lockstep, the
 last pose of a tick completes most robots' views at once) are taken together at the end
 of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
-then, for the robots whose policies allow it, their views built and decided in one batch
+the motion of those that answer from a predicted pose predicted in one batch
+(dead_reckoning.reckon_together), then, for the robots whose policies allow it, their views built and decided in one batch
 (Policy.batch_key; batched_decisions.py): the same actions, a fraction of the small-tensor
 overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
 
@@ -35,7 +36,7 @@ from rclpy.qos import DurabilityPolicy
 from sim_node import topics
 
 from .batched_decisions import Decision, decide_together
-from .dead_reckoning import weigh
+from .dead_reckoning import reckon_together, weigh
 
 _names = itertools.count()
 
@@ -119,8 +120,11 @@ class TeamHub:
     def _act_due(self) -> None:
         acting, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
         weigh([r.motion for r, _ in acting])
+        asked = [(r, r.reckoning()) for r, _ in acting]
+        asked = [(r, q) for r, q in asked if q is not None]  # robots behind: they predict together
+        reckoned = dict(zip((id(r) for r, _ in asked), reckon_together([(r.motion, *q) for r, q in asked])))
         for robot, tick in acting:
-            robot.act(tick)  # a decision that can be taken together joins _due
+            robot.act(tick, reckoned.get(id(robot)))  # a decision that can be taken together joins _due
         due, self._due = self._due, []
         decide_together(due)
 
