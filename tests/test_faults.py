@@ -552,7 +552,7 @@ def test_dead_reckoning_of_several_robots_together_equals_one_by_one(world):
             return Targets(**{**vars(self), **kw})
 
     moved = visited = 0
-    for trial in range(30):
+    for _ in range(30):
         m = int(torch.randint(3, 9, (1,), generator=g))
         targets = Targets(
             positions=(torch.randint(0, 8, (m, 2), generator=g) * scale + offset).float().numpy(),

@@ -138,7 +138,7 @@ def visits_together(requests: list[tuple]) -> list[np.ndarray]:
     visit found in one distance computation per world and targets."""
     out: list = [None] * len(requests)
     groups: dict[tuple, list] = {}
-    for k, (dynamics, path, capability, targets) in enumerate(requests):
+    for k, (dynamics, path, _, targets) in enumerate(requests):
         if len(path) == 0:
             out[k] = np.asarray(targets.visited)
         else:
