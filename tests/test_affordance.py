@@ -261,6 +261,42 @@ def test_random_instances_normalised_and_nonnegative():
     assert torch.equal(sums[~has], torch.zeros_like(sums[~has]))
 
 
+@pytest.mark.parametrize("case", ["underflow", "overflow"])
+def test_a_hundred_teammates_factors_stay_in_float32_range(case, monkeypatch):
+    """With ~100 robots the float32 product of the teammates' factors leaves the float
+    range: far teammates' factors are below 1 (a product under 1e-45: an all-zero vector
+    for an able robot), much less suited ones' up to 1 + beta (a product over 3e38: inf,
+    then NaN). Those rows are summed in logs: positive exactly where affordable and open,
+    and equal to the float64 product, which stays in range here."""
+    import policies.affordance as algorithm_1
+    from sim_node.scenario import generate_continuous
+
+    if case == "underflow":
+        s = generate_continuous(100, 200, seed=1003)
+        pos, cap = [[[r.x, r.y] for r in s.robots]], [[r.capability for r in s.robots]]
+        tpos, req = [[[t.x, t.y] for t in s.targets]], [[t.requirement for t in s.targets]]
+    else:  # robot 0 (b = 1) near two targets, among 99 teammates of b = 0.12 far from them
+        g = torch.Generator().manual_seed(5)
+        angle = torch.rand(100, generator=g) * 2 * math.pi
+        radius = torch.cat([torch.tensor([0.3]), 1.5 + 0.5 * torch.rand(99, generator=g)])
+        pos, cap = [torch.stack([radius * angle.cos(), radius * angle.sin()], -1).tolist()], [[1.0] + [0.12] * 99]
+        tpos, req = [[[0.0, 0.0], [0.05, 0.0]]], [[0.1, 0.1]]
+    visited = torch.rand(1, len(req[0]), generator=torch.Generator().manual_seed(1)) < 0.3
+    f32, f64 = ([torch.tensor(x, dtype=dt) for x in (pos, cap, tpos, req)] for dt in (torch.float32, F64))
+    able = (f64[1].unsqueeze(-1) >= f64[3].unsqueeze(1)) & ~visited.unsqueeze(1)
+    exact = affordance(*f64, visited)
+    assert torch.isfinite(exact).all() and torch.equal(exact > 0, able)  # float64: in range here
+
+    out = affordance(*f32, visited)
+    assert torch.isfinite(out).all() and torch.equal(out > 0, able)
+    torch.testing.assert_close(out.double(), exact, rtol=1e-4, atol=1e-5)
+
+    monkeypatch.setattr(algorithm_1, "_out_of_range", lambda alpha, open_: None)  # the plain product
+    plain = affordance(*f32, visited)
+    lost = ~torch.isfinite(plain).all(-1) | ((plain.sum(-1) == 0) & able.any(-1))
+    assert int(lost.sum()) >= (10 if case == "underflow" else 1)  # what the logs are for
+
+
 # --------------------------------------------------------------------------- batching
 
 

@@ -65,7 +65,7 @@ def affordance(
         rows = egos.unsqueeze(-1).expand(-1, -1, beta.shape[-1])  # [B, K, M]
         beta_e, dist_e, able_e = beta.gather(1, rows), distances.gather(1, rows), able.gather(1, rows)
         itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, m, 1]
-    alpha = beta_e / dist_e.clamp(min=delta)
+    base = beta_e / dist_e.clamp(min=delta)  # lines 11-15
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M].
     beta_i = beta_e.unsqueeze(2)
@@ -76,8 +76,26 @@ def affordance(
     # the [B, i, m, M] tensors (the same numbers, fewer of them: this is most of the cost)
     factor = torch.where(beta_m > beta_i, beta_i / beta_m, (beta_i - beta_m).add_(1.0)).mul_(scale)
     factor.masked_fill_(~((d_m < rho) & able.unsqueeze(1)), 1.0).masked_fill_(itself, 1.0)  # only near, able others
-    alpha = alpha * factor.prod(dim=2)
+    alpha = base * factor.prod(dim=2)
 
-    alpha = torch.where(able_e & ~visited.unsqueeze(1), alpha, torch.zeros_like(alpha))
+    open_ = able_e & ~visited.unsqueeze(1)
+    alpha = torch.where(open_, alpha, torch.zeros_like(alpha))
+    redo = _out_of_range(alpha, open_)
+    if redo is not None:  # those rows: the same factors multiplied as a sum of their logs
+        logs = torch.where(open_, base.log() + factor.log_().sum(dim=2), -torch.inf)
+        top = logs.amax(dim=-1, keepdim=True)
+        alpha = torch.where(redo, torch.where(top > -torch.inf, (logs - top).exp(), 0.0), alpha)  # its largest: 1
     total = alpha.sum(dim=-1, keepdim=True)
     return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha)
+
+
+def _out_of_range(alpha: torch.Tensor, open_: torch.Tensor) -> torch.Tensor | None:
+    """Rows [B, K, 1] (or None) where an open target's alpha is 0 or not finite: the
+    product of the teammates' factors left the float range. Each far teammate's factor is
+    below 1, and in float32 the product of a hundred of them is below 1e-45 (at 100 robots
+    a fifth of the able robots of a generated scenario had an all-zero vector); a hundred
+    factors of up to 1 + beta overflow. (A teammate standing on the target makes a true 0:
+    the row is summed in logs too, and that target's log is -inf, its alpha 0 again.)"""
+    lost = open_ & ((alpha == 0) | ~torch.isfinite(alpha))
+    rows = lost.any(dim=-1, keepdim=True)
+    return rows if bool(rows.any()) else None
