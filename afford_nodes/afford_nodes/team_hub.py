@@ -13,9 +13,9 @@ comes into the process once, and the decisions a message brings due (in lockstep
 last pose of a tick completes most robots' views at once) are taken together at the end
 of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
 the motion of those that answer from a predicted pose predicted in one batch
-(dead_reckoning.reckon_together), then, for the robots whose policies allow it, their views built and decided in one batch
-(Policy.batch_key; batched_decisions.py): the same actions, a fraction of the small-tensor
-overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
+(dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
+views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
+actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
 
 The hub also looks for teammates for all its robots at once (one graph look, then every
 robot's refresh in the same callback), so when the hub subscribes to a teammate every
@@ -124,7 +124,8 @@ class TeamHub:
         asked = [(r, q) for r, q in asked if q is not None]  # robots behind: they predict together
         reckoned = dict(zip((id(r) for r, _ in asked), reckon_together([(r.motion, *q) for r, q in asked])))
         for robot, tick in acting:
-            robot.act(tick, reckoned.get(id(robot)))  # a decision that can be taken together joins _due
+            # (a robot twice in the list predicts anew the second time, its first command sent)
+            robot.act(tick, reckoned.pop(id(robot), None))  # a decision that can be taken together joins _due
         due, self._due = self._due, []
         decide_together(due)
 
