@@ -100,6 +100,31 @@ def test_the_encoders_fast_backward_gives_nn_linears_gradients(compiled):
     assert grads[0][0].abs().sum() > 0
 
 
+@pytest.mark.parametrize("minibatches", [1, 2])
+def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
+    """The update sums each minibatch's gradient over pieces of rows (cache-sized); the
+    gradient, the step taken and the logged losses are those of the whole minibatch at
+    once, within float rounding, whether the pieces are views (one minibatch) or gathered
+    rows (several)."""
+    config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=minibatches, eval_episodes=1, seed=3)
+    runs = []
+    for piece_rows in (10_000, 37):  # one piece a minibatch; 3 to 6 of them
+        trainer = Trainer(config)
+        trainer.piece_rows = piece_rows
+        batch = trainer.collect()
+        stats = trainer.update(batch)
+        params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
+        runs.append((stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]))
+    (whole, w_params, w_grads), (pieces, p_params, p_grads) = runs
+    for name in whole:
+        assert pieces[name] == pytest.approx(whole[name], rel=1e-5, abs=1e-6)
+    for a, b in zip(w_grads + w_params, p_grads + p_params):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+    assert any(g.abs().sum() > 0 for g in w_grads)
+    start = Trainer(config)  # the step moved the parameters: the comparison is not of untouched ones
+    assert any(not torch.equal(a, b) for a, b in zip(w_params, [p.detach() for p in start.actor.parameters()]))
+
+
 def test_value_norm_tracks_mean_and_std():
     vn = ValueNorm(beta=0.9)
     g = torch.Generator().manual_seed(0)

@@ -35,6 +35,12 @@ from .mappo_policy import MappoPolicy
 from .observations import CRITIC_EGO_EXTRA, Observation, critic_state, critic_target_extra, observe
 
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
+# A minibatch's gradient is summed over pieces of at most this many rows: the attention's
+# [rows, entities, 64] tensors of a piece stay in cache, where the whole minibatch's are
+# memory-bound. The same gradient (to float rounding) and one optimiser step per minibatch,
+# as before. Measured (compiled, 9,600 rows, `afford bench train`): 2,400 rows is the
+# fastest of 9,600 / 4,800 / 2,400 / 1,200 / 600, on one thread and on two.
+UPDATE_PIECE_ROWS = 2400
 
 
 class ValueNorm(nn.Module):
@@ -146,6 +152,7 @@ class Trainer:
         # The update's networks: compiled views of the same modules (shared parameters);
         # the rollout and evaluation, whose batch shapes vary, stay eager.
         self.update_actor, self.update_critic = self.actor, self.critic
+        self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         if config.compile:
             self.update_actor = torch.compile(self.actor, dynamic=False)
             self.update_critic = torch.compile(self.critic, dynamic=False)
@@ -217,35 +224,40 @@ class Trainer:
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
         count = 0
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        whole = slice(None)
         for _ in range(c.epochs):
-            # one minibatch is the whole batch: its losses are means, so the order of its
-            # rows does not matter and gathering them in a random order would copy it for nothing
-            order = torch.randperm(total, generator=self.gen) if c.minibatches > 1 else None
+            # one minibatch is the whole batch: its losses are means, so the order of its rows
+            # does not matter, and in their own order its pieces are views, not copies
+            order = torch.randperm(total, generator=self.gen) if c.minibatches > 1 else torch.arange(total)
             for k in range(c.minibatches):
-                rows = whole if order is None else order[k * size : (k + 1) * size]
-                obs, state = (batch.obs, batch.state) if order is None else (batch.obs.index(rows), batch.state.index(rows))
-                dist = torch.distributions.Categorical(logits=self.update_actor(obs))
-                logp = dist.log_prob(batch.actions[rows])
-                ratio = (logp - batch.logp[rows]).exp()
-                a = adv[rows]
-                policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
-                entropy = dist.entropy().mean()
-                value = self.update_critic(state).squeeze(-1)
-                old, ret = batch.values[rows], batch.returns[rows]
-                clipped = old + (value - old).clamp(-c.clip, c.clip)
-                value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
-                loss = policy_loss - c.entropy * entropy + c.value_coef * value_loss
+                rows = order[k * size : (k + 1) * size]
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                for piece in rows.tensor_split(-(-len(rows) // self.piece_rows)):
+                    # each piece's share of the minibatch's mean losses, its gradient added in
+                    part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
+                    share = len(piece) / len(rows)
+                    policy, value, entropy = (x * share for x in self._losses(batch, adv, part))
+                    (policy - c.entropy * entropy + c.value_coef * value).backward()
+                    stats["policy_loss"] += policy.item()
+                    stats["value_loss"] += value.item()
+                    stats["entropy"] += entropy.item()
                 nn.utils.clip_grad_norm_(params, c.max_grad_norm)
                 self.optimizer.step()
-                stats["policy_loss"] += policy_loss.item()
-                stats["value_loss"] += value_loss.item()
-                stats["entropy"] += entropy.item()
                 count += 1
         self.updates += 1
         return {k: v / count for k, v in stats.items()}
+
+    def _losses(self, batch: Rollout, adv: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(policy loss, value loss, entropy) of `rows` (Eq. 5 and 6): means over them."""
+        c = self.config
+        dist = torch.distributions.Categorical(logits=self.update_actor(batch.obs.index(rows)))
+        ratio = (dist.log_prob(batch.actions[rows]) - batch.logp[rows]).exp()
+        a = adv[rows]
+        policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
+        value = self.update_critic(batch.state.index(rows)).squeeze(-1)
+        old, ret = batch.values[rows], batch.returns[rows]
+        clipped = old + (value - old).clamp(-c.clip, c.clip)
+        value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
+        return policy_loss, value_loss, dist.entropy().mean()
 
     # ------------------------------------------------------------------ evaluation, saving
 

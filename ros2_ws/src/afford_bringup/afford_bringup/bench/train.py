@@ -8,7 +8,9 @@ Measured in one run, so the ratios mean something on a noisy machine:
 - `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
 - `one_thread`: one compiled run of one torch thread (what each of the study's runs is)
   against the same with nn.Linear's own backward in the entity and ego encoders (the
-  network before NarrowInputLinear), their iterations interleaved;
+  network before NarrowInputLinear) and against the same with each minibatch's gradient
+  taken at once instead of in cache-sized pieces (mappo_train.UPDATE_PIECE_ROWS), their
+  iterations interleaved; `compiled` is interleaved with its whole-minibatch peer too;
 - `side_by_side`: what `afford study` does, one one-thread run per core at once (the
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
@@ -72,6 +74,15 @@ def _interleaved(trainers: dict, iterations: int) -> dict:
         steps = trainers[name].config.envs * trainers[name].config.rollout
         out[name] = {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
     return out
+
+
+def _whole_minibatch(args):
+    """A compiled trainer that takes each minibatch's gradient at once, not in pieces."""
+    from policies.mappo_train import Trainer
+
+    trainer = Trainer(_config(args, compile=True))
+    trainer.piece_rows = trainer.config.envs * trainer.config.rollout * trainer.config.robots
+    return trainer
 
 
 def _with_autograd_linear(make):
@@ -264,19 +275,23 @@ def run(args) -> dict:
     print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
           f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
     if not args.quick:
-        out["compiled"] = _iterations(Trainer(_config(args, compile=True)), args.iterations)
-        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s")
+        compiled = _interleaved({"ours": Trainer(_config(args, compile=True)), "whole": _whole_minibatch(args)}, args.iterations)
+        out["compiled"], out["compiled_whole_minibatch"] = compiled["ours"], compiled["whole"]
+        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s  (each minibatch's gradient at once,"
+              f" interleaved: {compiled['whole']['env_steps_per_s']:.0f})")  # fmt: skip
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         out["one_thread"] = _interleaved(
             {"ours": Trainer(_config(args, compile=True)),
-             "nn_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True)))},
+             "nn_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True))),
+             "whole_minibatch": _whole_minibatch(args)},
             args.iterations + 2,
         )  # fmt: skip
         torch.set_num_threads(threads)
-        ours, peer = out["one_thread"]["ours"], out["one_thread"]["nn_linear"]
+        ours, peer, whole = (out["one_thread"][k] for k in ("ours", "nn_linear", "whole_minibatch"))
         print(f"one thread  {ours['env_steps_per_s']:>8.0f} env steps/s  (update {ours['update_s']:.2f} s; with nn.Linear's"
-              f" backward in the encoders {peer['env_steps_per_s']:.0f}, update {peer['update_s']:.2f} s, interleaved)")  # fmt: skip
+              f" backward in the encoders {peer['env_steps_per_s']:.0f}, update {peer['update_s']:.2f} s; each minibatch's"
+              f" gradient at once {whole['env_steps_per_s']:.0f}, update {whole['update_s']:.2f} s; interleaved)")  # fmt: skip
         workers = os.cpu_count() or 1
         out["side_by_side"] = _side_by_side(args, workers)
         print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
