@@ -267,6 +267,10 @@ def run(args) -> dict:
     from policies.mappo_train import Trainer
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))
+    # Its compiled peers (piece and whole-minibatch shapes, nn.Linear's encoders, one and two
+    # threads) are more graphs of EntityNet.forward than dynamo's default 8: past that the
+    # later ones would run eager and be timed as if compiled.
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
     config = _config(args)
     out = {"config": {k: getattr(config, k) for k in ("variant", "envs", "rollout", "epochs", "minibatches", "lr", "robots", "targets")}}
     out["before"] = _iterations(Trainer(_config(args, rollout=50, minibatches=4)), args.iterations)
