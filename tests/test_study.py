@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,6 +155,48 @@ def test_quick_study_writes_every_table_and_figure(quick_study):
     report = (quick_study / "report.md").read_text()
     for text in ("Table 1", "Table 2", "Table 3", "Figure 5", "98.2", "71.7", "mpe", "Ablation"):
         assert text in report
+
+
+def test_a_study_stopped_by_sigterm_stops_at_once_and_resumes(tmp_path):
+    """`kill PID` (SIGTERM to the study's process only, as a supervisor or `timeout`
+    sends it) stops the study and its training workers at once, not after the runs still
+    queued (the whole study, in the full one); run again, it finishes from what was saved."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import uuid
+
+    from conftest import REPO
+
+    out, mark = tmp_path / "study", uuid.uuid4().hex
+    env = {**os.environ, "AFFORD_TEST_MARK": mark}
+    command = [sys.executable, "-m", "afford_bringup.cli", "study", "paper", "--quick", "--out", str(out), "--no-progress"]
+    study = subprocess.Popen(command, env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((out / "runs").glob("*.json")) and time.monotonic() < deadline and study.poll() is None:
+        time.sleep(0.2)  # a run under way: its workers are training
+    assert study.poll() is None, "the quick study ended before it could be stopped"
+    study.send_signal(signal.SIGTERM)
+    stopped = time.monotonic()
+    _, err = study.communicate(timeout=30)
+    assert study.returncode == 130 and "interrupted" in err, err
+    assert time.monotonic() - stopped < 5.0  # (it used to train every queued run first: 12 s here)
+
+    def marked():
+        for proc in Path("/proc").glob("[0-9]*"):
+            try:
+                if mark.encode() in (proc / "environ").read_bytes():
+                    yield proc.name
+            except OSError:
+                continue
+
+    time.sleep(0.5)
+    assert not list(marked())  # no worker left training
+    ran = subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert ran.returncode == 0, ran.stderr
+    assert set(json.loads((out / "results.json").read_text())) >= {"table1", "table2", "table3"}
 
 
 def test_quick_study_resumes_only_what_is_missing(quick_study):

@@ -356,8 +356,12 @@ def _write_log(path: Path, history: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     first = ("env_steps", "updates", "wall_s")
     keys = sorted({k for row in history for k in row}, key=lambda k: (first.index(k) if k in first else 3, k))
-    with path.open("w", newline="") as f:
+    tmp = path.with_suffix(".csv.tmp")  # each written whole or not at all: a run stopped while
+    with tmp.open("w", newline="") as f:  # writing it resumes with its last complete log
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(history)
-    path.with_suffix(".json").write_text(json.dumps(history, indent=1) + "\n")
+    tmp.replace(path)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(history, indent=1) + "\n")
+    tmp.replace(path.with_suffix(".json"))

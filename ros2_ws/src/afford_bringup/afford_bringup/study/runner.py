@@ -102,22 +102,40 @@ def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run]
         bar.update(sum(min(_trained(r, folder), r.steps) for r in plan))
     context = multiprocessing.get_context("spawn")
     with one_omp_thread(), ProcessPoolExecutor(settings.workers, mp_context=context, initializer=one_torch_thread) as pool:
-        training = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
-        pending = dict(training)
-        pending |= {pool.submit(_test, r, settings, str(folder)): r for r in to_test if r not in to_train}
-        seen = {r.name: min(_trained(r, folder), r.steps) for r in plan}
-        while pending:
-            done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
-            for future in done:
-                run = pending.pop(future)
-                future.result()  # a failed run stops the study with its error
-                if future in training:  # trained (further): its test is due (again)
-                    pending[pool.submit(_test, run, settings, str(folder))] = run
+        try:
+            training = {pool.submit(_train, r, settings, str(folder)): r for r in to_train}
+            pending = dict(training)
+            pending |= {pool.submit(_test, r, settings, str(folder)): r for r in to_test if r not in to_train}
+            seen = {r.name: min(_trained(r, folder), r.steps) for r in plan}
+            while pending:
+                done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+                for future in done:
+                    run = pending.pop(future)
+                    future.result()  # a failed run stops the study with its error
+                    if future in training:  # trained (further): its test is due (again)
+                        pending[pool.submit(_test, run, settings, str(folder))] = run
+                if bar is not None:
+                    for r in plan:
+                        now = min(_trained(r, folder), r.steps)
+                        bar.update(now - seen[r.name])
+                        seen[r.name] = now
+                    bar.set_postfix(runs_left=sum(1 for r in plan if not _trained_in_full(r, folder)))
+        except BaseException:  # Ctrl-C, SIGTERM (the CLI's KeyboardInterrupt) or a failed run
+            _stop_now(pool)
+            raise
+        finally:
             if bar is not None:
-                for r in plan:
-                    now = min(_trained(r, folder), r.steps)
-                    bar.update(now - seen[r.name])
-                    seen[r.name] = now
-                bar.set_postfix(runs_left=sum(1 for r in plan if not _trained_in_full(r, folder)))
-    if bar is not None:
-        bar.close()
+                bar.close()
+
+
+def _stop_now(pool: ProcessPoolExecutor) -> None:
+    """Stop the workers now: leaving the `with` block alone waits for every queued run to be
+    trained (an interrupted full study went on to its end), and cancelling the queue still
+    waits for the runs under way (minutes each). The runs resume from their last
+    checkpoint and log, each written whole or not at all. ProcessPoolExecutor has no public
+    way to end its workers before Python 3.14's terminate_workers(); its process table is
+    the one there is."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # (shutdown forgets them)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
