@@ -86,6 +86,31 @@ def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
     assert make_policy("mappo", {"checkpoint": CKPT, "sample": True}).batch_key() is None  # its own generator: alone
 
 
+@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
+def test_decisions_of_one_teams_robots_together_are_each_robots_own_bit_for_bit(policy):
+    """A container's robots mostly see the same team (lockstep): their stacked views are
+    then computed from one environment with several egos (base._one_team): the same
+    actions, affordances and actor inputs as each robot's batch-1 decision."""
+    from policies.base import _one_team, team_affordance
+    from policies.observations import observe
+
+    p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
+    for seed in range(12):
+        egos = [(5 * k + seed) % 9 for k in range(6)]
+        alone = [p.act_one(random_view(9, 14, seed), e) for e in egos]
+        alone_aff = torch.cat([team_affordance(random_view(9, 14, seed), ego=torch.tensor([e]))[:, 0] for e in egos])
+        stacked = stack_views([random_view(9, 14, seed) for _ in egos])
+        assert _one_team(stacked)
+        assert p.act_rows(stacked, torch.tensor(egos)).tolist() == alone
+        assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)
+        if policy == "mappo":
+            one = [observe(random_view(9, 14, seed), "affordance", ego=e) for e in egos]
+            both = observe(stack_views([random_view(9, 14, seed) for _ in egos]), "affordance", ego=torch.tensor(egos))
+            for part in ("ego", "targets", "mates"):
+                assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
+    assert not _one_team(stack_views([random_view(9, 14, 1), random_view(9, 14, 2)]))
+
+
 def test_poses_read_in_place_equal_the_deserialized_ones():
     from rclpy.serialization import serialize_message
 

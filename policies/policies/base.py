@@ -127,15 +127,32 @@ def team_affordance(
     if ego is not None and full is not None:
         return take_rows(full, ego.view(-1, 1)) if per_env else full[:, ego : ego + 1]
     if key not in cache:
-        cache[key] = affordance(
-            view.positions,
-            view.capabilities,
-            view.target_positions,
-            view.requirements,
-            view.visited,
+        # Several robot nodes' views of one team (a container's robots, in lockstep): their
+        # rows from one environment with several egos, which reads the teammates' tensors
+        # once instead of once a view (the same numbers; 3x faster at 25 x 100 x 200).
+        one = per_env and _one_team(view)
+        env = slice(0, 1) if one else slice(None)
+        distances = None
+        if not euclidean:
+            distances = view.dynamics.distances(view.positions[env], view.target_positions[env]) if one else view.distances()
+        rows = affordance(
+            view.positions[env],
+            view.capabilities[env],
+            view.target_positions[env],
+            view.requirements[env],
+            view.visited[env],
             rho=rho * view.dynamics.rho_scale,
             delta=delta,
-            distances=None if euclidean else view.distances(),
-            egos=None if ego is None else ego.view(-1, 1) if per_env else torch.tensor([ego]),
+            distances=distances,
+            egos=None if ego is None else (ego.view(1, -1) if one else ego.view(-1, 1)) if per_env else torch.tensor([ego]),
         )
+        cache[key] = rows.transpose(0, 1) if one else rows  # [1, K, M] -> [K, 1, M]
     return cache[key]
+
+
+def _one_team(view: TeamView) -> bool:
+    """Every environment of the view holds the same team, targets and world state."""
+    if view.positions.shape[0] < 2:
+        return False
+    parts = (view.positions, view.capabilities, view.target_positions, view.requirements, view.visited)
+    return all(bool((t == t[:1]).all()) for t in parts)
