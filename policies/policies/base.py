@@ -129,7 +129,7 @@ def team_affordance(
     if key not in cache:
         # Several robot nodes' views of one team (a container's robots, in lockstep): their
         # rows from one environment with several egos, which reads the teammates' tensors
-        # once instead of once a view (the same numbers; 3x faster at 25 x 100 x 200).
+        # once instead of once a view (the same numbers; 9.6 ms against 18.3 at 25 x 100 x 200).
         one = per_env and _one_team(view)
         env = slice(0, 1) if one else slice(None)
         distances = None
