@@ -10,7 +10,7 @@ Line by line, for ego i and target j:
 Readings of the pseudo-code: d_mj is the teammate's raw distance (the delta clamp of line
 13 applies to the ego's distance only); the teammate factors multiply in index order; a
 teammate standing on the target (d_mj = 0) zeroes the ego's affordance for it. Where the
-float product of a row's factors leaves the float range (about a hundred teammates), that
+float product of a row's factors leaves the float range (from about 60 robots), that
 row multiplies the same factors as a sum of their logs (docs/foundation.md).
 
 rho (the neighbour radius) is not given in the paper. The default is the diagonal of the
