@@ -153,8 +153,8 @@ def visits_together(requests: list[tuple]) -> list[np.ndarray]:
         reach = dynamics.distances(padded, target_positions)  # [R, K, M]
         capabilities = torch.tensor([requests[k][2] for k in members], dtype=requirements.dtype)
         near = ((reach < VISIT_RADIUS) & (requirements <= capabilities.view(-1, 1, 1))).flatten(1).any(1).tolist()
+        visited = np.asarray(targets.visited)
         for row, k in enumerate(members):
-            visited = np.asarray(targets.visited)
             # Algorithm 2 visits only within its radius of an affordable target: where no
             # point of the path comes that close, nothing changes.
             out[k] = _visits_near(reach[row, : len(requests[k][1])], requests[k][2], requirements, visited) if near[row] else visited

@@ -15,7 +15,8 @@ of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.w
 the motion of those that answer from a predicted pose predicted in one batch
 (dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
 views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
-actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot decides alone, at once.
+actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot
+decides alone, at once.
 
 The hub also looks for teammates for all its robots at once (one graph look, then every
 robot's refresh in the same callback), so when the hub subscribes to a teammate every
