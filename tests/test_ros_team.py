@@ -24,12 +24,10 @@ MIXED_TEAM = {
     "stepping": {"mode": "lockstep", "deadline_s": 5.0},
     "episodes": 3,
     # Lockstep equals the in-process rollout when every teammate's pose comes within
-    # teammate_wait_s and every command within the deadline. Under the whole suite's load
-    # the garbage test failed twice in clean-clone rehearsals (at 0.3 s and then at 1.5 s of
-    # wait, 2 s of deadline): robots a tick late, in the second run four of the five
-    # missing one tick's deadline; the cause was not found (docs/foundation.md). The wait
-    # and the deadline leave room for a late message on a loaded machine; they cost
-    # nothing when none is late.
+    # teammate_wait_s and every command within the deadline. The garbage test's failures
+    # (a robot a tick late) came from two races, now fixed (docs/foundation.md, "Two
+    # races"); the wait and the deadline leave room for a robot starved of CPU under the
+    # whole suite's load, and cost nothing when no message is late.
     "default": {"policy": "affordance", "teammate_wait_s": 4.0},
     "robots": {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "greedy"}},
 }
@@ -86,6 +84,85 @@ def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
     ros, ref = (json.loads((tmp_path / f).read_text()) for f in ("team.json", "solve.json"))
     for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits"):
         assert ros[key] == ref[key], key
+
+
+def test_a_new_episodes_pose_before_its_targets_is_answered_for_tick_0(ros_env):
+    """At an episode boundary the simulator's pose and targets writers race: a robot that
+    hears its new tick-0 pose while it still holds the old episode's last targets must
+    wait for the new targets and answer tick 0 (it answered the old last tick again, and
+    then never tick 0: a missed lockstep deadline, found in the garbage test)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import messages
+
+    def cloud(tick):
+        return messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
+
+    rclpy.init(args=[])
+    try:
+        node = RobotNode(namespace="/robot_0", parameter_overrides=[Parameter("capability", value=0.8)])
+        answered = []
+        node._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(messages.read_command(msg)[0])})()
+        try:
+            for tick in range(3):  # an episode: targets, then its pose
+                node._on_targets(cloud(tick))
+                node._take_own_pose((tick, 0.1 * tick, 0.0))
+            node._take_own_pose((0, -0.3, 0.1))  # the next episode's tick 0, its pose first
+            assert answered == [0, 1, 2]
+            node._on_targets(cloud(0))
+            assert answered == [0, 1, 2, 0]
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+def test_a_command_that_reaches_the_reader_after_its_doorbell_is_taken_without_another(ros_env):
+    """The simulator reads commands with their sender (sender_subscription.py): a doorbell
+    subscription rings, a second reader holds the message. When the reader's copy comes
+    later than the ring, the subscription keeps taking until it has it (one retry 2 ms
+    later was not always enough: a lockstep command then waited for the next tick's ring,
+    past its deadline); a ring whose message never comes stops being owed."""
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+
+    from sim_node import messages, ros_io, topics
+    from sim_node.sender_subscription import SenderSubscription
+
+    rclpy.init(args=[])
+    try:
+        node = rclpy.create_node("doorbell_test")
+        got = []
+        sub = SenderSubscription(node, TwistStamped, "/robot_0/cmd_vel", ros_io.reader_qos(topics.CMD_VEL),
+                                 lambda msg, gid: got.append(messages.read_command(msg)[0]))  # fmt: skip
+        node.destroy_subscription(sub._doorbell)  # rings by hand: the reader's copy comes later
+        pub = node.create_publisher(TwistStamped, "/robot_0/cmd_vel", ros_io.writer_qos(topics.CMD_VEL))
+        executor = ros_io.make_executor()
+        executor.add_node(node)
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.01)
+
+        deadline = time.monotonic() + 10
+        while not pub.get_subscription_count() and time.monotonic() < deadline:
+            spin(0.05)
+        sub._on_doorbell(None)
+        spin(0.1)  # 50 retries in vain
+        pub.publish(messages.make_command(7, 0.0, 0.0))
+        spin(0.3)
+        assert got == [7]
+        sub._on_doorbell(None)  # a ring for nothing: owed a second, then let go
+        spin(SenderSubscription.GIVE_UP_S + 0.3)
+        assert sub._retry.is_canceled() and sub._owed == 0
+        executor.shutdown()
+        sub.destroy()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
 
 
 def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):

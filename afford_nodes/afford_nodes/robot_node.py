@@ -331,6 +331,10 @@ class RobotNode(Node):
         for link in self._links.values():
             link.reset()
         self._pose = self._prev_pose = None
+        if self._targets is not None and self._targets.tick > tick:
+            # the old episode's (its tick-0 cloud may come after its poses): answering with
+            # them, it would answer the old episode's last tick and never the new tick 0
+            self._targets = None
         self._acted_tick = self._wait_tick = -1
         self._motion.reset()
         self.model.new_episode(tick)

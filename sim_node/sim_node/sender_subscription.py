@@ -9,14 +9,17 @@ handle, QoS and lifetime) kept out of the executor, through rcl with ctypes
 (rcl_take_serialized_message, then rclpy's deserializer). A plain raw subscription on
 the same topic is the doorbell: its callback, in the executor, takes whatever the
 reader holds. The middleware fills the two readers one after the other, so a doorbell
-can ring before the reader has its copy: then a short timer takes it. (A guard
-condition rung by rcl's on-new-message callback would be neater, but rclpy's events
-executor does not run guard conditions.)
+can ring before the reader has its copy: the subscription counts the rings it owes a
+message and a timer takes until it has them. (One retry 2 ms later was not enough on a
+loaded machine: a lockstep command then waited in the reader for the next tick's
+doorbell, after the deadline. A guard condition rung by rcl's on-new-message callback
+would be neater, but rclpy's events executor does not run guard conditions.)
 """
 
 from __future__ import annotations
 
 import ctypes
+import time
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
@@ -77,7 +80,8 @@ class SenderSubscription:
     """Subscribe `node` to `topic`; callback(msg, gid) with the sender's 16-byte GID.
     Call destroy() before the node goes."""
 
-    RETRY_S = 0.002
+    RETRY_S = 0.002  # the timer's period while a ring is owed its message
+    GIVE_UP_S = 1.0  # a message the doorbell's reader had and this one not (its history overflowed)
 
     def __init__(self, node, msg_type, topic: str, qos, callback):
         _, rcutils = _rcl()
@@ -90,21 +94,34 @@ class SenderSubscription:
         if rcutils.rcutils_uint8_array_init(ctypes.byref(self._buffer), 256, ctypes.byref(allocator)):
             raise MemoryError(f"cannot allocate a receive buffer for {topic}")
         self._info = _MessageInfo()
+        # Rings minus messages taken: above 0 the reader is behind the doorbell, below 0
+        # ahead (a take got messages whose rings are still to come); since when.
+        self._owed, self._since = 0, 0.0
         self._retry = node.create_timer(self.RETRY_S, self._on_retry, autostart=False)
         self._doorbell = node.create_subscription(msg_type, topic, self._on_doorbell, qos, raw=True)
 
     def _on_doorbell(self, _raw) -> None:
-        if not self._take_all():
+        now = time.monotonic()
+        if self._owed < 0 and now - self._since > self.GIVE_UP_S:
+            self._owed = 0  # rings that never came: the doorbell's reader's history overflowed
+        self._owed += 1
+        self._take_all(now)
+        if self._owed == 1:  # behind from now on: the timer takes what is owed
+            self._since = now
             self._retry.reset()
 
     def _on_retry(self) -> None:
-        self._retry.cancel()
-        self._take_all()
+        now = time.monotonic()
+        self._take_all(now)
+        if self._owed <= 0 or now - self._since > self.GIVE_UP_S:
+            self._retry.cancel()
+            if self._owed > 0:  # messages this reader never had (its history overflowed)
+                self._owed = 0
 
-    def _take_all(self) -> int:
-        """Hand every message the reader holds to the callback; how many there were."""
+    def _take_all(self, now: float) -> None:
+        """Hand every message the reader holds to the callback."""
         rcl, _ = _rcl()
-        taken = 0
+        was = self._owed
         while self._handle is not None:
             ctypes.memset(ctypes.byref(self._info), 0, ctypes.sizeof(self._info))
             with self._handle:
@@ -114,10 +131,11 @@ class SenderSubscription:
             if ret != 0:
                 self._node.get_logger().error(f"rcl_take_serialized_message returned {ret}")
                 break
-            taken += 1
+            self._owed -= 1
             data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
             self._callback(deserialize_message(data, self._type), bytes(self._info.publisher_gid.data))
-        return taken
+        if self._owed < 0 <= was:
+            self._since = now  # ahead from now on
 
     def destroy(self) -> None:
         if self._handle is None:
