@@ -154,6 +154,52 @@ def test_composition_is_checked():
             parse({**base, "composition": bad})
 
 
+def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
+    """The hub's private targets reader (newest_tick.py) has tick 5 while its executor
+    still hands its robots tick 3: their decision for tick 3 would come after the tick, and
+    is not taken; tick 5 is answered."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+
+    from afford_nodes.robot_node import RobotNode
+    from afford_nodes.team_hub import TeamHub
+    from sim_node import ros_io, topics
+
+    def cloud(tick):
+        return messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
+
+    rclpy.init(args=[])
+    try:
+        hub = TeamHub()
+        robot = RobotNode(hub=hub, namespace="/robot_0", parameter_overrides=[Parameter("capability", value=0.8)])
+        answered = []
+        robot._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(messages.read_command(msg)[0])})()
+        sim = rclpy.create_node("fake_sim")
+        pub = sim.create_publisher(PointCloud2, topics.TARGETS.path(), ros_io.writer_qos(topics.TARGETS))
+        try:
+            robot._on_targets(cloud(0))
+            robot._take_own_pose((0, 0.0, 0.0))
+            assert answered == [0] and hub.over == 0
+            pub.publish(cloud(5))  # the simulator is at tick 5; nobody spins: only the private reader has it
+            deadline = time.monotonic() + 10
+            while hub._newest.poll() != 5 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert hub._newest.tick == 5
+            robot._on_targets(cloud(3))
+            robot._take_own_pose((3, 0.1, 0.0))
+            assert answered == [0] and hub.over == 1
+            robot._on_targets(cloud(5))
+            robot._take_own_pose((5, 0.2, 0.0))
+            assert answered == [0, 5] and hub.over == 1
+        finally:
+            sim.destroy_node()
+            robot.destroy_node()
+            hub.node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
     config = write_config(tmp_path, {
         "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21}, "episodes": 2,

@@ -16,7 +16,9 @@ the motion of those that answer from a predicted pose predicted in one batch
 (dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
 views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
 actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot
-decides alone, at once.
+decides alone, at once. A decision that would answer a tick older than the newest one that
+has reached the process is not taken (newest_tick.py): a process that fell behind catches
+up instead of answering every tick that is over.
 
 The hub also looks for teammates for all its robots at once (one graph look, then every
 robot's refresh in the same callback), so when the hub subscribes to a teammate every
@@ -32,23 +34,27 @@ import itertools
 import os
 import time
 
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 
 from sim_node import topics
 
 from .batched_decisions import Decision, decide_together
 from .dead_reckoning import reckon_together, weigh
+from .newest_tick import NewestTick
 
 _names = itertools.count()
 
 
 class TeamHub:
     def __init__(self, context=None, graph_period_s: float = 0.2):
-        import rclpy
         from rclpy.clock import Clock, ClockType
 
         name = f"{topics.HUB_PREFIX}{os.getpid()}_{next(_names)}"
-        self.node = rclpy.create_node(name, namespace=topics.HUB_NAMESPACE, context=context)
+        self.node = _HubNode(name, namespace=topics.HUB_NAMESPACE, context=context)
+        self._newest = NewestTick(self.node)  # what has come ahead of the executor's queue
+        self.node.before_destroy.append(self._newest.destroy)
+        self.over = 0  # decisions not taken: they would have answered a tick that is over
         self._robots: list = []  # robot nodes, in the order they joined
         self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
@@ -119,7 +125,10 @@ class TeamHub:
             self._act_due()
 
     def _act_due(self) -> None:
-        acting, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
+        newest = self._newest.poll()
+        present, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
+        acting = [(r, t) for r, t in present if not r.answers_a_tick_over(newest)]
+        self.over += len(present) - len(acting)
         weigh([r.motion for r, _ in acting])
         asked = [(r, r.reckoning()) for r, _ in acting]
         asked = [(r, q) for r, q in asked if q is not None]  # robots behind: they predict together
@@ -129,6 +138,19 @@ class TeamHub:
             robot.act(tick, reckoned.pop(id(robot), None))  # a decision that can be taken together joins _due
         due, self._due = self._due, []
         decide_together(due)
+
+
+class _HubNode(Node):
+    """The hub's node; what its readers outside the executor need done before it goes."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.before_destroy: list = []
+
+    def destroy_node(self) -> None:
+        for destroy in self.before_destroy:
+            destroy()
+        super().destroy_node()
 
 
 def _qos_key(qos) -> tuple:

@@ -4,9 +4,8 @@ rclpy hands a callback the message and at most its timestamps and sequence numbe
 rmw_message_info_t also carries the sending publisher's GID (for Fast DDS its DDS
 GUID, the same 16 bytes the graph reports as TopicEndpointInfo.endpoint_gid), which is
 what lets the simulator take a robot's commands only from the publisher it matched
-(docs/faults.md). So the messages are read from a reader of rclpy's own making (its
-handle, QoS and lifetime) kept out of the executor, through rcl with ctypes
-(rcl_take_serialized_message, then rclpy's deserializer). A plain raw subscription on
+(docs/faults.md). So the messages are read from a reader kept out of the executor
+(private_reader.py), then deserialized by rclpy. A plain raw subscription on
 the same topic is the doorbell: its callback, in the executor, takes whatever the
 reader holds. The middleware fills the two readers one after the other, so a doorbell
 can ring before the reader has its copy: the subscription counts the rings it owes a
@@ -18,62 +17,11 @@ would be neater, but rclpy's events executor does not run guard conditions.)
 
 from __future__ import annotations
 
-import ctypes
 import time
 
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
-from rclpy.type_support import check_is_valid_msg_type
 
-_GID_SIZE = 16  # RMW_GID_STORAGE_SIZE in Jazzy's rmw/types.h
-_TAKE_FAILED = 401  # RCL_RET_SUBSCRIPTION_TAKE_FAILED: nothing (more) to take
-
-
-class _Gid(ctypes.Structure):
-    _fields_ = [("implementation_identifier", ctypes.c_char_p), ("data", ctypes.c_uint8 * _GID_SIZE)]
-
-
-class _MessageInfo(ctypes.Structure):  # rmw_message_info_t
-    _fields_ = [
-        ("source_timestamp", ctypes.c_int64),
-        ("received_timestamp", ctypes.c_int64),
-        ("publication_sequence_number", ctypes.c_uint64),
-        ("reception_sequence_number", ctypes.c_uint64),
-        ("publisher_gid", _Gid),
-        ("from_intra_process", ctypes.c_bool),
-    ]
-
-
-class _Allocator(ctypes.Structure):  # rcutils_allocator_t
-    _fields_ = [(name, ctypes.c_void_p) for name in ("allocate", "deallocate", "reallocate", "zero_allocate", "state")]
-
-
-class _Bytes(ctypes.Structure):  # rcutils_uint8_array_t (= rcl_serialized_message_t)
-    _fields_ = [
-        ("buffer", ctypes.POINTER(ctypes.c_uint8)),
-        ("buffer_length", ctypes.c_size_t),
-        ("buffer_capacity", ctypes.c_size_t),
-        ("allocator", _Allocator),
-    ]
-
-
-_lib = None
-
-
-def _rcl():
-    """librcl and librcutils as rclpy loaded them (same soname: the same copies)."""
-    global _lib
-    if _lib is None:
-        rcl, rcutils = ctypes.CDLL("librcl.so"), ctypes.CDLL("librcutils.so")
-        rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Bytes), ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
-        rcl.rcl_take_serialized_message.restype = ctypes.c_int
-        rcutils.rcutils_get_default_allocator.restype = _Allocator
-        rcutils.rcutils_uint8_array_init.argtypes = [ctypes.POINTER(_Bytes), ctypes.c_size_t, ctypes.POINTER(_Allocator)]
-        rcutils.rcutils_uint8_array_init.restype = ctypes.c_int
-        rcutils.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_Bytes)]
-        rcutils.rcutils_uint8_array_fini.restype = ctypes.c_int
-        _lib = rcl, rcutils
-    return _lib
+from .private_reader import PrivateReader
 
 
 class SenderSubscription:
@@ -84,16 +32,8 @@ class SenderSubscription:
     GIVE_UP_S = 1.0  # a message the doorbell's reader had and this one not (its history overflowed)
 
     def __init__(self, node, msg_type, topic: str, qos, callback):
-        _, rcutils = _rcl()
-        check_is_valid_msg_type(msg_type)
-        with node.handle:
-            self._handle = _rclpy.Subscription(node.handle, msg_type, node.resolve_topic_name(topic), qos.get_c_qos_profile())
+        self._reader = PrivateReader(node, msg_type, topic, qos)
         self._node, self._type, self._callback = node, msg_type, callback
-        self._buffer = _Bytes()
-        allocator = rcutils.rcutils_get_default_allocator()
-        if rcutils.rcutils_uint8_array_init(ctypes.byref(self._buffer), 256, ctypes.byref(allocator)):
-            raise MemoryError(f"cannot allocate a receive buffer for {topic}")
-        self._info = _MessageInfo()
         # Rings minus messages taken: above 0 the reader is behind the doorbell, below 0
         # ahead (a take got messages whose rings are still to come); since when.
         self._owed, self._since = 0, 0.0
@@ -120,29 +60,18 @@ class SenderSubscription:
 
     def _take_all(self, now: float) -> None:
         """Hand every message the reader holds to the callback."""
-        rcl, _ = _rcl()
         was = self._owed
-        while self._handle is not None:
-            ctypes.memset(ctypes.byref(self._info), 0, ctypes.sizeof(self._info))
-            with self._handle:
-                ret = rcl.rcl_take_serialized_message(self._handle.pointer, ctypes.byref(self._buffer), ctypes.byref(self._info), None)
-            if ret == _TAKE_FAILED:
-                break
-            if ret != 0:
-                self._node.get_logger().error(f"rcl_take_serialized_message returned {ret}")
-                break
+        while self._reader is not None and (taken := self._reader.take()) is not None:  # (one may destroy it)
             self._owed -= 1
-            data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
-            self._callback(deserialize_message(data, self._type), bytes(self._info.publisher_gid.data))
+            data, gid = taken
+            self._callback(deserialize_message(data, self._type), gid)
         if self._owed < 0 <= was:
             self._since = now  # ahead from now on
 
     def destroy(self) -> None:
-        if self._handle is None:
+        if self._reader is None:
             return
-        _, rcutils = _rcl()
         self._node.destroy_subscription(self._doorbell)
         self._node.destroy_timer(self._retry)
-        self._handle.destroy_when_not_in_use()
-        self._handle = None
-        rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
+        self._reader.destroy()
+        self._reader = None
