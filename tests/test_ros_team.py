@@ -165,6 +165,53 @@ def test_a_command_that_reaches_the_reader_after_its_doorbell_is_taken_without_a
         rclpy.shutdown()
 
 
+def test_stale_fast_dds_ports_are_cleaned_and_live_ones_kept(ros_env):
+    """clean_stale_shm removes a port segment nobody maps or holds open (and its mutex),
+    and leaves those of two live processes talking over shared memory, which go on."""
+    import os
+    import select
+
+    from afford_bringup.launch.processes import SHM, _shm_in_use, clean_stale_shm
+
+    stale = ["fastrtps_port65001", "sem.fastrtps_port65001_mutex", "sem.fastrtps_port65003_mutex"]
+    for name in stale:
+        (SHM / name).write_bytes(bytes(64))
+        os.utime(SHM / name, (0, 0))
+    code = """
+import sys, rclpy
+from std_msgs.msg import Int32
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+if sys.argv[1] == "talker":
+    pub = node.create_publisher(Int32, "/shm_check", 10)
+    node.create_timer(0.02, lambda: pub.publish(Int32(data=1)))
+else:
+    node.create_subscription(Int32, "/shm_check", lambda m: print("heard", flush=True), 10)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+    procs = [subprocess.Popen([sys.executable, "-c", code, who], env=ros_env, stdout=subprocess.PIPE, text=True)
+             for who in ("talker", "listener")]  # fmt: skip
+    def heard() -> bool:
+        ready, _, _ = select.select([procs[1].stdout], [], [], 10)
+        return bool(ready) and procs[1].stdout.readline().strip() == "heard"
+
+    try:
+        assert heard()
+        live = {n for n in _shm_in_use(SHM) if n.startswith(("fastrtps_", "sem.fastrtps_"))}
+        assert any(n.startswith("fastrtps_port") for n in live), live  # they talk through a port segment
+        removed = clean_stale_shm(settle_s=0.0)
+        assert set(stale) <= set(removed) and not live & set(removed), (removed, live)
+        assert all(heard() for _ in range(20))  # still heard after the clean
+    finally:
+        for proc in procs:
+            proc.send_signal(signal.SIGINT)
+        for proc in procs:
+            proc.communicate(timeout=10)
+
+
 def test_garbage_on_topics_changes_nothing(tmp_path, ros_env):
     # Ten episodes: the garbage node answers /clock, and its discovery of a simulator that
     # starts after it may take longer than a whole lockstep episode of 0.1 s.

@@ -53,7 +53,7 @@ class TeamHub:
         name = f"{topics.HUB_PREFIX}{os.getpid()}_{next(_names)}"
         self.node = _HubNode(name, namespace=topics.HUB_NAMESPACE, context=context)
         self._newest = NewestTick(self.node)  # what has come ahead of the executor's queue
-        self.node.before_destroy.append(self._newest.destroy)
+        self.node.before_destroy += [self._say_over, self._newest.destroy]
         self.over = 0  # decisions not taken: they would have answered a tick that is over
         self._robots: list = []  # robot nodes, in the order they joined
         self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -62,6 +62,10 @@ class TeamHub:
         self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
         self._acting: list[tuple] = []  # (robot, tick): robots the fan-out under way made ready to act
         self._due: list[Decision] = []  # their decisions, to take together
+
+    def _say_over(self) -> None:
+        if self.over:
+            self.node.get_logger().info(f"{self.over} decisions not taken: they would have answered a tick that was over")
 
     def join(self, robot) -> None:
         """A robot node of this process: its teammates are looked for with the others'."""

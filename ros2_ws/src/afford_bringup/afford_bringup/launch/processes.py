@@ -195,17 +195,63 @@ def _unused(lock_file: Path) -> bool:
         os.close(fd)
 
 
-def clean_stale_shm(root: Path = SHM) -> list[str]:
-    """Delete unused Fast DDS segments; returns the names removed."""
+def clean_stale_shm(root: Path = SHM, settle_s: float = 10.0) -> list[str]:
+    """Delete unused Fast DDS segments; returns the names removed. A participant's
+    segment has a lock file (`_el`) its owner holds. A port segment (`fastrtps_port<N>`,
+    one per locator, shared by the participants that send to it) has none: it is unused
+    when no process maps it or holds it open, and older than `settle_s` (not one being
+    made); a killed team left about 130 of them (7 MB) here before they were cleaned."""
     removed = []
-    for lock in sorted(root.glob("fastrtps_*_el")):
-        if not _unused(lock):
-            continue
-        base = lock.name[: -len("_el")]
-        for name in (base, lock.name, f"sem.{base}_mutex"):
+
+    def unlink(*names: str) -> None:
+        for name in names:
             try:
                 (root / name).unlink()
                 removed.append(name)
             except FileNotFoundError:
                 pass
+
+    for lock in sorted(root.glob("fastrtps_*_el")):
+        if _unused(lock):
+            base = lock.name[: -len("_el")]
+            unlink(base, lock.name, f"sem.{base}_mutex")
+    in_use = _shm_in_use(root)
+    now = time.time()
+    for port in sorted(root.glob("fastrtps_port*")):
+        name = port.name
+        if name.endswith("_el") or name in in_use or (root / f"{name}_el").exists() or not _older(port, now, settle_s):
+            continue
+        unlink(name, f"sem.{name}_mutex")
+    for mutex in sorted(root.glob("sem.fastrtps_*_mutex")):  # of a segment gone
+        base = mutex.name[len("sem.") : -len("_mutex")]
+        if mutex.name not in in_use and not (root / base).exists() and _older(mutex, now, settle_s):
+            unlink(mutex.name)
     return removed
+
+
+def _older(path: Path, now: float, seconds: float) -> bool:
+    try:
+        return now - path.stat().st_mtime >= seconds
+    except FileNotFoundError:
+        return False
+
+
+def _shm_in_use(root: Path) -> set[str]:
+    """Names of the files under `root` that some process maps or holds open."""
+    prefix = f"{root}/"
+    names: set[str] = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            for line in (proc / "maps").read_text().splitlines():
+                at = line.find(prefix)
+                if at >= 0:
+                    names.add(line[at + len(prefix) :].removesuffix(" (deleted)"))
+            for fd in (proc / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith(prefix):
+                    names.add(target[len(prefix) :])
+        except OSError:  # gone, or not ours to read
+            continue
+    return names
