@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass
 
 from sim_node import topics
+from sim_node.world_kinds import KINDS
 
 _CAPABILITY_TYPE = "std_msgs/msg/Float32"
 
@@ -80,3 +81,18 @@ def publishing_robots(
     wait = min(max(short, quiet_period_s), 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
     _looked[key] = _Look(node.context, now, frozenset(robots), wait)
     return _looked[key].robots
+
+
+_described: dict[int, tuple] = {}  # id(context) -> (context, round, topics)
+
+
+def published_descriptions(node, now: float | None = None) -> frozenset[str]:
+    """The world kinds' description topics (a grid's map) that have a publisher; `now`, a
+    team hub's round: one look for all its robots (25 looks every 0.2 s were 2% of a
+    100-robot container)."""
+    seen = _described.get(id(node.context))
+    if now is not None and seen is not None and seen[0] is node.context and seen[1] == now:
+        return seen[2]
+    found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and node.count_publishers(k.description_topic))
+    _described[id(node.context)] = (node.context, now, found)
+    return found

@@ -45,7 +45,7 @@ from sim_node.world_kinds import KINDS
 
 from .dead_reckoning import OwnMotion
 from .exchange_link import ExchangeLink
-from .graph import discovery_server_warning, publishing_robots
+from .graph import discovery_server_warning, published_descriptions, publishing_robots
 from .settings import robot_options, roster
 from .team_hub import TeamHub
 from .teammates import TeamModel
@@ -103,7 +103,8 @@ class RobotNode(Node):
         self._pub_cap = pub(Float32, topics.CAPABILITY)
         self._pub_cmd = pub(TwistStamped, topics.CMD_VEL)
         self._pub_aff = pub(Float32MultiArray, topics.AFFORDANCE)
-        # Poses come raw and are read in place (ros_io.read_raw_pose): N^2 of them per tick.
+        # Poses come raw and are read in place (ros_io.read_raw_pose), once a message in a
+        # container: N^2 of them per tick.
         self._world_subs = [
             self._subscribe(
                 PoseStamped, topics.POSE.path(self.robot), self._on_own_pose, ros_io.reader_qos(self._pose_topic), raw=True
@@ -214,7 +215,7 @@ class RobotNode(Node):
                 self._capabilities.pop(name, None)
             self.model.forget(name)
             self.get_logger().info(f"teammate {name} left at tick {tick}")
-        self._refresh_world()
+        self._refresh_world(now)
 
     def _capability_subscription(self, name: str):
         return self._subscribe(
@@ -231,11 +232,10 @@ class RobotNode(Node):
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=raw)
         return lambda: self.destroy_subscription(sub)
 
-    def _refresh_world(self) -> None:
-        """Which world descriptions are published (so: to wait for before deciding)."""
-        self._describing = {
-            k.description_topic for k in KINDS.values() if k.description_topic and self.count_publishers(k.description_topic)
-        }
+    def _refresh_world(self, now: float | None = None) -> None:
+        """Which world descriptions are published (so: to wait for before deciding); `now`:
+        the team hub's round."""
+        self._describing = published_descriptions(self, now)
 
     def _via_radio(self, topic: str, tick: int, deliver) -> None:
         """Hand a valid message on, through the injected loss and delay if any (links.py)."""
@@ -261,7 +261,7 @@ class RobotNode(Node):
 
     def _on_mate_pose(self, name: str, data: bytes) -> None:
         try:
-            tick, x, y = ros_io.read_raw_pose(data)
+            tick, x, y = ros_io.read_raw_pose_once(data)
         except messages.MessageError as exc:
             self._warn.drop(topics.POSE.path(name), str(exc))
             return
@@ -276,7 +276,7 @@ class RobotNode(Node):
 
     def _on_own_pose(self, data: bytes) -> None:
         try:
-            pose = ros_io.read_raw_pose(data)
+            pose = ros_io.read_raw_pose_once(data)
         except messages.MessageError as exc:
             self._warn.drop(topics.POSE.path(self.robot), str(exc))
             return

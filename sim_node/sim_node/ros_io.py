@@ -70,6 +70,7 @@ def read_raw_pose(data: bytes) -> tuple[int, float, float]:
 
 
 read_targets = read_once_per_message(messages.cloud_to_targets)
+read_raw_pose_once = read_once_per_message(read_raw_pose)  # a hub hands one pose's bytes to each of its robots
 
 
 class RateLimitedWarnings:
