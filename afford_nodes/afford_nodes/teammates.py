@@ -110,8 +110,12 @@ class TeamModel:
 
     def _awaited(self, mate: Teammate, tick: int) -> bool:
         """Not stale, and its capability or its pose of `tick` is missing (a pose of a later
-        tick too: across an episode boundary it is the old episode's, come late)."""
-        return self._fresh(mate, tick) and (mate.capability is None or mate.pose_tick != tick)
+        tick too: across an episode boundary it is the old episode's, come late). (Written
+        out, not through _fresh: N^2 calls a tick.)"""
+        last = mate.pose_tick
+        if last == tick:
+            return mate.capability is None
+        return tick - (mate.seen_at if last is None else last) <= self.stale_ticks
 
     def waits(self, tick: int) -> bool:
         """waiting_for(tick) is not empty. Called on every message, so it resumes where it
