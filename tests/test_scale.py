@@ -157,7 +157,8 @@ def test_composition_is_checked():
 def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
     """The hub's private targets reader (newest_tick.py) has tick 5 while its executor
     still hands its robots tick 3: their decision for tick 3 would come after the tick, and
-    is not taken; tick 5 is answered."""
+    is not taken; tick 5 is answered. Across an episode boundary ticks are compared only
+    once both readers have the new episode."""
     import rclpy
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import PointCloud2
@@ -183,7 +184,7 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
             assert answered == [0] and hub.over == 0
             pub.publish(cloud(5))  # the simulator is at tick 5; nobody spins: only the private reader has it
             deadline = time.monotonic() + 10
-            while hub._newest.poll() != 5 and time.monotonic() < deadline:
+            while not hub._newest.over(3) and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert hub._newest.tick == 5
             robot._on_targets(cloud(3))
@@ -192,6 +193,18 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
             robot._on_targets(cloud(5))
             robot._take_own_pose((5, 0.2, 0.0))
             assert answered == [0, 5] and hub.over == 1
+            # An episode boundary: the executor hands the robots the next episode's tick 0
+            # before the private reader has it; tick 0 is not taken for one behind tick 5.
+            newest = hub._newest
+            for tick in [*range(6), 0]:
+                newest.heard(cloud(tick))
+            assert not newest.over(0)
+            pub.publish(cloud(0))
+            pub.publish(cloud(1))
+            while newest.tick != 1 and time.monotonic() < deadline + 10:
+                newest.over(0)
+                time.sleep(0.05)
+            assert newest.over(0) and not newest.over(1)
         finally:
             sim.destroy_node()
             robot.destroy_node()

@@ -8,9 +8,16 @@ behind (docs/scale.md). The targets cloud of every tick also comes into a privat
 queue; a decision for a tick older than the newest one there answers a tick that is
 over (in lockstep too: the simulator publishes tick t + 1 only once tick t is closed), so
 the team hub does not take it.
+
+Episodes restart at tick 0, and the two readers may be an episode apart for a moment at
+the boundary (either may have its copy first): ticks are compared only while both have
+seen as many episode starts, so a robot at tick 0 of a new episode is never taken for
+one behind the old episode's last tick.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
@@ -19,19 +26,44 @@ from sim_node import messages, ros_io, topics
 from sim_node.private_reader import PrivateReader
 
 
+class _Run:
+    """The last tick of a sequence of targets clouds, and how many episodes it started."""
+
+    def __init__(self):
+        self.tick: int | None = None
+        self.episodes = 0
+
+    def add(self, tick: int) -> None:
+        if self.tick is not None and tick == 0 < self.tick:
+            self.episodes += 1
+        self.tick = tick
+
+
 class NewestTick:
     def __init__(self, node):
         self._reader = PrivateReader(node, PointCloud2, topics.TARGETS.path(), ros_io.reader_qos(topics.TARGETS))
-        self.tick: int | None = None  # the newest valid cloud's (of any episode)
+        self._arrived = _Run()  # the private reader's: what has reached the process
+        self._heard = _Run()  # the executor's: what the robots have been handed
 
-    def poll(self) -> int | None:
-        """Take what has come; the tick of the newest valid targets cloud (None before one)."""
+    def heard(self, msg: PointCloud2) -> None:
+        """A targets cloud the executor hands the robots (read once for all of them)."""
+        with contextlib.suppress(messages.MessageError):  # the robots drop it and say so
+            self._heard.add(ros_io.read_targets(msg).tick)
+
+    def over(self, tick: int) -> bool:
+        """Tick `tick` of the robots' episode is over: a later one has reached the process."""
         while (taken := self._reader.take()) is not None:
-            try:  # the same checks as a robot's (a saboteur's cloud must not say what time it is)
-                self.tick = messages.cloud_to_targets(deserialize_message(taken[0], PointCloud2)).tick
+            try:  # the robots' checks: a saboteur's cloud must not say what time it is
+                self._arrived.add(messages.cloud_to_targets(deserialize_message(taken[0], PointCloud2)).tick)
             except Exception:  # noqa: BLE001 (a malformed cloud: the robots drop and report it)
                 continue
-        return self.tick
+        newest = self._arrived.tick
+        return newest is not None and self._arrived.episodes == self._heard.episodes and tick < newest
+
+    @property
+    def tick(self) -> int | None:
+        """The newest tick that has reached the process (None before one)."""
+        return self._arrived.tick
 
     def destroy(self) -> None:
         self._reader.destroy()

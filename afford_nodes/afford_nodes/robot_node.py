@@ -408,10 +408,10 @@ class RobotNode(Node):
             return None
         return tick, now, self._capability, self._targets
 
-    def answers_a_tick_over(self, newest: int | None) -> bool:
-        """Its decision now would answer a tick older than `newest`, the newest the
-        simulator published that reached its process (newest_tick.py): a tick that is over."""
-        return newest is not None and self._targets is not None and self._targets.tick < newest
+    def answers_a_tick_over(self, newest) -> bool:
+        """Its decision now would answer a tick that is over: `newest` (newest_tick.NewestTick)
+        has a later one of its episode."""
+        return self._targets is not None and newest.over(self._targets.tick)
 
     def _own_pose_now(self, reckoned: tuple | None = None):
         """(pose, previous pose, targets, tick to answer): reckoning()'s, taken now unless

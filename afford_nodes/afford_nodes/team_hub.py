@@ -36,6 +36,7 @@ import time
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
+from sensor_msgs.msg import PointCloud2
 
 from sim_node import topics
 
@@ -119,6 +120,8 @@ class TeamHub:
     def _fan_out(self, key: tuple, msg, latched: bool) -> None:
         if latched:
             self._latched[key] = msg
+        if key[:2] == (topics.TARGETS.path(), PointCloud2) and not key[3]:
+            self._newest.heard(msg)
         self._fanning_out += 1
         try:
             for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
@@ -129,9 +132,8 @@ class TeamHub:
             self._act_due()
 
     def _act_due(self) -> None:
-        newest = self._newest.poll()
         present, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
-        acting = [(r, t) for r, t in present if not r.answers_a_tick_over(newest)]
+        acting = [(r, t) for r, t in present if not r.answers_a_tick_over(self._newest)]
         self.over += len(present) - len(acting)
         weigh([r.motion for r, _ in acting])
         asked = [(r, r.reckoning()) for r, _ in acting]
