@@ -375,6 +375,23 @@ def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
         assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks
 
 
+def test_lockstep_under_delay_misses_only_the_ticks_no_robot_can_answer(tmp_path, ros_env):
+    """2 ticks of delay, no loss, one process (a team hub): the simulator runs up to 2 ticks
+    ahead and takes at tick t the answers to t - 2, so an answer to a tick older than the
+    newest is not yet too late (the hub skips only those past t + K: newest_tick.py). The
+    misses are the 2 x 3 answers to ticks 0 and 1, which no robot can give (its own pose
+    of tick 0 reaches it at tick 2); skipping on the plain tick made them 42."""
+    from afford_bringup.launch.launcher import run_team
+    from afford_bringup.launch.team_config import parse
+
+    config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300},
+                    "stepping": {"mode": "lockstep", "deadline_s": 1.0}, "links": {"delay_ticks": 2, "seed": 4},
+                    "default": {"teammate_wait_s": 0.5}}, source="delay test")  # fmt: skip
+    result = run_team(config, single_process=True, run_dir=tmp_path / "run")
+    assert result["targets_completed"] == result["targets_total"]
+    assert sum(result["missed_deadlines"].values()) <= 2 * 3, result["missed_deadlines"]
+
+
 def test_poses_can_go_best_effort_as_a_radio_link_wants(ros_env, tmp_path):
     """`links: {pose: best_effort}`: the simulator writes poses best-effort and the robots read
     them so (a reliable reader would match no best-effort writer); the episode plays."""

@@ -409,9 +409,12 @@ class RobotNode(Node):
         return tick, now, self._capability, self._targets
 
     def answers_a_tick_over(self, newest) -> bool:
-        """Its decision now would answer a tick that is over: `newest` (newest_tick.NewestTick)
-        has a later one of its episode."""
-        return self._targets is not None and newest.over(self._targets.tick)
+        """Its decision now would come too late to act: `newest` (newest_tick.NewestTick) has
+        a tick of its episode past the one its command acts at. Over an injected delay of
+        K ticks the answer to tick t acts at t + K (docs/faults.md: the simulator runs up
+        to K ticks ahead in lockstep and waits for it then); a team YAML gives every node
+        the same delay, and a robot reads it off its own link settings."""
+        return self._targets is not None and newest.over(self._targets.tick + self._radio.delay_ticks)
 
     def _own_pose_now(self, reckoned: tuple | None = None):
         """(pose, previous pose, targets, tick to answer): reckoning()'s, taken now unless
