@@ -184,8 +184,10 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
             assert answered == [0] and hub.over == 0
             pub.publish(cloud(5))  # the simulator is at tick 5; nobody spins: only the private reader has it
             deadline = time.monotonic() + 10
+            hub._newest.poll()
             while not hub._newest.over(3) and time.monotonic() < deadline:
                 time.sleep(0.05)
+                hub._newest.poll()
             assert hub._newest.tick == 5
             robot._on_targets(cloud(3))
             robot._take_own_pose((3, 0.1, 0.0))
@@ -201,9 +203,10 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
             assert not newest.over(0)
             pub.publish(cloud(0))
             pub.publish(cloud(1))
+            newest.poll()
             while newest.tick != 1 and time.monotonic() < deadline + 10:
-                newest.over(0)
                 time.sleep(0.05)
+                newest.poll()
             assert newest.over(0) and not newest.over(1)
         finally:
             sim.destroy_node()

@@ -50,13 +50,17 @@ class NewestTick:
         with contextlib.suppress(messages.MessageError):  # the robots drop it and say so
             self._heard.add(ros_io.read_targets(msg).tick)
 
-    def over(self, tick: int) -> bool:
-        """Tick `tick` of the robots' episode is over: a later one has reached the process."""
+    def poll(self) -> None:
+        """Take what has reached the process (once per batch of decisions, not per robot)."""
         while (taken := self._reader.take()) is not None:
             try:  # the robots' checks: a saboteur's cloud must not say what time it is
                 self._arrived.add(messages.cloud_to_targets(deserialize_message(taken[0], PointCloud2)).tick)
             except Exception:  # noqa: BLE001 (a malformed cloud: the robots drop and report it)
                 continue
+
+    def over(self, tick: int) -> bool:
+        """Tick `tick` of the robots' episode is over: a later one had reached the process
+        at the last poll()."""
         newest = self._arrived.tick
         return newest is not None and self._arrived.episodes == self._heard.episodes and tick < newest
 

@@ -88,7 +88,9 @@ class TeamHub:
         if key not in self._topics:
             callbacks: list = []
             latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
-            sub = self.node.create_subscription(msg_type, topic, lambda msg: self._fan_out(key, msg, latched), qos, raw=raw)
+            # the robots' targets clouds are what the newest tick is weighed against
+            heard = self._newest.heard if (topic, msg_type, raw) == (topics.TARGETS.path(), PointCloud2, False) else None
+            sub = self.node.create_subscription(msg_type, topic, lambda msg: self._fan_out(key, msg, latched, heard), qos, raw=raw)
             self._topics[key] = (sub, callbacks)
         callbacks = self._topics[key][1]
         callbacks.append(callback)
@@ -117,11 +119,11 @@ class TeamHub:
         acted."""
         self._due.append(Decision(robot, tick, heard))
 
-    def _fan_out(self, key: tuple, msg, latched: bool) -> None:
+    def _fan_out(self, key: tuple, msg, latched: bool, heard=None) -> None:
         if latched:
             self._latched[key] = msg
-        if key[:2] == (topics.TARGETS.path(), PointCloud2) and not key[3]:
-            self._newest.heard(msg)
+        if heard is not None:
+            heard(msg)
         self._fanning_out += 1
         try:
             for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
@@ -133,6 +135,7 @@ class TeamHub:
 
     def _act_due(self) -> None:
         present, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
+        self._newest.poll()
         acting = [(r, t) for r, t in present if not r.answers_a_tick_over(self._newest)]
         self.over += len(present) - len(acting)
         weigh([r.motion for r, _ in acting])

@@ -14,6 +14,7 @@ generator (seeded by the run's seed); evaluation uses separate seeded scenarios
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from dataclasses import dataclass
@@ -356,12 +357,18 @@ def _write_log(path: Path, history: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     first = ("env_steps", "updates", "wall_s")
     keys = sorted({k for row in history for k in row}, key=lambda k: (first.index(k) if k in first else 3, k))
-    tmp = path.with_suffix(".csv.tmp")  # each written whole or not at all: a run stopped while
-    with tmp.open("w", newline="") as f:  # writing it resumes with its last complete log
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(history)
+    table = io.StringIO(newline="")
+    w = csv.DictWriter(table, fieldnames=keys)
+    w.writeheader()
+    w.writerows(history)
+    _write_whole(path, table.getvalue())
+    _write_whole(path.with_suffix(".json"), json.dumps(history, indent=1) + "\n")
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Written whole or not at all: a run stopped while writing resumes with its last
+    complete log."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        f.write(text)
     tmp.replace(path)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(history, indent=1) + "\n")
-    tmp.replace(path.with_suffix(".json"))
