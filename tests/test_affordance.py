@@ -378,3 +378,53 @@ def test_heuristic_act_steers_toward_goal():
     v = view([[0, 0], [0.5, -0.5]], [0.5, 0.9], [[0, 0.5], [-0.2, -0.5]], [0.5, 0.8])
     assert Greedy().act(v).tolist() == [[3, 2]]
     assert AffordanceHeuristic().act(v).tolist() == [[3, 2]]
+
+
+def _factors_by_where(beta_e, beta, distances, able, itself, rho):
+    """Lines 16-28's factors chosen the plain way (torch.where, masked_fill), as before the
+    arithmetic selection of policies.affordance: the reference it must equal bit for bit."""
+    beta_i, beta_m, d_m = beta_e.unsqueeze(2), beta.unsqueeze(1), distances.unsqueeze(1)
+    factor = torch.where(beta_m > beta_i, beta_i / beta_m, (beta_i - beta_m) + 1.0) * (d_m / rho)
+    return factor.masked_fill(~((d_m < rho) & able.unsqueeze(1)), 1.0).masked_fill(itself, 1.0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_the_factors_are_chosen_bit_for_bit_as_by_where(dtype, monkeypatch):
+    """The affordance of random teams (robots of capability 0, teammates on a target, rho
+    below and above the arena) equals, bit for bit, the one whose factors torch.where and
+    masked_fill choose."""
+    got, want = [], []
+    real_prod = torch.Tensor.prod
+
+    def product_of(record):
+        def prod(factor, dim):
+            record.append(factor.clone())
+            return real_prod(factor, dim=dim)
+
+        return prod
+
+    g = torch.Generator().manual_seed(3)
+    for _ in range(40):
+        b, n, m = (int(v) for v in torch.randint(1, 4, (1,), generator=g).tolist() + torch.randint(1, 30, (2,), generator=g).tolist())
+        pos = (torch.rand(b, n, 2, generator=g) * 2 - 1).to(dtype)
+        cap = (torch.rand(b, n, generator=g) * torch.randint(0, 3, (b, n), generator=g)).to(dtype)  # some 0
+        tpos = (torch.rand(b, m, 2, generator=g) * 2 - 1).to(dtype)
+        tpos[:, 0] = pos[:, 0]  # a robot on a target: d = 0
+        req = (0.05 + 0.9 * torch.rand(b, m, generator=g)).to(dtype)
+        visited = torch.rand(b, m, generator=g) < 0.2
+        rho = float(torch.rand(1, generator=g)) * 3
+        egos = torch.randperm(n, generator=g)[: max(1, n // 2)]
+        for kw in ({}, {"egos": egos}):
+            monkeypatch.setattr(torch.Tensor, "prod", product_of(got))
+            out = affordance(pos, cap, tpos, req, visited, rho=rho, **kw)
+            monkeypatch.undo()
+            cap_, req_ = cap.unsqueeze(-1), req.unsqueeze(1)
+            able, beta = cap_ >= req_, cap_ / req_
+            rows = kw.get("egos", torch.arange(n))
+            itself = (rows.view(-1, 1) == torch.arange(n).view(1, -1)).view(1, -1, n, 1)
+            dist = torch.hypot(pos[:, :, None, 0] - tpos[:, None, :, 0], pos[:, :, None, 1] - tpos[:, None, :, 1])
+            want.append(_factors_by_where(beta[:, rows], beta, dist, able, itself, rho))
+            assert torch.isfinite(out).all()
+    assert len(got) == len(want) == 80
+    for mine, reference in zip(got, want):
+        assert torch.equal(mine, reference)

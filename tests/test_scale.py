@@ -216,6 +216,71 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
         rclpy.shutdown()
 
 
+def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_env, monkeypatch):
+    """In a container the hub reads a teammate's pose once and sets it into each robot's
+    model; whether the robots are ready is asked once the burst is in (the settle timer),
+    and those it makes ready decide in one batch. A robot with an injected link fault
+    takes its own copies (its radio delays or drops them one by one); a malformed pose is
+    each taker's dropped message."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    import afford_nodes.team_hub as team_hub
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import topics
+
+    batches = []
+    real_decide = team_hub.decide_together
+    monkeypatch.setattr(team_hub, "decide_together", lambda due: (batches.append(len(due)), real_decide(due)))
+    targets = messages.targets_to_cloud(0, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
+    start = {"robot_0": (0.0, 0.0), "robot_1": (0.4, 0.1), "robot_2": (-0.3, 0.2), "robot_3": (0.1, -0.6)}
+    rclpy.init(args=[])
+    try:
+        hub = team_hub.TeamHub()
+        robots = [
+            RobotNode(hub=hub, namespace=f"/{name}", parameter_overrides=[
+                Parameter("capability", value=0.5), *([Parameter("link_delay_ticks", value=1)] if name == "robot_3" else [])])
+            for name in start
+        ]  # fmt: skip
+        answered = []
+        for robot in robots:
+            robot._pub_cmd = type("Pub", (), {"publish": lambda _, msg, r=robot.robot: answered.append(r)})()
+        deadline = time.monotonic() + 10
+        while any(len(r.model.mates) < 3 for r in robots) and time.monotonic() < deadline:
+            time.sleep(0.05)
+            hub.refresh()
+        assert all(len(r.model.mates) == 3 for r in robots)
+        for robot in robots:
+            for name in start:
+                if name != robot.robot:
+                    robot._on_mate_capability(name, messages.make_capability(0.5))
+        takers = {key[0]: [r.robot for r in t.robots] for key, t in hub._poses.items()}
+        assert takers == {topics.POSE.path(n): [r for r in ("robot_0", "robot_1", "robot_2") if r != n] for n in start}
+        for robot in robots:
+            robot._on_targets(targets)
+        for name, (x, y) in start.items():  # the executor would hand each pose to the hub
+            pose = serialize_message(messages.make_pose(0, x, y))
+            for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
+                hub._together(lambda c=callback, p=pose: c(p))
+        # the poses are in every taker's model, and nobody has been asked yet
+        assert answered == [] and hub._settling
+        assert [r.model.mates["robot_3"].pose_tick for r in robots[:3]] == [0, 0, 0]
+        assert robots[3].model.mates["robot_0"].pose_tick is None  # its radio holds its copy a tick
+        hub._settle()
+        assert sorted(answered) == ["robot_0", "robot_1", "robot_2"] and batches == [3]
+        assert not hub._settling
+        dropped = [r._warn.dropped for r in robots]
+        hub._poses[(topics.POSE.path("robot_3"), next(iter(hub._poses))[1])](b"not a pose")
+        assert [r._warn.dropped - d for r, d in zip(robots, dropped)] == [1, 1, 1, 0]
+        for robot in robots:
+            robot.destroy_node()
+        assert not hub._poses  # the last taker of each topic took its subscription with it
+        hub.node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_containers_play_the_in_process_episodes(tmp_path, ros_env):
     config = write_config(tmp_path, {
         "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21}, "episodes": 2,
@@ -362,7 +427,7 @@ HOSTS_TEAM = {
 def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
     import json as _json
 
-    from afford_bringup.launch.hosts import SimulatedHosts
+    from afford_bringup.launch.hosts import DATA_GROUP, SimulatedHosts
 
     hosts = SimulatedHosts(3, tmp_path)
     try:
@@ -376,10 +441,18 @@ def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
             assert [line.split(":")[1].strip().split("@")[0] for line in links.splitlines()] == ["lo", "eth0"]
             routes = subprocess.run(["ip", "-n", ns, "route"], capture_output=True, text=True).stdout
             assert "default" not in routes and address in subprocess.run(["ip", "-n", ns, "addr"], capture_output=True, text=True).stdout
+        # where the link has multicast, a sample for several hosts is sent once, to the readers' group
+        assert all(DATA_GROUP in profile.read_text() for profile in hosts.profiles)
     finally:
         hosts.close()
     assert not set(hosts.namespaces) & set(_netns())
     assert subprocess.run(["ip", "link", "show", hosts.bridge], capture_output=True).returncode != 0
+    (tmp_path / "peers").mkdir()
+    peers = SimulatedHosts(2, tmp_path / "peers", discovery="peers")  # no multicast route: unicast only
+    try:
+        assert not any(DATA_GROUP in profile.read_text() for profile in peers.profiles)
+    finally:
+        peers.close()
 
 
 @needs_hosts
@@ -417,7 +490,9 @@ def test_a_cut_host_drops_out_and_its_robots_come_back_when_the_link_returns(tmp
         "scenario": {"world": "continuous", "robots": 6, "targets": 40, "seed": 5, "max_steps": 70},
         "stepping": {"mode": "realtime", "rate_hz": 5.0},
     })  # fmt: skip
-    result = run_team(config, tmp_path / "result.json", ros_env, "--hosts", "2", "--partition", "1:10:30")
+    result = run_team(
+        config, tmp_path / "result.json", ros_env, "--hosts", "2", "--partition", "1:10:30", "--run-dir", str(tmp_path / "run")
+    )  # fmt: skip
     assert [(do, host) for _, do, host in result["partitions"]] == [("cut", 1), ("restore", 1)]
     cut, restored = result["partitions"][0][0], result["partitions"][1][0]
     assert 10 <= cut <= 13 and 30 <= restored <= 33
@@ -426,6 +501,36 @@ def test_a_cut_host_drops_out_and_its_robots_come_back_when_the_link_returns(tmp
     for robot in far:  # lost while cut off, back once the link returns
         assert cut <= events[(robot, "lost")] <= cut + 6
         assert restored <= events[(robot, "back")] <= restored + 15
+    lost_at: dict[int, list[str]] = {}
+    for robot in far:
+        lost_at.setdefault(events[(robot, "lost")], []).append(robot)
+    said = (tmp_path / "run" / "sim.log").read_text()
+    for tick, robots in lost_at.items():  # one log line for the robots lost at a tick
+        assert f"{', '.join(robots)} lost at tick {tick}: no command for" in said
     assert not any(robot in near for _, robot, _ in result["robot_events"])  # the simulator's side played on
     assert sum(result["missed_deadlines"][r] for r in near) <= 3
     assert min(result["missed_deadlines"][r] for r in far) >= restored - cut - 5
+
+
+def test_a_process_keeps_its_freed_tensors_memory():
+    """After keep_freed_memory five 2 MB tensors allocated again and again reuse the heap:
+    without it glibc gives the freed memory back and faults its pages in anew each round
+    (sim_node/heap.py)."""
+    script = (
+        "import resource, sys, torch\n"
+        "from sim_node.heap import keep_freed_memory\n"
+        "def faults():\n"
+        "    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "    for _ in range(50):\n"
+        "        kept = [torch.zeros(512, 1024) for _ in range(5)]\n"
+        "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before\n"
+        "plain = faults()\n"
+        "assert keep_freed_memory()\n"
+        "faults()\n"
+        "print(plain, faults())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    plain, kept = (int(v) for v in done.stdout.split())
+    assert plain > 50 * 100 and kept < 50 * 10, (plain, kept)  # (measured: 11,317 and 0)

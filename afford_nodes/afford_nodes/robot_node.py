@@ -203,10 +203,7 @@ class RobotNode(Node):
             self.model.discover(name, tick)
             if name in self._capabilities:  # a listed teammate's, heard before it was seen
                 self.model.set_capability(name, self._capabilities[name])
-            pose = self._subscribe(
-                PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg),
-                ros_io.reader_qos(self._pose_topic), raw=True,
-            )  # fmt: skip
+            pose = self._hear_mate_pose(name)
             self._mate_subs[name] = [pose] if self._roster is not None else [pose, self._capability_subscription(name)]
         for name in set(self._mate_subs) - present:
             for unsubscribe in self._mate_subs.pop(name):
@@ -216,6 +213,17 @@ class RobotNode(Node):
             self.model.forget(name)
             self.get_logger().info(f"teammate {name} left at tick {tick}")
         self._refresh_world(now)
+
+    def _hear_mate_pose(self, name: str):
+        """Subscribe to teammate `name`'s pose; returns the function that unsubscribes. In a
+        container, with no injected link fault, the hub sets its poses straight into this
+        robot's model and asks it to recheck() once a burst of them is in (team_hub)."""
+        qos = ros_io.reader_qos(self._pose_topic)
+        if self._hub is not None and not self._radio.active:
+            return self._hub.take_poses(self, name, qos)
+        return self._subscribe(
+            PoseStamped, topics.POSE.path(name), lambda msg, n=name: self._on_mate_pose(n, msg), qos, raw=True
+        )  # fmt: skip
 
     def _capability_subscription(self, name: str):
         return self._subscribe(
@@ -259,11 +267,15 @@ class RobotNode(Node):
 
         self._via_radio(topic, self._now, deliver)  # no stamp: delayed from its arrival
 
+    def dropped(self, topic: str, reason: str) -> None:
+        """A message on `topic` broke the contract (said at most every few seconds)."""
+        self._warn.drop(topic, reason)
+
     def _on_mate_pose(self, name: str, data: bytes) -> None:
         try:
             tick, x, y = ros_io.read_raw_pose_once(data)
         except messages.MessageError as exc:
-            self._warn.drop(topics.POSE.path(name), str(exc))
+            self.dropped(topics.POSE.path(name), str(exc))
             return
         if self._radio.active:
             self._via_radio(topics.POSE.path(name), tick, lambda: self._take_mate_pose(name, tick, x, y))
@@ -347,6 +359,11 @@ class RobotNode(Node):
         if self._pose is not None:
             self._wait_tick = self._pose[0]
             self._try_act()
+
+    def recheck(self) -> None:
+        """Act if what it has heard makes it ready (its team hub asks, after setting
+        teammates' poses into its model)."""
+        self._try_act()
 
     def _try_act(self) -> None:
         if self._pose is None or self._targets is None:

@@ -9,9 +9,13 @@ asked for the topic, in the order they asked. The robots still hear only what th
 contract gives them: their teammates' pose and capability topics.
 
 Its robots hear their own pose and the targets through it too, so every message of a tick
-comes into the process once, and the decisions a message brings due (in lockstep, the
-last pose of a tick completes most robots' views at once) are taken together at the end
-of its fan-out: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
+comes into the process once. A teammate's pose (for robots with no injected link fault)
+is read once and set straight into each robot's teammate model, and whether that makes
+robots ready is asked once the messages queued with it are in (`take_poses`, `_settle`):
+a container of K robots in an N-robot team took K x N poses a tick each with its own
+readiness check (2,500 at 100 robots, a fifth of the container's time). The decisions a
+message brings due (in lockstep, the last pose of a tick completes most robots' views at
+once) are taken together at the end of its fan-out or of that check: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
 the motion of those that answer from a predicted pose predicted in one batch
 (dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
 views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
@@ -34,17 +38,20 @@ import itertools
 import os
 import time
 
+from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
-from sim_node import topics
+from sim_node import messages, ros_io, topics
 
 from .batched_decisions import Decision, decide_together
 from .dead_reckoning import reckon_together, weigh
 from .newest_tick import NewestTick
 
 _names = itertools.count()
+
+SETTLE_S = 0.001  # a pose's readiness check waits this long: behind what is queued with it
 
 
 class TeamHub:
@@ -57,7 +64,11 @@ class TeamHub:
         self.node.before_destroy += [self._say_over, self._newest.destroy]
         self.over = 0  # decisions not taken: they would have answered a tick that is over
         self._robots: list = []  # robot nodes, in the order they joined
-        self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.node.create_timer(graph_period_s, self.refresh, clock=steady)
+        self._poses: dict[tuple, _PoseTakers] = {}  # (topic, qos) -> the robots whose models take its poses
+        self._settle_timer = self.node.create_timer(SETTLE_S, self._settle, clock=steady, autostart=False)
+        self._settling = False  # the settle timer runs
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
         self._latched: dict[tuple, object] = {}  # latched topics: the last message, for robots that ask later
         self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
@@ -106,6 +117,41 @@ class TeamHub:
 
         return unsubscribe
 
+    def take_poses(self, robot, name: str, qos):
+        """Teammate `name`'s poses into robot.model (teammates.TeamModel.set_pose), read
+        once for all robots of the process that take them; `robot` is asked whether it is
+        ready (robot.recheck()) once the messages queued with a pose are in (_settle). For
+        a robot with no injected link fault (the radio would delay or drop each robot's
+        copy on its own). Returns the function that stops it."""
+        key = (topics.POSE.path(name), _qos_key(qos))
+        takers = self._poses.get(key)
+        if takers is None:
+            takers = self._poses[key] = _PoseTakers(name, key[0], self._settle_soon)
+            takers.unsubscribe = self.subscribe(PoseStamped, key[0], takers, qos, raw=True)
+        takers.robots.append(robot)
+
+        def stop():
+            if robot in takers.robots:
+                takers.robots.remove(robot)
+            if not takers.robots and self._poses.get(key) is takers:
+                del self._poses[key]
+                takers.unsubscribe()
+
+        return stop
+
+    def _settle_soon(self) -> None:
+        if not self._settling:  # (a flag: the timer's own check costs more, on every message)
+            self._settling = True
+            self._settle_timer.reset()
+
+    def _settle(self) -> None:
+        """The robots whose teammates' poses came: those it makes ready act together. The
+        events executor queues a timer's callback behind the messages that came before it
+        fired, so one check follows a burst of poses, not each of them."""
+        self._settle_timer.cancel()
+        self._settling = False
+        self._together(lambda: [robot.recheck() for robot in tuple(self._robots)])
+
     def act(self, robot, tick: int) -> None:
         """Robot node `robot` is ready to act at `tick`: at the end of the fan-out under way,
         with the others it makes ready; at once outside one."""
@@ -124,10 +170,15 @@ class TeamHub:
             self._latched[key] = msg
         if heard is not None:
             heard(msg)
+        callbacks = tuple(self._topics[key][1]) if key in self._topics else ()  # one may unsubscribe on the way
+        self._together(lambda: [callback(msg) for callback in callbacks])
+
+    def _together(self, deliver) -> None:
+        """deliver(); the robots it made ready act at its end, together (a delivery may
+        subscribe, and a latched message then fan out within it)."""
         self._fanning_out += 1
         try:
-            for callback in tuple(self._topics[key][1]) if key in self._topics else ():  # one may unsubscribe on the way
-                callback(msg)
+            deliver()
         finally:
             self._fanning_out -= 1
         if not self._fanning_out and self._acting:
@@ -147,6 +198,28 @@ class TeamHub:
             robot.act(tick, reckoned.pop(id(robot), None))  # a decision that can be taken together joins _due
         due, self._due = self._due, []
         decide_together(due)
+
+
+class _PoseTakers:
+    """The subscription callback of one teammate's pose topic for the robots that take it
+    straight into their models (TeamHub.take_poses)."""
+
+    def __init__(self, name: str, topic: str, settle_soon):
+        self.name, self.topic, self._settle_soon = name, topic, settle_soon
+        self.robots: list = []
+        self.unsubscribe = None
+
+    def __call__(self, data: bytes) -> None:
+        try:
+            tick, x, y = ros_io.read_raw_pose_once(data)
+        except messages.MessageError as exc:
+            for robot in self.robots:
+                robot.dropped(self.topic, str(exc))
+            return
+        name = self.name
+        for robot in self.robots:
+            robot.model.set_pose(name, tick, x, y)
+        self._settle_soon()
 
 
 class _HubNode(Node):

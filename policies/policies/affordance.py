@@ -69,15 +69,22 @@ def affordance(
         itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, m, 1]
     base = beta_e / dist_e.clamp(min=delta)  # lines 11-15
 
-    # Teammate m's effect on ego i for target j, as [B, i, m, M].
+    # Teammate m's effect on ego i for target j, as [B, i, m, M]: (d_m / rho) * (beta_i / beta_m)
+    # where beta_m > beta_i, else (d_m / rho) * (1 + (beta_i - beta_m)); 1 for a teammate not
+    # near or not able, and for the ego itself. This is most of the cost, so it is chosen
+    # with arithmetic, not torch.where / masked_fill (whose bool-mask kernels are 10x slower
+    # here): lerp with a weight of exactly 0 or 1, and x * 1 + 0 or x * 0 + 1, give each
+    # value bit for bit, as all of them are finite (beta_m of a masked teammate is set to 1).
     beta_i = beta_e.unsqueeze(2)
-    beta_m = beta.unsqueeze(1)
+    beta_m = torch.where(able, beta, 1.0).unsqueeze(1)
     d_m = distances.unsqueeze(1)
-    scale = d_m / rho
-    # (d_m / rho) * (beta_i / beta_m) or (d_m / rho) * (1 + (beta_i - beta_m)), in place on
-    # the [B, i, m, M] tensors (the same numbers, fewer of them: this is most of the cost)
-    factor = torch.where(beta_m > beta_i, beta_i / beta_m, (beta_i - beta_m).add_(1.0)).mul_(scale)
-    factor.masked_fill_(~((d_m < rho) & able.unsqueeze(1)), 1.0).masked_fill_(itself, 1.0)  # only near, able others
+    diff = beta_i - beta_m
+    higher = torch.sign(diff).neg_().clamp_(min=0.0)  # 1 where beta_m > beta_i, else 0
+    factor = torch.lerp(diff.add_(1.0), beta_i / beta_m, higher).mul_(d_m / rho)
+    counts = ((d_m < rho) & able.unsqueeze(1)).to(factor.dtype)  # only near, able others
+    factor.mul_(counts).add_(1.0 - counts)
+    mine = itself.to(factor.dtype)
+    factor.mul_(1.0 - mine).add_(mine)
     alpha = base * factor.prod(dim=2)
 
     open_ = able_e & ~visited.unsqueeze(1)

@@ -17,6 +17,7 @@ from rclpy.serialization import deserialize_message
 
 from . import messages
 from .errors import AffordError
+from .heap import keep_freed_memory
 from .topics import QoS, Topic
 
 
@@ -169,6 +170,7 @@ def run_nodes(label: str, make_nodes, done=lambda nodes: False, args=None) -> in
     import sys
 
     limit_torch_threads()
+    keep_freed_memory()
     # rclpy's handler shuts the context down (spin_until then returns) and chains to
     # Python's, whose KeyboardInterrupt would be raised inside whatever callback runs;
     # from the events executor's C++ loop that aborts the process instead of a clean stop.

@@ -76,6 +76,7 @@ class SimNode(Node):
         self._await_subscribers = set(p["await_subscribers"])
         self._late = set(p["late_robots"])
         self._radio = Links(p["link_drop"], p["link_delay_ticks"], p["link_seed"], "sim")
+        self._unsaid: list[tuple] = []  # robot events (tick, robot, what) to log and publish
         self.finished = False
         self.error: str | None = None  # why the run stopped early (the node then exits with it)
         self.results: list[dict] = []
@@ -296,7 +297,11 @@ class SimNode(Node):
     def _report_intruders(self, n: str) -> None:
         """Report, once each, every publisher of robot n's cmd_vel other than its own
         (afford/intruder on /diagnostics): its commands are ignored."""
-        infos = self.get_publishers_info_by_topic(topics.CMD_VEL.path(n))
+        topic = topics.CMD_VEL.path(n)
+        answering = self._owners.get(n) is not None and self._missed[self._names.index(n)] < self._max_missed
+        if answering and self.count_publishers(topic) <= 1:  # its owner, alone: no intruder (a count is
+            return  # a sixth of an endpoint listing, and this runs for every robot each second)
+        infos = self.get_publishers_info_by_topic(topic)
         owner = self._commander(n, infos)
         if owner is None:
             return
@@ -400,6 +405,7 @@ class SimNode(Node):
     # ------------------------------------------------------------------ ticks
 
     def _publish_tick(self) -> None:
+        self._say_robot_events()  # those of the tick before
         w = self._world
         tick = int(w.t[0])
         stamp = messages.tick_stamp(tick)
@@ -481,22 +487,43 @@ class SimNode(Node):
 
     def _robot_event(self, i: int, what: str) -> None:
         """A robot lost (max_missed ticks without a command in a row), back, or joined (a
-        late robot's first answer): logged, kept for the result (robot_events) and said on
-        /diagnostics (status `afford/robot`)."""
+        late robot's first answer): kept for the result (robot_events), then logged and said
+        on /diagnostics (status `afford/robot`) with the others of its tick (_say_robot_events)."""
         tick, name = int(self._world.t[0]), self._names[i]
         self._events.append([tick, name, what])
+        self._unsaid.append((tick, name, what))
+
+    def _say_robot_events(self) -> None:
+        """The robot events not said yet: one log line for each kind and tick, one
+        DiagnosticArray with a status for each robot. (Under load a 100-robot team loses and
+        gets back dozens of robots a tick; a log call each was a tenth of the simulator.)"""
+        if not self._unsaid:
+            return
+        unsaid, self._unsaid = self._unsaid, []
+        statuses, lines = [], {}
+        for tick, name, what in unsaid:
+            lines.setdefault((tick, what), []).append(name)
+            statuses.append(DiagnosticStatus(
+                level=DiagnosticStatus.WARN if what == "lost" else DiagnosticStatus.OK, name="afford/robot",
+                message=self._event_text([name], what, tick), hardware_id="sim",
+                values=[KeyValue(key="robot", value=name), KeyValue(key="event", value=what),
+                        KeyValue(key="tick", value=str(tick))],
+            ))  # fmt: skip
+        for (tick, what), names in lines.items():
+            text = self._event_text(names, what, tick)
+            if what == "lost":  # (two call sites: rclpy's logger takes one severity per call site)
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
+        self._pub_diag.publish(DiagnosticArray(status=statuses))
+
+    def _event_text(self, names: list[str], what: str, tick: int) -> str:
+        one = len(names) == 1
         if what == "lost":
-            text = f"{name} lost at tick {tick}: no command for {self._max_missed} ticks in a row; not waiting for it"
-            self.get_logger().warning(text)
-        else:
-            text = f"{name} {what} at tick {tick}: it answers" + (" again" if what == "back" else "")
-            self.get_logger().info(text)
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if what == "lost" else DiagnosticStatus.OK, name="afford/robot", message=text,
-            hardware_id="sim", values=[KeyValue(key="robot", value=name), KeyValue(key="event", value=what),
-                                       KeyValue(key="tick", value=str(tick))],
-        )  # fmt: skip
-        self._pub_diag.publish(DiagnosticArray(status=[status]))
+            return (f"{', '.join(names)} lost at tick {tick}: no command for {self._max_missed} ticks in a row;"
+                    f" not waiting for {'it' if one else 'them'}")  # fmt: skip
+        again = " again" if what == "back" else ""
+        return f"{', '.join(names)} {what} at tick {tick}: {'it answers' if one else 'they answer'}{again}"
 
     def _on_capability(self, name: str, msg: Float32) -> None:
         try:
@@ -555,6 +582,7 @@ class SimNode(Node):
     def _finish_episode(self) -> None:
         if self._deadline_timer is not None:
             self._deadline_timer.cancel()
+        self._say_robot_events()
         result = EpisodeResult.from_world(
             self._world,
             self._scenario,

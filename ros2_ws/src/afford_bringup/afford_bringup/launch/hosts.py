@@ -24,6 +24,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+DATA_GROUP = "239.255.0.1"  # readers' multicast locator (the well-known user-data port)
 _NS = re.compile(r"^afh(\d+)_\d+$")
 _BRIDGE = re.compile(r"^afbr(\d+)$")
 
@@ -125,6 +126,10 @@ class SimulatedHosts:
                 f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in self.addresses
             )  # fmt: skip
             peers = f"<initialPeersList>{locators}</initialPeersList>"
+        multicast = ""
+        if self.discovery == "multicast":
+            multicast = f"""
+      <multicastLocatorList><locator><udpv4><address>{DATA_GROUP}</address></udpv4></locator></multicastLocatorList>"""
         return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- A simulated host's DDS (afford_bringup/launch/hosts.py): UDPv4 on {address} only. -->
 <dds xmlns="http://www.eprosima.com">
@@ -153,7 +158,7 @@ class SimulatedHosts:
       <qos><data_sharing><kind>OFF</kind></data_sharing></qos>
     </data_writer>
     <data_reader profile_name="afford_host_reader" is_default_profile="true">
-      <qos><data_sharing><kind>OFF</kind></data_sharing></qos>
+      <qos><data_sharing><kind>OFF</kind></data_sharing></qos>{multicast}
     </data_reader>
   </profiles>
 </dds>
