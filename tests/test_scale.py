@@ -515,7 +515,9 @@ def test_a_cut_host_drops_out_and_its_robots_come_back_when_the_link_returns(tmp
 def test_a_process_keeps_its_freed_tensors_memory():
     """After keep_freed_memory five 2 MB tensors allocated again and again reuse the heap:
     without it glibc gives the freed memory back and faults its pages in anew each round
-    (sim_node/heap.py)."""
+    (sim_node/heap.py); a process it starts has the same thresholds."""
+    from sim_node.heap import KEEP_BYTES
+
     script = (
         "import resource, sys, torch\n"
         "from sim_node.heap import keep_freed_memory\n"
@@ -527,10 +529,14 @@ def test_a_process_keeps_its_freed_tensors_memory():
         "plain = faults()\n"
         "assert keep_freed_memory()\n"
         "faults()\n"
-        "print(plain, faults())\n"
+        "import os, subprocess\n"  # what it starts gets the same thresholds through the environment
+        "child = subprocess.run([sys.executable, '-c', 'import os; print(os.environ[\"MALLOC_TRIM_THRESHOLD_\"])'],\n"
+        "                       capture_output=True, text=True).stdout.strip()\n"
+        "print(plain, faults(), child)\n"
     )
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr
-    plain, kept = (int(v) for v in done.stdout.split())
+    plain, kept, child = (int(v) for v in done.stdout.split())
     assert plain > 50 * 100 and kept < 50 * 10, (plain, kept)  # (measured: 11,317 and 0)
+    assert child == KEEP_BYTES

@@ -8,27 +8,33 @@ tensors a tick, each then faulted in page by page: 7.0 ms a call where the same 
 in reused memory takes 3.2 (docs/scale.md). Here blocks up to 64 MiB come from the heap
 and up to 64 MiB of freed heap is kept: a process's resident memory grows by at most the
 peak of its freed tensors, and one with small tensors (a robot alone in its process) is
-unchanged. MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ in the environment win.
+unchanged. The `afford` command and every node process set it (a PPO update's large
+tensors gain too: docs/mappo.md); MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ in the
+environment win, and AFFORD_KEEP_FREED_MEMORY=0 leaves glibc as it is (to compare, or to
+give memory back at once).
 """
 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # malloc.h
 KEEP_BYTES = 64 << 20
 
 
-def keep_freed_memory(keep_bytes: int = KEEP_BYTES) -> bool:
-    """Set glibc's mmap and trim thresholds to `keep_bytes`; False where that is not glibc
-    (or the environment sets them)."""
-    if "MALLOC_MMAP_THRESHOLD_" in os.environ or "MALLOC_TRIM_THRESHOLD_" in os.environ:
+def keep_freed_memory(env=os.environ) -> bool:
+    """Set glibc's mmap and trim thresholds to KEEP_BYTES in this process, and put them in
+    `env` for the processes it starts (nodes, training workers: glibc reads them there at
+    start). False where the environment has them already (glibc took them at this
+    process's start), says AFFORD_KEEP_FREED_MEMORY=0, or this is not glibc."""
+    if "MALLOC_MMAP_THRESHOLD_" in env or "MALLOC_TRIM_THRESHOLD_" in env or env.get("AFFORD_KEEP_FREED_MEMORY") == "0":
         return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt  # the C library this process runs on
     except (OSError, AttributeError):
         return False
-    return bool(mallopt(_M_MMAP_THRESHOLD, keep_bytes)) and bool(mallopt(_M_TRIM_THRESHOLD, keep_bytes))
+    if not (mallopt(_M_MMAP_THRESHOLD, KEEP_BYTES) and mallopt(_M_TRIM_THRESHOLD, KEEP_BYTES)):
+        return False
+    env["MALLOC_MMAP_THRESHOLD_"] = env["MALLOC_TRIM_THRESHOLD_"] = str(KEEP_BYTES)
+    return True

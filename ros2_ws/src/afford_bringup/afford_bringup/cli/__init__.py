@@ -17,6 +17,7 @@ import signal
 import sys
 
 from sim_node.errors import AffordError
+from sim_node.heap import keep_freed_memory
 
 VERB_MODULES = (
     "afford_bringup.cli.team",
@@ -57,6 +58,7 @@ def main(argv=None) -> int:
         faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)  # `kill -USR1 PID`: where it is
     try:
         args = build_parser().parse_args(argv)
+        keep_freed_memory()  # for this process's tensors and those of the processes it starts
         return args.func(args)
     except AffordError as exc:
         print(f"afford: error: {exc}", file=sys.stderr)
