@@ -131,6 +131,40 @@ def test_poses_read_in_place_equal_the_deserialized_ones():
             ros_io.read_raw_pose(junk)
 
 
+def test_poses_serialized_in_place_and_commands_read_in_place_equal_rclpys():
+    """The simulator's poses are serialized without the message (messages.pose_cdr) and its
+    commands read without it (read_command_cdr): the same bytes as serialize_message (all
+    but the CDR padding, which it leaves uninitialized) and the same values as read_command,
+    errors included."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from sim_node import ros_io
+
+    for tick, x, y in [(0, 0.0, 0.0), (1234, 0.25, -0.75), (10**7, -1.0, 1e-9), (3, 2.5, -3.0)]:
+        mine, rclpys = messages.pose_cdr(tick, x, y), serialize_message(messages.make_pose(tick, x, y))
+        assert len(mine) == len(rclpys) == 84 and mine[:22] == rclpys[:22] and mine[28:] == rclpys[28:]
+        assert deserialize_message(mine, PoseStamped) == messages.make_pose(tick, x, y)
+        data = serialize_message(messages.make_command(tick, x, y))
+        assert messages.read_command_cdr(data) == messages.read_command(messages.make_command(tick, x, y))
+        assert ros_io.read_raw_command(data) == (tick, max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)))
+    other = messages.make_command(5, 0.5, 0.5)
+    other.header.frame_id = "a_much_longer_frame_name"  # read_command does not check the frame: read in place
+    assert messages.read_command_cdr(serialize_message(other)) == (5, 0.5, 0.5)
+    bad = messages.make_command(5, 0.5, 0.5)
+    bad.twist.linear.x = float("nan")
+    assert messages.read_command_cdr(serialize_message(bad)) is None
+    with pytest.raises(messages.MessageError, match="non-finite command"):
+        ros_io.read_raw_command(serialize_message(bad))
+    bad = messages.make_command(5, 0.5, 0.5)
+    bad.header.stamp.nanosec = 1  # not a tick
+    with pytest.raises(messages.MessageError, match="is not a tick"):
+        ros_io.read_raw_command(serialize_message(bad))
+    for junk in (b"", b"\x00\x01\x00\x00garbage", b"\x07" * 90):
+        with pytest.raises(messages.MessageError):
+            ros_io.read_raw_command(junk)
+
+
 def test_process_sampler_counts_a_childs_cpu():
     from afford_bringup.launch.process_sampler import ProcessSampler
 

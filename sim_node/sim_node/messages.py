@@ -183,6 +183,40 @@ def read_pose_cdr(data: bytes) -> tuple[int, float, float] | None:
         return None
 
 
+_POSE_CDR_HEAD = _CDR_LE + b"\x00\x00"  # (options: none)
+_POSE_BODY = struct.Struct(f"<iII{len(_FRAME_BYTES)}s{(-(12 + len(_FRAME_BYTES))) % 8}x7d")  # header, pose 8-aligned
+
+
+def pose_cdr(tick: int, x: float, y: float) -> bytes:
+    """make_pose(tick, x, y) serialized (little-endian plain CDR), built without the
+    message: the simulator publishes N of them a tick, and an rclpy message object and its
+    conversion cost about 16 us each (tested equal to serialize_message's bytes)."""
+    sec, nanosec = divmod(int(tick) * TICK_NS, 1_000_000_000)
+    return _POSE_CDR_HEAD + _POSE_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, x, y, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+_LINEAR = struct.Struct("<2d")
+
+
+def read_command_cdr(data: bytes) -> tuple[int, float, float] | None:
+    """read_command of a serialized TwistStamped (the simulator takes N a tick) without
+    building the message, as read_pose_cdr; None for anything but the usual layout or for
+    what read_command would refuse, which the caller deserializes and gives read_command."""
+    if data[:2] != _CDR_LE or len(data) < 16:
+        return None
+    sec, nanosec, length = _HEAD.unpack_from(data, 4)
+    linear = 4 + (12 + length + 7) // 8 * 8  # the twist is 8-aligned after the frame's chars
+    if length == 0 or len(data) < linear + 6 * 8:
+        return None
+    vx, vy = _LINEAR.unpack_from(data, linear)
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        return None
+    try:
+        return _tick(sec, nanosec), min(max(vx, -1.0), 1.0), min(max(vy, -1.0), 1.0)
+    except MessageError:
+        return None
+
+
 def make_capability(value: float) -> Float32:
     return Float32(data=float(value))
 

@@ -11,7 +11,7 @@ import os
 import time
 
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
@@ -68,6 +68,20 @@ def read_raw_pose(data: bytes) -> tuple[int, float, float]:
     except Exception as exc:  # rclpy's own error types for bytes that are not the type
         raise messages.MessageError(f"not a serialized PoseStamped ({exc})") from None
     return messages.read_pose(msg)
+
+
+def read_raw_command(data: bytes) -> tuple[int, float, float]:
+    """(tick, vx, vy) of a serialized TwistStamped, as read_raw_pose reads a pose: in place
+    when it has the usual layout (messages.read_command_cdr), else deserialized and
+    read_command'ed. MessageError when it breaks the contract or is no TwistStamped."""
+    command = messages.read_command_cdr(data)
+    if command is not None:
+        return command
+    try:
+        msg = deserialize_message(bytes(data), TwistStamped)
+    except Exception as exc:  # rclpy's own error types for bytes that are not the type
+        raise messages.MessageError(f"not a serialized TwistStamped ({exc})") from None
+    return messages.read_command(msg)
 
 
 read_targets = read_once_per_message(messages.cloud_to_targets)

@@ -25,15 +25,15 @@ from .private_reader import PrivateReader
 
 
 class SenderSubscription:
-    """Subscribe `node` to `topic`; callback(msg, gid) with the sender's 16-byte GID.
-    Call destroy() before the node goes."""
+    """Subscribe `node` to `topic`; callback(msg, gid) with the sender's 16-byte GID (with
+    `raw`, the message's serialized bytes instead). Call destroy() before the node goes."""
 
     RETRY_S = 0.002  # the timer's period while a ring is owed its message
     GIVE_UP_S = 1.0  # a message the doorbell's reader had and this one not (its history overflowed)
 
-    def __init__(self, node, msg_type, topic: str, qos, callback):
+    def __init__(self, node, msg_type, topic: str, qos, callback, raw: bool = False):
         self._reader = PrivateReader(node, msg_type, topic, qos)
-        self._node, self._type, self._callback = node, msg_type, callback
+        self._node, self._type, self._callback, self._raw = node, msg_type, callback, raw
         # Rings minus messages taken: above 0 the reader is behind the doorbell, below 0
         # ahead (a take got messages whose rings are still to come); since when.
         self._owed, self._since = 0, 0.0
@@ -64,7 +64,7 @@ class SenderSubscription:
         while self._reader is not None and (taken := self._reader.take()) is not None:  # (one may destroy it)
             self._owed -= 1
             data, gid = taken
-            self._callback(deserialize_message(data, self._type), gid)
+            self._callback(data if self._raw else deserialize_message(data, self._type), gid)
         if self._owed < 0 <= was:
             self._since = now  # ahead from now on
 

@@ -117,7 +117,7 @@ class SimNode(Node):
         self._cmd_subs = [
             SenderSubscription(
                 self, TwistStamped, topics.CMD_VEL.path(n), ros_io.reader_qos(topics.CMD_VEL),
-                lambda msg, gid, i=i: self._on_command(i, msg, gid),
+                lambda data, gid, i=i: self._on_command(i, data, gid), raw=True,
             )  # fmt: skip
             for i, n in enumerate(names)
         ]
@@ -416,7 +416,7 @@ class SimNode(Node):
             messages.targets_to_cloud(tick, w.target_positions[0], w.requirements[0], w.visited[0], w.visited_by[0])
         )
         for i, (x, y) in enumerate(w.positions[0].tolist()):
-            self._pub_pose[i].publish(messages.make_pose(tick, x, y))
+            self._pub_pose[i].publish(messages.pose_cdr(tick, x, y))  # (serialized here: 16 us less each)
         viewers = self._pub_markers.get_subscription_count() if self._markers_on else 0
         if viewers:  # 16 ms a tick at 50 robots: only for someone who looks
             self._pub_markers.publish(world_markers(w, self._names, stamp))
@@ -435,7 +435,7 @@ class SimNode(Node):
         self._radio.release(tick)
         self._releasing = False
 
-    def _on_command(self, i: int, msg: TwistStamped, sender: bytes) -> None:
+    def _on_command(self, i: int, data: bytes, sender: bytes) -> None:
         name = self._names[i]
         if self._episode < 0 or self.finished or bool(self._world.done[0]):
             return
@@ -445,7 +445,7 @@ class SimNode(Node):
             return
         topic = topics.CMD_VEL.path(name)
         try:
-            tick, vx, vy = messages.read_command(msg)
+            tick, vx, vy = ros_io.read_raw_command(data)
         except messages.MessageError as exc:
             self._warn.drop(topic, str(exc))
             return
