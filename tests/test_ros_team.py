@@ -95,7 +95,7 @@ def test_a_new_episodes_pose_before_its_targets_is_answered_for_tick_0(ros_env):
     from rclpy.parameter import Parameter
 
     from afford_nodes.robot_node import RobotNode
-    from sim_node import messages
+    from sim_node import messages, ros_io
 
     def cloud(tick):
         return messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
@@ -104,7 +104,7 @@ def test_a_new_episodes_pose_before_its_targets_is_answered_for_tick_0(ros_env):
     try:
         node = RobotNode(namespace="/robot_0", parameter_overrides=[Parameter("capability", value=0.8)])
         answered = []
-        node._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(messages.read_command(msg)[0])})()
+        node._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(ros_io.read_raw_command(msg)[0])})()
         try:
             for tick in range(3):  # an episode: targets, then its pose
                 node._on_targets(cloud(tick))

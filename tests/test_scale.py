@@ -132,11 +132,12 @@ def test_poses_read_in_place_equal_the_deserialized_ones():
 
 
 def test_poses_serialized_in_place_and_commands_read_in_place_equal_rclpys():
-    """The simulator's poses are serialized without the message (messages.pose_cdr) and its
-    commands read without it (read_command_cdr): the same bytes as serialize_message (all
+    """The simulator's poses and the robots' commands are serialized without the message
+    (messages.pose_cdr, command_cdr), the simulator's commands read without it
+    (read_command_cdr): the same bytes as serialize_message (all
     but the CDR padding, which it leaves uninitialized) and the same values as read_command,
     errors included."""
-    from geometry_msgs.msg import PoseStamped
+    from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.serialization import deserialize_message, serialize_message
 
     from sim_node import ros_io
@@ -146,6 +147,9 @@ def test_poses_serialized_in_place_and_commands_read_in_place_equal_rclpys():
         assert len(mine) == len(rclpys) == 84 and mine[:22] == rclpys[:22] and mine[28:] == rclpys[28:]
         assert deserialize_message(mine, PoseStamped) == messages.make_pose(tick, x, y)
         data = serialize_message(messages.make_command(tick, x, y))
+        mine = messages.command_cdr(tick, x, y)
+        assert len(mine) == len(data) == 76 and mine[:22] == data[:22] and mine[28:] == data[28:]
+        assert deserialize_message(mine, TwistStamped) == messages.make_command(tick, x, y)
         assert messages.read_command_cdr(data) == messages.read_command(messages.make_command(tick, x, y))
         assert ros_io.read_raw_command(data) == (tick, max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)))
     other = messages.make_command(5, 0.5, 0.5)
@@ -209,7 +213,7 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
         hub = TeamHub()
         robot = RobotNode(hub=hub, namespace="/robot_0", parameter_overrides=[Parameter("capability", value=0.8)])
         answered = []
-        robot._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(messages.read_command(msg)[0])})()
+        robot._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(ros_io.read_raw_command(msg)[0])})()
         sim = rclpy.create_node("fake_sim")
         pub = sim.create_publisher(PointCloud2, topics.TARGETS.path(), ros_io.writer_qos(topics.TARGETS))
         try:

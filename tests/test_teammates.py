@@ -148,3 +148,54 @@ def test_a_discovery_server_client_that_would_hear_part_of_its_team_is_warned():
         assert said is not None and "ROS_SUPER_CLIENT=TRUE" in said
     # a robot told its teammates' names subscribes to them by name: it hears them all as a plain client
     assert discovery_server_warning({"ROS_DISCOVERY_SERVER": "10.0.0.1:11811"}, listed=True) is None
+
+
+def _rows_by_sorting(h):
+    """A robot's view rows the plain way: every robot's (name, x, y, capability), sorted."""
+    rows = sorted([(m.name, m.x, m.y, m.believed) for m in h.mates] + [(h.ego, h.pose[1], h.pose[2], h.capability)],
+                  key=lambda r: natural_key(r[0]))  # fmt: skip
+    return rows, [r[0] for r in rows].index(h.ego)
+
+
+def test_views_are_the_rows_of_the_team_in_name_order():
+    """team_views fills its arrays in the order members() gives (sorting mates that come in
+    another, as a replay's may): every robot's rows equal the plainly sorted ones, its own
+    previous position in its row only, float32 as torch rounds them."""
+    import random
+
+    import numpy as np
+    import torch
+
+    from afford_nodes.view import Heard, team_views
+    from sim_node import messages
+
+    rng = random.Random(0)
+    for _ in range(100):
+        n, m = rng.randint(1, 25), rng.randint(1, 8)
+        targets = messages.Targets(3, np.random.rand(m, 2).astype(np.float32), np.random.rand(m).astype(np.float32),
+                                   np.random.rand(m) < 0.3, -np.ones(m, np.int64))  # fmt: skip
+        names = [f"robot_{i}" for i in rng.sample(range(200), n)]
+        poses = {name: (rng.uniform(-1, 1), rng.uniform(-1, 1)) for name in names}
+        heard = []
+        for ego in rng.sample(names, min(n, 5)):
+            model = TeamModel(ego)
+            for name in names:
+                if name != ego:
+                    model.discover(name, 0)
+                    model.set_capability(name, rng.random())
+                    model.set_pose(name, 3, *poses[name])
+            mates = model.members(3)
+            if rng.random() < 0.3:
+                rng.shuffle(mates)
+            prev = rng.choice([None, (2, 0.1, 0.2), (1, 0.3, 0.4)])
+            heard.append(Heard(ego, rng.random(), (3, *poses[ego]), prev, mates, targets))
+        view, egos, names_of = team_views(heard)
+        for k, h in enumerate(heard):
+            rows, row = _rows_by_sorting(h)
+            assert egos[k] == row and names_of[k] == [r[0] for r in rows]
+            xy = torch.tensor([[r[1], r[2]] for r in rows], dtype=torch.float32)
+            assert torch.equal(view.positions[k], xy)
+            assert torch.equal(view.capabilities[k], torch.tensor([r[3] for r in rows], dtype=torch.float32))
+            if h.prev_pose is not None and h.prev_pose[0] == 2:
+                xy[row] = torch.tensor(h.prev_pose[1:], dtype=torch.float32)
+            assert torch.equal(view.prev_positions[k], xy)

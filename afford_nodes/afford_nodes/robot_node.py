@@ -468,7 +468,7 @@ class RobotNode(Node):
             self._pub_aff.publish(Float32MultiArray(data=array.array("f", aff.to(torch.float32).numpy().tobytes())))
         vx, vy = ACTIONS[action].tolist()
         self._motion.command(tick, vx, vy)
-        self._pub_cmd.publish(messages.make_command(tick, vx, vy))
+        self._pub_cmd.publish(messages.command_cdr(tick, vx, vy))  # (serialized here: 16 us less)
         self.decisions += 1
 
 

@@ -56,15 +56,16 @@ class TeamModel:
         self.mates: dict[str, Teammate] = {}
         self._scan: tuple[int, int] | None = None  # (tick, k): waits(tick) found mates before the k-th done
         self._order: tuple[Teammate, ...] | None = None  # the mates as waits() scans them, kept until one comes or goes
+        self._sorted: tuple[Teammate, ...] | None = None  # the mates in team order, kept until one comes or goes
 
     def discover(self, name: str, tick: int) -> None:
         if name != self.ego and name not in self.mates:
             self.mates[name] = Teammate(name, seen_at=max(tick, 0))
-            self._scan = self._order = None
+            self._scan = self._order = self._sorted = None
 
     def forget(self, name: str) -> None:
         self.mates.pop(name, None)
-        self._scan = self._order = None
+        self._scan = self._order = self._sorted = None
 
     def set_capability(self, name: str, value: float) -> None:
         if name in self.mates:
@@ -136,12 +137,13 @@ class TeamModel:
 
     def members(self, tick: int) -> list[Teammate]:
         """Teammates in the team at `tick`, in team order (without the ego)."""
-        mates = [
+        if self._sorted is None:  # (sorted once, not at every decision)
+            self._sorted = tuple(sorted(self.mates.values(), key=lambda m: natural_key(m.name)))
+        return [
             m
-            for m in self.mates.values()
+            for m in self._sorted
             if m.capability is not None and m.pose_tick is not None and m.pose_tick <= tick and self._fresh(m, tick)
         ]
-        return sorted(mates, key=lambda m: natural_key(m.name))
 
 
 _closest_of: list = [None, {}]  # [the targets message, {(x, y): (closest target, its distance)}]

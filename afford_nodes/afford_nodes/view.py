@@ -6,6 +6,7 @@ team_views builds several robots' at once (a container deciding them together).
 
 from __future__ import annotations
 
+import bisect
 from typing import NamedTuple
 
 import numpy as np
@@ -52,31 +53,44 @@ def team_view(
 
 def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]]]:
     """team_view of each robot, stacked in their order ([R, N, ...]; the same team size and
-    target count, one dynamics): (view, each one's row, each one's row names)."""
-    positions, previous, capabilities, egos, names_of = [], [], [], [], []
-    for h in robots:
-        rows = [(m.name, m.x, m.y, m.believed) for m in h.mates] + [(h.ego, h.pose[1], h.pose[2], h.capability)]
-        rows.sort(key=lambda r: natural_key(r[0]))
-        names = [r[0] for r in rows]
-        row = names.index(h.ego)
-        xy = [(r[1], r[2]) for r in rows]
-        before = list(xy)
-        if h.prev_pose is not None and h.prev_pose[0] == h.pose[0] - 1:
-            before[row] = (h.prev_pose[1], h.prev_pose[2])
-        positions.append(xy)
-        previous.append(before)
-        capabilities.append([r[3] for r in rows])
+    target count, one dynamics): (view, each one's row, each one's row names). (A
+    container's 25 robots of a 100-robot team build 2,500 rows a tick: filled into arrays
+    from flat lists, the mates taken in the team order members() gives them, sorted only
+    when they come in another.)"""
+    n = len(robots[0].mates) + 1
+    xy = np.empty((len(robots), n, 2))  # Python floats, rounded to float32 once at the end
+    capabilities = np.empty((len(robots), n))  # (as torch.tensor(..., dtype=float32) rounds them)
+    egos, names_of = [], []
+    for k, h in enumerate(robots):
+        mates = h.mates
+        keys = [natural_key(m.name) for m in mates]
+        if any(a > b for a, b in zip(keys, keys[1:])):
+            order = sorted(range(len(mates)), key=keys.__getitem__)
+            mates, keys = [mates[i] for i in order], [keys[i] for i in order]
+        row = bisect.bisect_left(keys, natural_key(h.ego))
+        flat = [v for m in mates for v in (m.x, m.y)]
+        flat[2 * row : 2 * row] = h.pose[1:]
+        xy[k] = np.array(flat).reshape(n, 2)
+        believed = [m.believed for m in mates]
+        believed.insert(row, h.capability)
+        capabilities[k] = believed
+        names = [m.name for m in mates]
+        names.insert(row, h.ego)
         egos.append(row)
         names_of.append(names)
-    f32 = np.float32  # Python floats rounded to float32, as torch.tensor(..., dtype=float32) does
+    positions = xy.astype(np.float32)
+    previous = positions.copy()
+    for k, h in enumerate(robots):
+        if h.prev_pose is not None and h.prev_pose[0] == h.pose[0] - 1:
+            previous[k, egos[k]] = h.prev_pose[1:]
 
     def stacked(field: str):
         return torch.from_numpy(np.stack([getattr(h.targets, field) for h in robots]))
 
     view = TeamView(
-        positions=torch.from_numpy(np.array(positions, dtype=f32)),
-        prev_positions=torch.from_numpy(np.array(previous, dtype=f32)),
-        capabilities=torch.from_numpy(np.array(capabilities, dtype=f32)),
+        positions=torch.from_numpy(positions),
+        prev_positions=torch.from_numpy(previous),
+        capabilities=torch.from_numpy(capabilities.astype(np.float32)),
         target_positions=stacked("positions").to(torch.float32),
         requirements=stacked("requirements").to(torch.float32),
         visited=stacked("visited"),

@@ -196,6 +196,14 @@ def pose_cdr(tick: int, x: float, y: float) -> bytes:
 
 
 _LINEAR = struct.Struct("<2d")
+_COMMAND_BODY = struct.Struct(f"<iII{len(_FRAME_BYTES)}s{(-(12 + len(_FRAME_BYTES))) % 8}x6d")  # header, twist 8-aligned
+
+
+def command_cdr(tick: int, vx: float, vy: float) -> bytes:
+    """make_command(tick, vx, vy) serialized, as pose_cdr (a container's robots publish
+    one each a tick)."""
+    sec, nanosec = divmod(int(tick) * TICK_NS, 1_000_000_000)
+    return _POSE_CDR_HEAD + _COMMAND_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, vx, vy, 0.0, 0.0, 0.0, 0.0)
 
 
 def read_command_cdr(data: bytes) -> tuple[int, float, float] | None:

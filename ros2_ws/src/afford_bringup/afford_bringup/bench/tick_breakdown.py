@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--robots", type=int, default=50)
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--policy", default="affordance")
+    parser.add_argument("--checkpoint", default="policies/checkpoints/affordance_mappo.pt", help="the mappo robots' actor")
     args = parser.parse_args(argv)
 
     spent: collections.Counter = collections.Counter()
@@ -68,7 +69,8 @@ def main(argv: list[str] | None = None) -> None:
     n = args.robots
     config = parse(
         {"scenario": {"robots": n, "targets": 2 * n, "seed": 1000, "max_steps": args.steps}, "stepping": {"mode": "lockstep"},
-         "default": {"policy": args.policy}, "composition": {"robots_per_process": 1}},
+         "default": {"policy": args.policy, **({"checkpoint": args.checkpoint} if args.policy == "mappo" else {})},
+         "composition": {"robots_per_process": 1}},
         source="tick_breakdown",
     )  # fmt: skip
     result = run_team(config, single_process=True, start_timeout_s=120.0)
