@@ -12,11 +12,12 @@ Its robots hear their own pose and the targets through it too, so every message 
 comes into the process once. A teammate's pose (for robots with no injected link fault)
 is read once and set straight into each robot's teammate model, and whether that makes
 robots ready is asked once the messages queued with it are in (`take_poses`, `_settle`):
-a container of K robots in an N-robot team took K x N poses a tick each with its own
-readiness check (2,500 at 100 robots, a fifth of the container's time). The decisions a
-message brings due (in lockstep, the last pose of a tick completes most robots' views at
-once) are taken together at the end of its fan-out or of that check: their own-motion evidence weighed in one batch (dead_reckoning.weigh),
-the motion of those that answer from a predicted pose predicted in one batch
+a container of K robots in an N-robot team took K x N poses a tick, each through a chain
+of callbacks and its own readiness check (2,500 at 100 robots). The decisions a message
+brings due (in lockstep, the last pose of a tick completes most robots' views at once)
+are taken together at the end of its fan-out or of that check: their own-motion
+evidence weighed in one batch (dead_reckoning.weigh), the motion of those that answer
+from a predicted pose predicted in one batch
 (dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
 views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
 actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot
