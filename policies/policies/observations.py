@@ -99,7 +99,12 @@ def observe(
     me = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
 
     rel = view.target_positions.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, M, 2]
-    dist = pick(view.distances()).unsqueeze(-1)
+    if isinstance(ego, torch.Tensor) and "_distances" not in view.__dict__:
+        # stacked robot nodes' views: their egos' rows only, not every robot of every view
+        # (the world's distances are row by row: the same numbers)
+        dist = view.dynamics.distances(pos, view.target_positions).unsqueeze(-1)
+    else:
+        dist = pick(view.distances()).unsqueeze(-1)
     req = view.requirements.view(b, 1, m, 1).expand(b, n, m, 1)
     capm = cap.view(b, n, 1, 1).expand(b, n, m, 1)
     vis = view.visited.view(b, 1, m, 1).expand(b, n, m, 1).to(pos.dtype)
