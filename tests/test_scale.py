@@ -578,3 +578,20 @@ def test_a_process_keeps_its_freed_tensors_memory():
     plain, kept, child = (int(v) for v in done.stdout.split())
     assert plain > 50 * 100 and kept < 50 * 10, (plain, kept)  # (measured: 11,317 and 0)
     assert child == KEEP_BYTES
+
+
+def test_the_objects_of_a_started_process_are_out_of_the_collectors_reach():
+    """A full collection scans every object the collector tracks (torch's and rclpy's: a
+    100-robot process stalled 172 ms in one mid-episode); once the nodes are built they
+    are frozen, and what a later collection scans is only what came after."""
+    script = (
+        "import gc, rclpy, torch\n"
+        "from sim_node.heap import freeze_startup_objects\n"
+        "before = len(gc.get_objects())\n"
+        "freeze_startup_objects()\n"
+        "print(before, len(gc.get_objects()), gc.get_freeze_count())\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    before, after, frozen = (int(v) for v in done.stdout.split())
+    assert before > 50_000 and after < before // 100 and frozen >= before // 2, (before, after, frozen)

@@ -17,6 +17,7 @@ give memory back at once).
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # malloc.h
@@ -38,3 +39,16 @@ def keep_freed_memory(env=os.environ) -> bool:
         return False
     env["MALLOC_MMAP_THRESHOLD_"] = env["MALLOC_TRIM_THRESHOLD_"] = str(KEEP_BYTES)
     return True
+
+
+def freeze_startup_objects() -> None:
+    """Python's full (generation 2) collections scan every object the collector tracks: in a
+    node process that is rclpy's, numpy's and torch's, about 90 ms a collection, a whole
+    tick at 10 Hz for every robot of a container, a few times a minute (measured in a
+    100-robot process: 7 collections, 650 ms). Called once the nodes are built: what exists
+    then is moved out of the collector's reach for good (gc.freeze), so later collections
+    scan only what came after. (Garbage found now is collected first; a cycle of the frozen
+    objects that becomes garbage later is never freed: the nodes and imports, which live
+    as long as the process.)"""
+    gc.collect()
+    gc.freeze()

@@ -17,7 +17,7 @@ from rclpy.serialization import deserialize_message
 
 from . import messages
 from .errors import AffordError
-from .heap import keep_freed_memory
+from .heap import freeze_startup_objects, keep_freed_memory
 from .topics import QoS, Topic
 
 
@@ -193,6 +193,7 @@ def run_nodes(label: str, make_nodes, done=lambda nodes: False, args=None) -> in
     nodes = []
     try:
         nodes = make_nodes()
+        freeze_startup_objects()
         spin_until(nodes, lambda: done(nodes))
         for node in nodes:
             if getattr(node, "error", None):

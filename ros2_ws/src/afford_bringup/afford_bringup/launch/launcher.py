@@ -248,6 +248,7 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
 
     from afford_nodes.robot_node import RobotNode
     from afford_nodes.team_hub import TeamHub
+    from sim_node.heap import freeze_startup_objects
     from sim_node.ros_io import spin_until, wait_acked
     from sim_node.sim_node import SimNode
 
@@ -265,6 +266,7 @@ def _run_single_process(config: TeamConfig, params: dict, timeout_s: float, verb
         for robot in config.scenario.robots:
             values = dict(params[f"/{robot.name}/robot_node"])
             nodes.append(RobotNode(hub=hub, namespace=f"/{robot.name}", parameter_overrides=overrides(values)))
+        freeze_startup_objects()  # as a node process does (sim_node/heap.py)
         deadline = time.monotonic() + timeout_s
         spin_until(nodes, lambda: sim.finished or sim.error is not None or time.monotonic() > deadline)
         if sim.error is not None:
