@@ -8,8 +8,8 @@ tensors a tick, each then faulted in page by page: 7.0 ms a call where the same 
 in reused memory takes 3.2 (docs/scale.md). Here blocks up to 64 MiB come from the heap
 and up to 64 MiB of freed heap is kept: a process's resident memory grows by at most the
 peak of its freed tensors, and one with small tensors (a robot alone in its process) is
-unchanged. The `afford` command and every node process set it (a PPO update's large
-tensors gain too: docs/mappo.md); MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ in the
+unchanged. The `afford` command and every node process set it (an eager PPO update's
+large tensors gain too: docs/mappo.md); MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ in the
 environment win, and AFFORD_KEEP_FREED_MEMORY=0 leaves glibc as it is (to compare, or to
 give memory back at once).
 """
@@ -43,9 +43,9 @@ def keep_freed_memory(env=os.environ) -> bool:
 
 def freeze_startup_objects() -> None:
     """Python's full (generation 2) collections scan every object the collector tracks: in a
-    node process that is rclpy's, numpy's and torch's, about 90 ms a collection, a whole
-    tick at 10 Hz for every robot of a container, a few times a minute (measured in a
-    100-robot process: 7 collections, 650 ms). Called once the nodes are built: what exists
+    node process that is rclpy's, numpy's and torch's, some 170,000 (measured: one stalled
+    a 100-robot process 172 ms in the middle of a 60-tick episode, more than a tick at
+    10 Hz for every robot in it). Called once the nodes are built: what exists
     then is moved out of the collector's reach for good (gc.freeze), so later collections
     scan only what came after. (Garbage found now is collected first; a cycle of the frozen
     objects that becomes garbage later is never freed: the nodes and imports, which live

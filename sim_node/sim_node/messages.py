@@ -183,16 +183,17 @@ def read_pose_cdr(data: bytes) -> tuple[int, float, float] | None:
         return None
 
 
-_POSE_CDR_HEAD = _CDR_LE + b"\x00\x00"  # (options: none)
+_CDR_HEAD = _CDR_LE + b"\x00\x00"  # (options: none)
 _POSE_BODY = struct.Struct(f"<iII{len(_FRAME_BYTES)}s{(-(12 + len(_FRAME_BYTES))) % 8}x7d")  # header, pose 8-aligned
 
 
 def pose_cdr(tick: int, x: float, y: float) -> bytes:
     """make_pose(tick, x, y) serialized (little-endian plain CDR), built without the
     message: the simulator publishes N of them a tick, and an rclpy message object and its
-    conversion cost about 16 us each (tested equal to serialize_message's bytes)."""
+    conversion cost about 16 us each (tested: serialize_message's bytes but for the CDR
+    padding, which rclpy leaves uninitialized)."""
     sec, nanosec = divmod(int(tick) * TICK_NS, 1_000_000_000)
-    return _POSE_CDR_HEAD + _POSE_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, x, y, 0.0, 0.0, 0.0, 0.0, 1.0)
+    return _CDR_HEAD + _POSE_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, x, y, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 
 _LINEAR = struct.Struct("<2d")
@@ -203,7 +204,7 @@ def command_cdr(tick: int, vx: float, vy: float) -> bytes:
     """make_command(tick, vx, vy) serialized, as pose_cdr (a container's robots publish
     one each a tick)."""
     sec, nanosec = divmod(int(tick) * TICK_NS, 1_000_000_000)
-    return _POSE_CDR_HEAD + _COMMAND_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, vx, vy, 0.0, 0.0, 0.0, 0.0)
+    return _CDR_HEAD + _COMMAND_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, vx, vy, 0.0, 0.0, 0.0, 0.0)
 
 
 def read_command_cdr(data: bytes) -> tuple[int, float, float] | None:
