@@ -103,7 +103,7 @@ class RobotNode(Node):
         self._pub_cap = pub(Float32, topics.CAPABILITY)
         self._pub_cmd = pub(TwistStamped, topics.CMD_VEL)
         self._pub_aff = pub(Float32MultiArray, topics.AFFORDANCE)
-        # Poses come raw and are read in place (ros_io.read_raw_pose), once a message in a
+        # Poses come raw and are read in place (ros_io.read_raw_pose_once), once a message in a
         # container: N^2 of them per tick.
         self._world_subs = [
             self._subscribe(

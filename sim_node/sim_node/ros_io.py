@@ -55,33 +55,30 @@ def read_once_per_message(read):
     return reader
 
 
-@read_once_per_message
+def _read_raw(data: bytes, in_place, msg_type, read):
+    """in_place(data) when it reads the usual layout, else the deserialized message read
+    by read(msg); MessageError when it breaks the contract or is no msg_type."""
+    value = in_place(data)
+    if value is not None:
+        return value
+    try:
+        msg = deserialize_message(bytes(data), msg_type)
+    except Exception as exc:  # rclpy's own error types for bytes that are not the type
+        raise messages.MessageError(f"not a serialized {msg_type.__name__} ({exc})") from None
+    return read(msg)
+
+
 def read_raw_pose(data: bytes) -> tuple[int, float, float]:
     """(tick, x, y) of a raw subscription's serialized PoseStamped: read in place when it
     has the usual layout (messages.read_pose_cdr), else deserialized and read_pose'd.
     MessageError when it breaks the contract or is no PoseStamped."""
-    pose = messages.read_pose_cdr(data)
-    if pose is not None:
-        return pose
-    try:
-        msg = deserialize_message(bytes(data), PoseStamped)
-    except Exception as exc:  # rclpy's own error types for bytes that are not the type
-        raise messages.MessageError(f"not a serialized PoseStamped ({exc})") from None
-    return messages.read_pose(msg)
+    return _read_raw(data, messages.read_pose_cdr, PoseStamped, messages.read_pose)
 
 
 def read_raw_command(data: bytes) -> tuple[int, float, float]:
-    """(tick, vx, vy) of a serialized TwistStamped, as read_raw_pose reads a pose: in place
-    when it has the usual layout (messages.read_command_cdr), else deserialized and
-    read_command'ed. MessageError when it breaks the contract or is no TwistStamped."""
-    command = messages.read_command_cdr(data)
-    if command is not None:
-        return command
-    try:
-        msg = deserialize_message(bytes(data), TwistStamped)
-    except Exception as exc:  # rclpy's own error types for bytes that are not the type
-        raise messages.MessageError(f"not a serialized TwistStamped ({exc})") from None
-    return messages.read_command(msg)
+    """(tick, vx, vy) of a serialized TwistStamped, as read_raw_pose reads a pose
+    (messages.read_command_cdr, else read_command)."""
+    return _read_raw(data, messages.read_command_cdr, TwistStamped, messages.read_command)
 
 
 read_targets = read_once_per_message(messages.cloud_to_targets)
