@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -481,6 +482,11 @@ def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
             assert "default" not in routes and address in subprocess.run(["ip", "-n", ns, "addr"], capture_output=True, text=True).stdout
         # where the link has multicast, a sample for several hosts is sent once, to the readers' group
         assert all(DATA_GROUP in profile.read_text() for profile in hosts.profiles)
+        # but not what only the simulator reads (the robots' commands): sent to it alone
+        simulator = hosts.environment(0, {}, "simulator")["FASTRTPS_DEFAULT_PROFILES_FILE"]
+        assert DATA_GROUP not in Path(simulator).read_text() and hosts.addresses[0] in Path(simulator).read_text()
+        with pytest.raises(ValueError, match="simulator on host 0"):
+            hosts.environment(1, {}, "simulator")
     finally:
         hosts.close()
     assert not set(hosts.namespaces) & set(_netns())

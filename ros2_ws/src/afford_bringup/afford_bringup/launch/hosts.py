@@ -91,6 +91,7 @@ class SimulatedHosts:
         a, b = 100 + pid % 100, (pid // 100) % 250
         self.addresses = [f"10.{a}.{b}.{i + 1}" for i in range(k)]
         self.profiles = [Path(run_dir) / f"fastdds_host{i}.xml" for i in range(k)]
+        self.simulator_profile = Path(run_dir) / "fastdds_host0_simulator.xml"  # the simulator's, on host 0
         self._made: list[tuple[str, ...]] = []
         try:
             self._make()
@@ -118,8 +119,16 @@ class SimulatedHosts:
             if self.discovery == "multicast":  # without the route, multicast is unreachable: a network without it
                 _ip("route", "add", "224.0.0.0/4", "dev", "eth0", ns=ns)
             self.profiles[i].write_text(self._profile(address))
+        self.simulator_profile.write_text(self._profile(self.addresses[0], readers_multicast=False))
 
-    def _profile(self, address: str) -> str:
+    def _profile(self, address: str, readers_multicast: bool = True) -> str:
+        """The DDS profile of a process at `address`. Its readers listen on the multicast
+        data group where discovery is by multicast, so that what the simulator sends to
+        every host (poses, targets, clock) goes once to the group; except the simulator's
+        readers: what it reads (every robot's commands) has it for only reader, and in the
+        group every host's participant would take each command off its socket and match
+        it against its 200 readers before dropping it (the robots' commands were half the
+        group's samples; measured in docs/scale.md)."""
         peers = ""
         if self.discovery == "peers":
             locators = "".join(
@@ -127,7 +136,7 @@ class SimulatedHosts:
             )  # fmt: skip
             peers = f"<initialPeersList>{locators}</initialPeersList>"
         multicast = ""
-        if self.discovery == "multicast":
+        if self.discovery == "multicast" and readers_multicast:
             multicast = f"""
       <multicastLocatorList><locator><udpv4><address>{DATA_GROUP}</address></udpv4></locator></multicastLocatorList>"""
         return f"""<?xml version="1.0" encoding="UTF-8" ?>
@@ -164,10 +173,13 @@ class SimulatedHosts:
 </dds>
 """
 
-    def environment(self, k: int, base: dict[str, str]) -> dict[str, str]:
-        """The environment of a process on host k: its DDS profile, discovery beyond localhost."""
+    def environment(self, k: int, base: dict[str, str], role: str = "robots") -> dict[str, str]:
+        """The environment of a process on host k: its DDS profile, discovery beyond
+        localhost; `role` "simulator" (on host 0) for the simulator's profile."""
+        if role not in ("robots", "simulator") or (role == "simulator" and k != 0):
+            raise ValueError(f"role: expected robots, or simulator on host 0, got {role!r} on host {k}")
         env = dict(base)
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(self.profiles[k])
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(self.simulator_profile if role == "simulator" else self.profiles[k])
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
         env.pop("ROS_STATIC_PEERS", None)
         env.pop("ROS_LOCALHOST_ONLY", None)

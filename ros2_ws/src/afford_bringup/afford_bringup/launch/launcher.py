@@ -170,6 +170,8 @@ def _run_processes(
     def on_host(name: str):
         return (hosts, host_of[name]) if hosts else None
 
+    sim_host = (hosts, 0, "simulator") if hosts else None  # (a restarted one too)
+
     def start_robot(name: str) -> None:
         starts[name] = starts.get(name, -1) + 1
         log = name if not starts[name] else f"{name}.{starts[name]}"  # a restart logs anew
@@ -187,7 +189,7 @@ def _run_processes(
     aliases: set[str] = set()
     watch = _TickWatch(names) if plan.actions else None
     try:
-        procs.start_module("sim", "sim_node.sim_node", ros_args, host=(hosts, 0) if hosts else None)
+        procs.start_module("sim", "sim_node.sim_node", ros_args, host=sim_host)
         if config.robots_per_process > 1:
             for group in groups:
                 start_container(group)
@@ -218,7 +220,7 @@ def _run_processes(
                     start_robot(a.who)
                     reported.discard(a.who)
                 elif a.do == "restart_sim":
-                    procs.start_module("sim.1", "sim_node.sim_node", ros_args)
+                    procs.start_module("sim.1", "sim_node.sim_node", ros_args, host=sim_host)
                     procs.procs["sim"] = procs.procs["sim.1"]
                 plan.applied.append([tick, a.do, a.who, round(time.monotonic() - started, 3)])
             for name, p in procs.procs.items():

@@ -107,9 +107,9 @@ class NodeProcesses:
         self, name: str, module: str, args: list[str], host=None, env: dict | None = None,
     ) -> subprocess.Popen | ForkedProcess:  # fmt: skip
         """`python -m module args`, in `env` (default: the processes'); on a simulated host,
-        `host` = (SimulatedHosts, k)."""
+        `host` = (SimulatedHosts, k) or (SimulatedHosts, k, role) (SimulatedHosts.environment)."""
         env = env or self.env
-        env = env if host is None else host[0].environment(host[1], env)
+        env = env if host is None else host[0].environment(host[1], env, *host[2:])
         if self.fork:
             log = None if self.verbose else self.log_dir / f"{name}.log"
             try:
