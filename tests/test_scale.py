@@ -348,7 +348,7 @@ def test_bench_scale_reports_every_size_and_mode(tmp_path, ros_env):
         assert r["discovery"] == "multicast"
         assert r["lockstep_ticks_per_s"] > 0 and 0 <= r["missed_share"] <= 1
         assert 0 < r["latency_ms_p50"] <= r["latency_ms_p99"]
-        assert r["cpu_s_per_tick"] > 0 and r["pss_mb"] > 50 and r["startup_s"] > 0
+        assert r["cpu_s_per_tick"] > 0 and r["pss_mb"] > 50 and r["startup_s"] > 0 and r["machine_ms"] > 0
         # every pose goes at least to its robot and to each process that hosts a teammate
         assert r["messages_per_tick"] >= 2 * r["robots"]
     by = {(r["robots"], r["mode"]): r for r in rows}

@@ -8,7 +8,10 @@ achieved rate, messages and CPU per tick, memory, start-up); the realtime one fi
 that a size whose episode does not finish still has its memory in the row. CPU and memory are sampled
 from /proc over the launcher and every process it started (process_sampler); CPU per
 tick is taken over the realtime episode's window only (start-up excluded), memory is
-the peak PSS summed over the processes.
+the peak PSS summed over the processes. Before each row it times a fixed piece of work,
+Algorithm 1 for a container's 25 egos of a 100-robot team on one thread (`machine_ms`):
+this machine's speed drifts by half between sittings, and a row is comparable with
+another sitting's at a like value only.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def run(args) -> dict:
     check_out(args.png, "--png")
     rows = []
     header = (f"{'robots':>6} {'mode':>14} {'policy':>10} {'lock t/s':>8} {'rt Hz':>6} {'missed':>7} {'p50 ms':>7}"
-              f" {'p99 ms':>7} {'msg/tick':>8} {'cpu s/t':>7} {'PSS MB':>7} {'start s':>7}")  # fmt: skip
+              f" {'p99 ms':>7} {'msg/tick':>8} {'cpu s/t':>7} {'PSS MB':>7} {'start s':>7} {'mach ms':>7}")  # fmt: skip
     print(header, flush=True)
     checkpoint = Path(args.checkpoint).resolve()
     if "mappo" in args.policies and not checkpoint.is_file():
@@ -66,8 +69,9 @@ def run(args) -> dict:
                 rows.append({"robots": n, "mode": mode, "skipped": why})
                 continue
             for policy in args.policies:
+                speed = machine_ms()
                 try:
-                    row = measure(n, mode, policy, args, checkpoint)
+                    row = {**measure(n, mode, policy, args, checkpoint), "machine_ms": speed}
                 except (AffordError, _Failed) as exc:  # a size past what this mode can play: say so, go on
                     row = {"robots": n, "mode": mode, "policy": policy, "failed": str(exc).splitlines()[0],
                            **getattr(exc, "measured", {})}  # fmt: skip
@@ -202,7 +206,32 @@ def _line(r: dict) -> str:
         f"{r['robots']:>6} {r['mode']:>14} {r['policy']:>10} {f(r['lockstep_ticks_per_s'], '8.1f')} {f(r['realtime_hz'], '6.2f')}"
         f" {100 * r['missed_share']:>6.2f}% {f(r['latency_ms_p50'], '7.1f')} {f(r['latency_ms_p99'], '7.1f')}"
         f" {r['messages_per_tick']:>8.0f} {r['cpu_s_per_tick']:>7.3f} {r['pss_mb']:>7.0f} {r['startup_s']:>7.1f}"
+        f" {r['machine_ms']:>7.2f}"
     )
+
+
+def machine_ms() -> float:
+    """This machine's speed now: milliseconds of Algorithm 1 for 25 egos of a 100-robot
+    team and 200 targets (what a container of the hosts mode computes a tick), one thread,
+    the best of 5 rounds of 20 calls."""
+    import timeit
+
+    import torch
+
+    from policies.affordance import affordance
+
+    g = torch.Generator().manual_seed(0)
+    inputs = (torch.rand(1, 100, 2, generator=g) * 2 - 1, torch.rand(1, 100, generator=g) + 0.1,
+              torch.rand(1, 200, 2, generator=g) * 2 - 1, torch.rand(1, 200, generator=g) * 0.9 + 0.05,
+              torch.zeros(1, 200, dtype=torch.bool))  # fmt: skip
+    egos = torch.arange(25)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        best = min(timeit.repeat(lambda: affordance(*inputs, egos=egos), number=20, repeat=5)) / 20
+    finally:
+        torch.set_num_threads(threads)
+    return round(1000 * best, 2)
 
 
 def _mem_available_mb() -> float:
