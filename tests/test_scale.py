@@ -3,6 +3,7 @@ team hub), component containers, and `afford bench scale`."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -110,6 +111,45 @@ def test_decisions_of_one_teams_robots_together_are_each_robots_own_bit_for_bit(
             for part in ("ego", "targets", "mates"):
                 assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
     assert not _one_team(stack_views([random_view(9, 14, 1), random_view(9, 14, 2)]))
+
+
+def _with_own_row(view: TeamView, ego: int, seed: int) -> TeamView:
+    """The view as robot `ego` has it when it answers from a predicted pose: its own row
+    moved, and a target it will have visited on the way marked."""
+    g = torch.Generator().manual_seed(seed)
+    positions, visited = view.positions.clone(), view.visited.clone()
+    positions[0, ego] += 0.05 * torch.randn(2, generator=g)
+    visited[0, int(torch.randint(visited.shape[1], (1,), generator=g))] = True
+    return dataclasses.replace(view, positions=positions, visited=visited)
+
+
+@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
+def test_decisions_of_robots_that_predict_their_own_poses_together_are_each_ones_own(policy):
+    """Robots of a container that fall behind answer from their predicted poses
+    (dead_reckoning.py): their stacked views hold one team except each one's own row and
+    visited flags, and Algorithm 1 is computed with the teammates' tensors once
+    (base._one_team_but_egos): the same actions and affordances, bit for bit, as each
+    robot's batch-1 decision."""
+    from policies.base import _one_team, _one_team_but_egos, team_affordance
+
+    p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
+    for seed in range(12):
+        egos = [(5 * k + seed) % 9 for k in range(6)]
+
+        def views():  # fresh: no shared cache
+            return [_with_own_row(random_view(9, 14, seed), e, 100 * seed + k) for k, e in enumerate(egos)]
+
+        alone = [p.act_one(v, e) for v, e in zip(views(), egos)]
+        alone_aff = torch.cat([team_affordance(v, ego=torch.tensor([e]))[:, 0] for v, e in zip(views(), egos)])
+        stacked = stack_views(views())
+        assert not _one_team(stacked) and _one_team_but_egos(stacked, torch.tensor(egos)) is not None
+        assert p.act_rows(stacked, torch.tensor(egos)).tolist() == alone
+        assert torch.equal(team_affordance(stack_views(views()), ego=torch.tensor(egos))[:, 0], alone_aff)
+    # a teammate's row that differs in another robot's view is not one team
+    other = [random_view(9, 14, 1), random_view(9, 14, 1)]
+    other[1] = _with_own_row(other[1], 4, 0)
+    assert _one_team_but_egos(stack_views(other), torch.tensor([0, 1])) is None
+    assert _one_team_but_egos(stack_views(other), torch.tensor([0, 4])) is not None
 
 
 def test_poses_read_in_place_equal_the_deserialized_ones():

@@ -40,6 +40,7 @@ def affordance(
     delta: float = DELTA,
     distances: torch.Tensor | None = None,
     egos: torch.Tensor | None = None,
+    own: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Affordance vectors of every robot: [B, N, M], row i is ego i's (normalised) vector.
 
@@ -49,6 +50,10 @@ def affordance(
     (row indices): only those robots' vectors, [B, K, M], the same numbers as their rows
     of the full result at O(K N M) instead of O(N^2 M) (a robot node needs its own only);
     [B, K]: rows per environment (the batch-1 views of several robot nodes, stacked).
+    `own` (with `egos` [K]): what each ego knows of itself where that differs from the
+    team's rows, (distances [B, K, M], capabilities [B, K], visited [B, K, M]): several
+    robot nodes that hear one team but each its own predicted pose (dead reckoning) and
+    the targets it will have visited; the team's rows serve as its teammates.
     """
     if distances is None:
         distances = euclidean(positions, target_positions)
@@ -67,6 +72,9 @@ def affordance(
         rows = egos.unsqueeze(-1).expand(-1, -1, beta.shape[-1])  # [B, K, M]
         beta_e, dist_e, able_e = beta.gather(1, rows), distances.gather(1, rows), able.gather(1, rows)
         itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, m, 1]
+    if own is not None:
+        dist_e, cap_e, visited_e = own
+        beta_e, able_e = cap_e.unsqueeze(-1) / req, cap_e.unsqueeze(-1) >= req
     base = beta_e / dist_e.clamp(min=delta)  # lines 11-15
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M]: (d_m / rho) * (beta_i / beta_m)
@@ -87,7 +95,7 @@ def affordance(
     factor.mul_(1.0 - mine).add_(mine)
     alpha = base * factor.prod(dim=2)
 
-    open_ = able_e & ~visited.unsqueeze(1)
+    open_ = able_e & ~(visited.unsqueeze(1) if own is None else visited_e)
     alpha = torch.where(open_, alpha, torch.zeros_like(alpha))
     redo = _out_of_range(alpha, open_)
     if redo is not None:  # those rows: the same factors multiplied as a sum of their logs

@@ -22,6 +22,7 @@ from typing import ClassVar
 
 import torch
 
+from sim_node.dynamics import euclidean as euclidean_of
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO, affordance
@@ -131,6 +132,10 @@ def team_affordance(
         # rows from one environment with several egos, which reads the teammates' tensors
         # once instead of once a view (the same numbers; 9.6 ms against 18.3 at 25 x 100 x 200).
         one = per_env and _one_team(view)
+        team = _one_team_but_egos(view, ego) if per_env and not one else None
+        if team is not None:
+            cache[key] = _egos_of_one_team(view, ego, team, rho, delta, euclidean)
+            return cache[key]
         env = slice(0, 1) if one else slice(None)
         distances = None
         if not euclidean:
@@ -148,6 +153,48 @@ def team_affordance(
         )
         cache[key] = rows.transpose(0, 1) if one else rows  # [1, K, M] -> [K, 1, M]
     return cache[key]
+
+
+def _one_team_but_egos(view: TeamView, ego: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(positions [1, N, 2], capabilities [1, N]) of the team every environment holds
+    except in its own ego's row (robot nodes that answer from a predicted pose, each
+    with the targets it will have visited on the way: dead_reckoning.py), or None."""
+    b = view.positions.shape[0]
+    if b < 2 or len(set(ego.tolist())) < b:
+        return None
+    if not all(bool((t == t[:1]).all()) for t in (view.target_positions, view.requirements)):
+        return None
+    envs = torch.arange(b)
+    team = []
+    for t in (view.positions, view.capabilities):
+        common = t[0].clone()
+        common[ego[0]] = t[1, ego[0]]  # ego 0's row as a teammate hears it (the egos differ)
+        same = (t == common) if t.dim() == 2 else (t == common).all(-1)  # [B, N]
+        same[envs, ego] = True
+        if not bool(same.all()):
+            return None
+        team.append(common.unsqueeze(0))
+    return team[0], team[1]
+
+
+def _egos_of_one_team(view: TeamView, ego: torch.Tensor, team, rho: float, delta: float, euclidean: bool) -> torch.Tensor:
+    """team_affordance's rows [K, 1, M] for egos that hear one team (_one_team_but_egos):
+    the teammates' tensors computed once, each ego with its own pose, capability and
+    visited flags (the same numbers as each environment's own)."""
+    positions, capabilities = team
+    envs = torch.arange(len(ego))
+    targets = view.target_positions[:1]
+    distance = euclidean_of if euclidean else view.dynamics.distances
+    own = (
+        distance(view.positions[envs, ego].unsqueeze(0), targets),
+        view.capabilities[envs, ego].unsqueeze(0),
+        view.visited.unsqueeze(0),
+    )  # fmt: skip
+    rows = affordance(
+        positions, capabilities, targets, view.requirements[:1], view.visited[:1], rho=rho * view.dynamics.rho_scale,
+        delta=delta, distances=distance(positions, targets), egos=ego, own=own,
+    )  # fmt: skip
+    return rows.transpose(0, 1)
 
 
 def _one_team(view: TeamView) -> bool:
