@@ -136,7 +136,7 @@ def test_decisions_of_robots_that_predict_their_own_poses_together_are_each_ones
     for seed in range(12):
         egos = [(5 * k + seed) % 9 for k in range(6)]
 
-        def views():  # fresh: no shared cache
+        def views(seed=seed, egos=egos):  # fresh: no shared cache
             return [_with_own_row(random_view(9, 14, seed), e, 100 * seed + k) for k, e in enumerate(egos)]
 
         alone = [p.act_one(v, e) for v, e in zip(views(), egos)]
