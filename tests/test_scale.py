@@ -295,6 +295,41 @@ def test_a_container_does_not_decide_for_a_tick_that_is_over(ros_env):
         rclpy.shutdown()
 
 
+def test_a_containers_robots_on_sim_time_share_one_clock_subscription(ros_env):
+    """Robot nodes on sim time in a container take /clock through the hub: one subscription
+    for the process (not one a robot), and every robot's clock reads the simulator's
+    time; a robot that leaves is no longer set."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    import afford_nodes.team_hub as team_hub
+    from afford_nodes.robot_node import RobotNode
+    from sim_node import topics
+
+    rclpy.init(args=[])
+    try:
+        hub = team_hub.TeamHub()
+        overrides = [Parameter("capability", value=0.5), Parameter("use_sim_time", value=True)]
+        robots = [RobotNode(hub=hub, namespace=f"/robot_{k}", parameter_overrides=overrides) for k in range(3)]
+        on_wall = RobotNode(hub=hub, namespace="/robot_3", parameter_overrides=overrides[:1])
+        subs = [s for node in [hub.node, *robots, on_wall] for s in node.subscriptions if s.topic_name == topics.CLOCK.path()]
+        assert len(subs) == 1 and subs[0] in hub.node.subscriptions
+        hub._on_clock(ClockMsg(clock=messages.tick_stamp(42)))
+        stamp = messages.tick_stamp(42)
+        assert all(r.get_clock().now().nanoseconds == stamp.sec * 10**9 + stamp.nanosec for r in robots)
+        assert on_wall.get_clock().now().nanoseconds > 10**18  # its own, the wall clock's
+        robots[0].destroy_node()
+        assert hub._on_sim_time == set(robots[1:])
+        later = messages.tick_stamp(43)
+        hub._on_clock(ClockMsg(clock=later))
+        assert all(r.get_clock().now().nanoseconds == later.sec * 10**9 + later.nanosec for r in robots[1:])
+        for node in [*robots[1:], on_wall, hub.node]:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_env, monkeypatch):
     """In a container the hub reads a teammate's pose once and sets it into each robot's
     model; whether the robots are ready is asked once the burst is in (the settle timer),

@@ -41,7 +41,9 @@ import time
 
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 
 from sim_node import messages, ros_io, topics
@@ -75,18 +77,43 @@ class TeamHub:
         self._fanning_out = 0  # fan-outs under way (a callback may subscribe, and a latched message fan out)
         self._acting: list[tuple] = []  # (robot, tick): robots the fan-out under way made ready to act
         self._due: list[Decision] = []  # their decisions, to take together
+        self._on_sim_time: set = set()  # robot nodes whose clocks the hub's /clock sets
+        self._clock_sub = None
 
     def _say_over(self) -> None:
         if self.over:
             self.node.get_logger().info(f"{self.over} decisions not taken: they would have answered a tick that was over")
 
     def join(self, robot) -> None:
-        """A robot node of this process: its teammates are looked for with the others'."""
+        """A robot node of this process: its teammates are looked for with the others', and
+        on sim time its clock is set from the hub's /clock subscription."""
         self._robots.append(robot)
+        self._take_clock(robot)
 
     def leave(self, robot) -> None:
         if robot in self._robots:
             self._robots.remove(robot)
+        self._on_sim_time.discard(robot)
+
+    def _take_clock(self, robot) -> None:
+        """Each robot node on sim time (use_sim_time, as the launcher sets it) subscribed to
+        /clock for its own clock: in a container of 25, every tick's clock came in 25 times,
+        and at 100 robots the simulator's /clock writer had 100 readers. Its own time source's
+        subscription goes (rclpy's, `Node._time_source`: no public handle), its clock stays
+        on ROS time and is set from the hub's one subscription, as that time source would."""
+        source = robot._time_source
+        if not source.ros_time_is_active:
+            return
+        source.detach_node()  # (its parameter callback stays: use_sim_time set later still turns the clock)
+        self._on_sim_time.add(robot)
+        if self._clock_sub is None:
+            qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # the time source's own
+            self._clock_sub = self.node.create_subscription(ClockMsg, topics.CLOCK.path(), self._on_clock, qos)
+
+    def _on_clock(self, msg) -> None:
+        now = Time.from_msg(msg.clock)
+        for robot in self._on_sim_time:
+            robot.get_clock().set_ros_time_override(now)
 
     def refresh(self) -> None:
         now = time.monotonic()  # one round: every robot takes the same graph answer

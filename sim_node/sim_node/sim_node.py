@@ -377,7 +377,10 @@ class SimNode(Node):
         self._scenario = self._scenarios[self._episode]
         self._world = make_world([self._scenario])
         n = len(self._names)
-        self._commands = torch.zeros(1, n, 2)
+        # a tick's commands, written through numpy (a torch element write costs 10 us, 200 a
+        # tick at 100 robots: a tenth of the simulator) into the tensor the world steps with
+        self._command_rows = np.zeros((1, n, 2), dtype=np.float32)
+        self._commands = torch.from_numpy(self._command_rows)
         self._answered = [False] * n
         self._awaited = [True] * n
         # in a row; a robot that joins later is not awaited until it answers
@@ -466,7 +469,7 @@ class SimNode(Node):
         if self._missed[i] >= self._max_missed:
             self._robot_event(i, "joined" if self._names[i] in self._late and not self._has_events(i) else "back")
         self._missed[i] = 0
-        self._commands[0, i, 0], self._commands[0, i, 1] = vx, vy
+        self._command_rows[0, i] = vx, vy
         self._answered[i] = True
         if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
