@@ -6,7 +6,9 @@ bridge and its ports carry no address (IPv4 none given, IPv6 link-local turned o
 other port: a packet sent in a host namespace can only reach the other host namespaces,
 never this machine's own interfaces. Each host's DDS is bound to its eth0 by a Fast DDS
 profile written for it (UDPv4 only: no shared memory between hosts, no data sharing), with
-multicast discovery on the bridge or, where `discovery="peers"`, unicast to every host's
+multicast discovery and user data on the bridge (the simulator's process a profile of
+its own, its readers off the data group: what it reads has it for only reader) or, where
+`discovery="peers"`, unicast to every host's
 address (what a network without multicast needs; ROS_STATIC_PEERS does the same for real
 machines, README), or where `discovery="server"` a discovery server on host 0 (the
 launcher starts it: discovery_server.py), again without multicast.
