@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,10 @@ class Teammate:
     x: float = 0.0
     y: float = 0.0
     bound: float = math.inf  # evidence: its true capability is below this
+    key: tuple = field(init=False, repr=False, compare=False)  # natural_key(name), for team order
+
+    def __post_init__(self) -> None:
+        self.key = natural_key(self.name)
 
     def last_tick(self) -> int:
         return self.pose_tick if self.pose_tick is not None else self.seen_at

@@ -63,7 +63,7 @@ def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]
     egos, names_of = [], []
     for k, h in enumerate(robots):
         mates = h.mates
-        keys = [natural_key(m.name) for m in mates]
+        keys = [m.key for m in mates]
         if any(a > b for a, b in zip(keys, keys[1:])):
             order = sorted(range(len(mates)), key=keys.__getitem__)
             mates, keys = [mates[i] for i in order], [keys[i] for i in order]
@@ -71,7 +71,7 @@ def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]
         flat = [v for m in mates for v in (m.x, m.y)]
         flat[2 * row : 2 * row] = h.pose[1:]
         xy[k] = np.array(flat).reshape(n, 2)
-        believed = [m.believed for m in mates]
+        believed = [c if c is None or c <= b else b for c, b in ((m.capability, m.bound) for m in mates)]  # Teammate.believed
         believed.insert(row, h.capability)
         capabilities[k] = believed
         names = [m.name for m in mates]
