@@ -142,7 +142,7 @@ class TeamModel:
     def members(self, tick: int) -> list[Teammate]:
         """Teammates in the team at `tick`, in team order (without the ego)."""
         if self._sorted is None:  # (sorted once, not at every decision)
-            self._sorted = tuple(sorted(self.mates.values(), key=lambda m: natural_key(m.name)))
+            self._sorted = tuple(sorted(self.mates.values(), key=lambda m: m.key))
         return [
             m
             for m in self._sorted

@@ -377,10 +377,9 @@ class SimNode(Node):
         self._scenario = self._scenarios[self._episode]
         self._world = make_world([self._scenario])
         n = len(self._names)
-        # a tick's commands, written through numpy (a torch element write costs 10 us, 200 a
-        # tick at 100 robots: a tenth of the simulator) into the tensor the world steps with
-        self._command_rows = np.zeros((1, n, 2), dtype=np.float32)
-        self._commands = torch.from_numpy(self._command_rows)
+        # a tick's commands, in numpy: a torch element write costs 10 us, 200 a tick at 100
+        # robots (a tenth of the simulator)
+        self._commands = np.zeros((1, n, 2), dtype=np.float32)
         self._answered = [False] * n
         self._awaited = [True] * n
         # in a row; a robot that joins later is not awaited until it answers
@@ -429,7 +428,7 @@ class SimNode(Node):
             first = tick >= self._radio.delay_ticks  # no answer can have come through the delay yet
             self._awaited = [first and self._missed[i] < self._max_missed for i in range(n)]
             self._answered = [False] * n
-            self._commands.zero_()
+            self._commands.fill(0.0)
             if any(self._awaited):
                 self._deadline_timer.reset()
             else:
@@ -469,7 +468,7 @@ class SimNode(Node):
         if self._missed[i] >= self._max_missed:
             self._robot_event(i, "joined" if self._names[i] in self._late and not self._has_events(i) else "back")
         self._missed[i] = 0
-        self._command_rows[0, i] = vx, vy
+        self._commands[0, i] = vx, vy
         self._answered[i] = True
         if self._mode == "lockstep" and all(got or not wait for got, wait in zip(self._answered, self._awaited)):
             self._deadline_timer.cancel()
@@ -572,10 +571,10 @@ class SimNode(Node):
     def _advance(self) -> None:
         """Step once and publish the new tick (the final state too, for viewers and
         recorders); the next step waits for its commands (lockstep) or the rate timer."""
-        self._world.step(self._commands.clone())
+        self._world.step(torch.from_numpy(self._commands.copy()))
         if self._mode != "lockstep":  # before publishing: that releases commands an injected delay held
             self._answered = [False] * len(self._names)
-            self._commands.zero_()
+            self._commands.fill(0.0)
         self._publish_tick()
         if bool(self._world.done[0]):
             self._finish_episode()

@@ -1,7 +1,8 @@
 """What /clock costs a container: 25 nodes on sim time each with its own /clock
-subscription (rclpy's time source), against one subscription that sets the 25 clocks (what
-the team hub does, team_hub._take_clock). CPU of the process per clock message, published
-from a node of the same process and spun 20 ms after each (the idle spin is counted in both).
+subscription (rclpy's time source), against a team hub that takes their clocks
+(team_hub.TeamHub._take_clock: one subscription, the 25 clocks set from it). CPU of the
+process per clock message, published from a node of the same process and spun 20 ms after
+each (the idle spin, and the hub's own timers, are counted).
 
     python -m afford_bringup.bench.clock_fanout [--nodes 25] [--messages 400]
 
@@ -20,28 +21,23 @@ def measure(shared: bool, nodes: int, messages: int) -> float:
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.time import Time
     from rosgraph_msgs.msg import Clock
 
+    from afford_nodes.team_hub import TeamHub
+
     rclpy.init()
     try:
-        robots = [Node(f"clock_fanout_{k}", parameter_overrides=[Parameter("use_sim_time", value=not shared)]) for k in range(nodes)]
-        hub = Node("clock_fanout_hub")
-        clocks = [r.get_clock() for r in robots]
-
-        def set_all(msg) -> None:
-            now = Time.from_msg(msg.clock)
-            for clock in clocks:
-                clock.set_ros_time_override(now)
-
+        sim_time = [Parameter("use_sim_time", value=True)]
+        robots = [Node(f"clock_fanout_{k}", parameter_overrides=sim_time) for k in range(nodes)]
+        hub = TeamHub()
         if shared:
-            for clock in clocks:
-                clock._set_ros_time_is_active(True)  # as their time sources had set them
-            hub.create_subscription(Clock, "/clock", set_all, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        pub = hub.create_publisher(Clock, "/clock", 1)
+            for robot in robots:
+                hub._take_clock(robot)  # what TeamHub.join does for a robot node on sim time
+        clocks = [r.get_clock() for r in robots]
+        pub = hub.node.create_publisher(Clock, "/clock", 1)
         executor = EventsExecutor()
-        for node in [*robots, hub]:
+        for node in [*robots, hub.node]:
             executor.add_node(node)
         deadline = time.monotonic() + 5
         while pub.get_subscription_count() < (1 if shared else nodes) and time.monotonic() < deadline:
@@ -55,7 +51,7 @@ def measure(shared: bool, nodes: int, messages: int) -> float:
         took = time.process_time() - start
         if any(c.now().nanoseconds != (messages - 1) * 10**9 for c in clocks):
             raise RuntimeError("a clock did not take the last message")
-        for node in [*robots, hub]:
+        for node in [*robots, hub.node]:
             node.destroy_node()
         return 1000 * took / messages
     finally:
