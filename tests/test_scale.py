@@ -381,6 +381,10 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         assert answered == [] and hub._settling
         assert [r.model.mates["robot_3"].pose_tick for r in robots[:3]] == [0, 0, 0]
         assert robots[3].model.mates["robot_0"].pose_tick is None  # its radio holds its copy a tick
+        # the three share one team table, into which each pose was set once; robot_3 has its own
+        table = robots[0].model.table
+        assert robots[1].model.table is table and robots[2].model.table is table and robots[3].model.table is not table
+        assert table.poses == 4 and robots[3].model.table.poses == 0
         hub._settle()
         assert sorted(answered) == ["robot_0", "robot_1", "robot_2"] and batches == [3]
         assert not hub._settling

@@ -109,6 +109,119 @@ def test_evidence_lowers_the_belief_of_a_mate_that_stands_on_a_target_it_claims(
     assert [name for name, _ in other.observe(targets, 0.05)] == ["robot_1", "robot_4"]  # robot_4 on target 2, new here
 
 
+def _shared(egos, names, stale_ticks=3):
+    from afford_nodes.teammates import TeamTable
+
+    table = TeamTable()
+    models = [TeamModel(ego, stale_ticks=stale_ticks, table=table) for ego in egos]
+    for m in models:
+        for n in names:
+            m.discover(n, 0)
+            m.set_capability(n, 0.5)
+    return table, models
+
+
+def test_robots_sharing_a_team_table_each_see_the_teammates_they_found_never_themselves():
+    """A container's robots share one table of teammates (a pose set once is everyone's),
+    but each sees only the teammates it discovered, without itself, and forgetting one is
+    its own: the table lets go of a teammate when no robot holds it."""
+    table, (a, b) = _shared(["robot_0", "robot_1"], ["robot_0", "robot_1", "robot_2"])
+    assert sorted(a.mates) == ["robot_1", "robot_2"] and sorted(b.mates) == ["robot_0", "robot_2"]
+    for name, x in [("robot_0", 0.1), ("robot_1", 0.2), ("robot_2", 0.3)]:
+        table.set_pose(name, 0, x, 0.0)
+    assert [m.name for m in a.members(0)] == ["robot_1", "robot_2"] and [m.name for m in b.members(0)] == ["robot_0", "robot_2"]
+    assert a.members(0).shared is b.members(0).shared and (a.members(0).row, b.members(0).row) == (0, 1)
+    assert not a.waits(0) and not b.waits(0)
+    a.forget("robot_2")
+    assert list(a.mates) == ["robot_1"] and "robot_2" in b.mates and [m.name for m in a.members(0)] == ["robot_1"]
+    b.forget("robot_2")
+    assert "robot_2" not in table.mates
+    table.set_pose("robot_2", 1, 0.0, 0.0)  # a late pose of a teammate nobody holds
+    assert "robot_2" not in table.mates and a.waiting_for(1) == ["robot_1"]
+
+
+def test_a_robot_sharing_a_table_resumes_its_wait_only_while_the_poses_are_of_its_tick():
+    """waits() resumes its scan where it stopped; with the table shared, a pose that another
+    robot's message brought still makes a teammate done at the old tick awaited again."""
+    table, (a, b) = _shared(["robot_0", "robot_1"], ["robot_0", "robot_1", "robot_2", "robot_3"])
+    table.set_pose("robot_3", 3, 0.0, 0.0)
+    for name in ("robot_0", "robot_1", "robot_2"):
+        table.set_pose(name, 4, 0.0, 0.0)
+    assert a.waits(4) and a.waiting_for(4) == ["robot_3"] and a._scan[1] == 2  # robot_1, robot_2 done
+    table.set_pose("robot_3", 4, 0.0, 0.0)
+    assert not a.waits(4) and not b.waits(4)
+    table.set_pose("robot_2", 5, 0.0, 0.0)  # a pose of the next tick: robot_2 is awaited at 4 again
+    assert a.waits(4) and a.waiting_for(4) == ["robot_2"]
+    assert b.waits(5) and sorted(b.waiting_for(5)) == ["robot_0", "robot_3"]
+
+
+def test_evidence_is_weighed_once_per_message_for_a_shared_table_and_told_to_each_robot():
+    """The table weighs a targets message once (again only when a pose, a capability or a
+    teammate changed); every robot is told of each belief lowered once, not of its own."""
+    import numpy as np
+
+    import afford_nodes.teammates as teammates
+    from sim_node.messages import Targets
+
+    table, (a, b) = _shared(["robot_0", "robot_1"], ["robot_0", "robot_1", "robot_2"])
+    for name in ("robot_0", "robot_1", "robot_2"):
+        table.set_pose(name, 4, 0.0, 0.0)
+    table.set_pose("robot_2", 4, 0.9, 0.9)
+    targets = Targets(4, np.array([[0.0, 0.01], [0.9, 0.9]], np.float32), np.array([0.4, 0.9], np.float32),
+                      np.array([False, False]), np.array([-1, -1]))  # fmt: skip
+    asked = []
+    real = teammates._closest_targets
+    teammates._closest_targets = lambda t, p: (asked.append(len(p)), real(t, p))[1]
+    try:
+        assert [n for n, _ in a.observe(targets, 0.05)] == ["robot_1"]  # robot_0 itself on target 0: not told
+        assert [n for n, _ in b.observe(targets, 0.05)] == ["robot_0"]
+        assert a.observe(targets, 0.05) == [] and b.observe(targets, 0.05) == [] and asked == [3]
+        table.set_capability("robot_2", 0.95)  # robot_2 now claims target 1, on which it stands
+        assert [n for n, _ in a.observe(targets, 0.05)] == [n for n, _ in b.observe(targets, 0.05)] == ["robot_2"]
+        assert asked == [3, 3]
+    finally:
+        teammates._closest_targets = real
+    assert a.mates["robot_2"] is b.mates["robot_2"] and a.mates["robot_2"].believed < 0.9
+
+
+def test_views_of_robots_sharing_a_table_equal_the_views_from_their_own_models():
+    """team_views builds the rows of robots whose members come from one table once
+    (teammates.Members): the same view, rows and names as from a model of each one's own."""
+    import numpy as np
+    import torch
+
+    from afford_nodes.view import Heard, team_views
+    from sim_node.messages import Targets
+
+    rng = np.random.default_rng(3)
+    names = [f"robot_{i}" for i in (0, 1, 2, 5, 10, 11)]
+    egos = ["robot_10", "robot_1", "robot_2"]
+    caps = {n: float(rng.random()) for n in names}
+    poses = {n: (float(rng.random()), float(rng.random())) for n in names}
+    table, shared = _shared(egos, names)
+    own = [TeamModel(ego) for ego in egos]
+    for m in own:
+        for n in names:
+            m.discover(n, 0)
+    for models in (shared, own):
+        for m in models:
+            for n in names:
+                m.set_capability(n, caps[n])
+                m.set_pose(n, 2, *poses[n])
+    table.mates["robot_5"].bound = own[0].mates["robot_5"].bound = own[1].mates["robot_5"].bound = own[2].mates["robot_5"].bound = 0.01
+    targets = Targets(2, rng.random((4, 2)).astype(np.float32), rng.random(4).astype(np.float32), np.zeros(4, bool), -np.ones(4, int))
+    out = []
+    for models in (shared, own):
+        heard = [Heard(m.ego, 0.3 + k, (2, 0.1 * k, -0.2), (1, 0.0, 0.0), m.members(2), targets) for k, m in enumerate(models)]
+        out.append(team_views(heard))
+    (v1, rows1, names1), (v2, rows2, names2) = out
+    assert all(type(m.members(2)).__name__ == "Members" for m in shared)
+    assert rows1 == rows2 == [4, 1, 2] and names1 == names2
+    for field in ("positions", "prev_positions", "capabilities"):
+        assert torch.equal(getattr(v1, field), getattr(v2, field)), field
+    assert v1.capabilities[0, 3].item() == np.float32(0.01)
+
+
 def test_views_built_together_are_each_robots_own_stacked():
     """A container builds the views of the robots it decides together at once
     (view.team_views): each one's rows, names and numbers as its own team_view."""

@@ -75,7 +75,6 @@ class RobotNode(Node):
             opt.validate(self._value(opt.name), f"parameter {opt.name}")
         self._policy_name, self._policy = policy, self._build(policy, {})
         self._published_affordance = (self._value("rho"), self._value("delta"))
-        self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"))
         self._radio = Links(self._value("link_drop"), self._value("link_delay_ticks"), self._value("link_seed"), self.robot)
         self._now = 0
         self._pose_topic = topics.pose_topic(self._value("pose_reliability"))
@@ -83,6 +82,11 @@ class RobotNode(Node):
         self._evidence = self._value("evidence")
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
         self._roster = roster(self._value("teammates"))  # None: teammates from the graph
+        # In a container, robots whose teammates' poses the hub sets (no link fault) share
+        # one table of them with the robots that hear alike (team_hub.TeamHub.team_table).
+        shared = hub is not None and not self._radio.active
+        table = hub.team_table((self._evidence, self._roster, self._pose_topic.reader_qos)) if shared else None
+        self.model = TeamModel(self.robot, stale_ticks=self._value("stale_ticks"), table=table)
         if (said := discovery_server_warning(os.environ, listed=self._roster is not None)) is not None:
             self.get_logger().warning(said)
 

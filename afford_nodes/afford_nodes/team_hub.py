@@ -51,6 +51,7 @@ from sim_node import messages, ros_io, topics
 from .batched_decisions import Decision, decide_together
 from .dead_reckoning import reckon_together, weigh
 from .newest_tick import NewestTick
+from .teammates import TeamTable
 
 _names = itertools.count()
 
@@ -79,6 +80,13 @@ class TeamHub:
         self._due: list[Decision] = []  # their decisions, to take together
         self._on_sim_time: set = set()  # robot nodes whose clocks the hub's /clock sets
         self._clock_sub = None
+        self._tables: dict[tuple, TeamTable] = {}  # the team tables its robots share, by how they hear
+
+    def team_table(self, hearing: tuple) -> TeamTable:
+        """The team table of this process's robots that take teammates' poses through the
+        hub (no injected link fault) and hear alike (`hearing`: the settings that change
+        what a table holds: whether evidence lowers beliefs, the teammates listed)."""
+        return self._tables.setdefault(hearing, TeamTable())
 
     def _say_over(self) -> None:
         if self.over:
@@ -146,8 +154,9 @@ class TeamHub:
         return unsubscribe
 
     def take_poses(self, robot, name: str, qos):
-        """Teammate `name`'s poses into robot.model (teammates.TeamModel.set_pose), read
-        once for all robots of the process that take them; `robot` is asked whether it is
+        """Teammate `name`'s poses into robot.model's team table (teammates.TeamTable), read
+        once and set once into each table for all robots of the process that take them
+        (their models share the table of team_table()); `robot` is asked whether it is
         ready (robot.recheck()) once the messages queued with a pose are in (_settle). For
         a robot with no injected link fault (the radio would delay or drop each robot's
         copy on its own). Returns the function that stops it."""
@@ -156,11 +165,10 @@ class TeamHub:
         if takers is None:
             takers = self._poses[key] = _PoseTakers(name, key[0], self._settle_soon)
             takers.unsubscribe = self.subscribe(PoseStamped, key[0], takers, qos, raw=True)
-        takers.robots.append(robot)
+        takers.join(robot)
 
         def stop():
-            if robot in takers.robots:
-                takers.robots.remove(robot)
+            takers.leave(robot)
             if not takers.robots and self._poses.get(key) is takers:
                 del self._poses[key]
                 takers.unsubscribe()
@@ -235,7 +243,17 @@ class _PoseTakers:
     def __init__(self, name: str, topic: str, settle_soon):
         self.name, self.topic, self._settle_soon = name, topic, settle_soon
         self.robots: list = []
+        self._tables: tuple = ()  # their models' team tables, each once
         self.unsubscribe = None
+
+    def join(self, robot) -> None:
+        self.robots.append(robot)
+        self._tables = tuple({id(r.model.table): r.model.table for r in self.robots}.values())
+
+    def leave(self, robot) -> None:
+        if robot in self.robots:
+            self.robots.remove(robot)
+        self._tables = tuple({id(r.model.table): r.model.table for r in self.robots}.values())
 
     def __call__(self, data: bytes) -> None:
         try:
@@ -245,8 +263,8 @@ class _PoseTakers:
                 robot.dropped(self.topic, str(exc))
             return
         name = self.name
-        for robot in self.robots:
-            robot.model.set_pose(name, tick, x, y)
+        for table in self._tables:
+            table.set_pose(name, tick, x, y)
         self._settle_soon()
 
 

@@ -31,7 +31,7 @@ def natural_key(name: str) -> tuple:
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name))
 
 
-@dataclass
+@dataclass(eq=False)  # one object per teammate and table: equal is the same (and `in` a C loop)
 class Teammate:
     name: str
     seen_at: int  # the ego's tick when this teammate was discovered
@@ -53,70 +53,188 @@ class Teammate:
         return None if self.capability is None else min(self.capability, self.bound)
 
 
-class TeamModel:
-    def __init__(self, ego: str, stale_ticks: int = 3):
-        self.ego = ego
-        self.stale_ticks = stale_ticks
+class Members(tuple):
+    """members() of a robot whose team table the other robots of its process share: the
+    table's members in team order without the robot's own entry, which is row `row` of
+    `shared` (view.team_views then builds the rows of all of them once)."""
+
+    shared: tuple
+    row: int
+
+    def __new__(cls, shared: tuple, row: int):
+        self = super().__new__(cls, shared[:row] + shared[row + 1 :])
+        self.shared, self.row = shared, row
+        return self
+
+
+class TeamTable:
+    """The teammates' poses, capabilities and evidence as one process hears them: one for
+    each robot on its own, and one that the robot nodes of a container share when they hear
+    alike (team_hub.TeamHub.team_table). A container's 25 robots of a 100-robot team took
+    every teammate's pose into 25 models, weighed the evidence 25 times and listed the
+    team 25 times a tick (11.9 ms of a container's tick, measured): a pose is now set once,
+    the evidence weighed once per targets message and what changed, the team listed once.
+    Every robot still sees only the teammates it discovered (TeamModel), never itself."""
+
+    def __init__(self):
         self.mates: dict[str, Teammate] = {}
-        self._scan: tuple[int, int] | None = None  # (tick, k): waits(tick) found mates before the k-th done
-        self._order: tuple[Teammate, ...] | None = None  # the mates as waits() scans them, kept until one comes or goes
-        self._sorted: tuple[Teammate, ...] | None = None  # the mates in team order, kept until one comes or goes
+        self._holders: dict[str, int] = {}  # how many models hold each teammate
+        self.version = 0  # bumped when a teammate comes or goes, or an episode starts
+        self.poses = 0  # poses set
+        self.runs = 0  # poses set whose tick differs from the pose set before
+        self.run_tick: int | None = None
+        self.capabilities = 0  # capabilities changed
+        self._order: tuple[int, tuple] | None = None  # (version, the mates as waits() scans them)
+        self._sorted: tuple[int, tuple] | None = None  # (version, the mates in team order)
+        self._members: tuple | None = None  # (what they were listed for, the members)
+        self._weighed: tuple | None = None  # (targets, what else they were weighed with)
+        self.lowered: list[tuple[str, float]] = []  # every belief evidence lowered, in order
 
-    def discover(self, name: str, tick: int) -> None:
-        if name != self.ego and name not in self.mates:
+    def hold(self, name: str, tick: int) -> None:
+        if name not in self.mates:
             self.mates[name] = Teammate(name, seen_at=max(tick, 0))
-            self._scan = self._order = self._sorted = None
+            self._holders[name] = 0
+            self.version += 1
+        self._holders[name] += 1
 
-    def forget(self, name: str) -> None:
-        self.mates.pop(name, None)
-        self._scan = self._order = self._sorted = None
+    def release(self, name: str) -> None:
+        self._holders[name] -= 1
+        if not self._holders[name]:
+            del self.mates[name], self._holders[name]
+            self.version += 1
 
     def set_capability(self, name: str, value: float) -> None:
-        if name in self.mates:
-            self.mates[name].capability = value
+        mate = self.mates.get(name)
+        if mate is not None and mate.capability != value:
+            mate.capability = value
+            self.capabilities += 1
 
     def set_pose(self, name: str, tick: int, x: float, y: float) -> None:
         # Messages of one publisher arrive in order, so the last one received is the latest,
         # also across an episode boundary where ticks restart.
         mate = self.mates.get(name)
         if mate is not None:
-            if self._scan is not None and tick != self._scan[0]:
-                self._scan = None  # a pose of another tick: a mate done may be awaited again
+            self.poses += 1
+            if tick != self.run_tick:
+                self.runs += 1
+                self.run_tick = tick
             mate.pose_tick, mate.x, mate.y = tick, x, y
 
-    def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
-        """Weigh the evidence of one tick's targets (messages.Targets) against teammates'
-        poses of that tick; returns (name, new belief) for every teammate believed less."""
+    def order(self) -> tuple[Teammate, ...]:
+        if self._order is None or self._order[0] != self.version:  # not a copy per message: N of them a tick
+            self._order = (self.version, tuple(self.mates.values()))
+        return self._order[1]
+
+    def sorted(self) -> tuple[Teammate, ...]:
+        if self._sorted is None or self._sorted[0] != self.version:  # (sorted once, not at every decision)
+            self._sorted = (self.version, tuple(sorted(self.mates.values(), key=lambda m: m.key)))
+        return self._sorted[1]
+
+    def members(self, tick: int, stale_ticks: int) -> tuple[Teammate, ...]:
+        """Teammates with a capability and a pose of `tick` or before, at most stale_ticks
+        old, in team order: listed once for what has come."""
+        key = (tick, stale_ticks, self.poses, self.capabilities, self.version)
+        if self._members is None or self._members[0] != key:
+            listed = tuple(
+                m
+                for m in self.sorted()
+                if m.capability is not None and m.pose_tick is not None and m.pose_tick <= tick and tick - m.pose_tick <= stale_ticks
+            )
+            self._members = (key, listed)
+        return self._members[1]
+
+    def weigh(self, targets, visit_radius: float) -> None:
+        """The evidence of one tick's targets (messages.Targets) against teammates' poses of
+        that tick (module docstring): beliefs lowered are appended to `lowered`. Weighed
+        again only when poses, capabilities or teammates changed since."""
+        rest = (visit_radius, self.poses, self.capabilities, self.version)
+        if self._weighed is not None and self._weighed[0] is targets and self._weighed[1] == rest:
+            return
+        self._weighed = (targets, rest)  # (held here, so the message's id cannot be reused)
         tick = targets.tick
         mates = [m for m in self.mates.values() if m.pose_tick == tick and m.capability is not None]  # believed known
         if not mates:
-            return []
+            return
         closest = _closest_targets(targets, [(m.x, m.y) for m in mates])
-        lowered = []
         for m, (j, dist) in zip(mates, closest):
             if dist < visit_radius and not targets.visited[j]:  # (rare: checked on, not vectorized)
                 requirement = np.float32(targets.requirements[j])
                 if np.float32(m.believed) >= requirement:
                     m.bound = float(np.nextafter(requirement, np.float32(0)))
-                    lowered.append((m.name, m.bound))
-        return lowered
+                    self.lowered.append((m.name, m.bound))
 
-    def new_episode(self, tick: int = 0) -> None:
+    def new_episode(self, tick: int) -> None:
         """Ticks restarted: forget poses of the old episode (those after `tick`), keep who
-        is there and what they can do. Poses of the new episode that came first are kept."""
+        is there and what they can do. Poses of the new episode that came first are kept.
+        (Each robot sharing the table says so when its own episode restarts; the second
+        time, only poses after `tick` are forgotten again: in a container the robots' own
+        tick-0 poses come with the teammates' ones, so none is a tick behind.)"""
         for mate in self.mates.values():
             if mate.pose_tick is not None and mate.pose_tick > tick:
                 mate.pose_tick = None
             mate.seen_at = tick
+        self.version += 1
+
+
+class TeamModel:
+    """What one robot believes of its team: the teammates it discovered, in its team table
+    (its own, or one the robots of its process share), seen through its own stale_ticks."""
+
+    def __init__(self, ego: str, stale_ticks: int = 3, table: TeamTable | None = None):
+        self.ego = ego
+        self.stale_ticks = stale_ticks
+        self.table = TeamTable() if table is None else table
+        self._held: set[str] = set()  # the teammates it discovered
+        self._scan: tuple | None = None  # (tick, k, version, poses, runs): waits(tick) found mates before the k-th done
+        self._told = 0  # the table's lowered beliefs it was told of
+
+    @property
+    def mates(self) -> dict[str, Teammate]:
+        return {n: m for n, m in self.table.mates.items() if n in self._held}
+
+    def discover(self, name: str, tick: int) -> None:
+        if name != self.ego and name not in self._held:
+            self._held.add(name)
+            self.table.hold(name, tick)
+
+    def forget(self, name: str) -> None:
+        if name in self._held:
+            self._held.discard(name)
+            self.table.release(name)
+
+    def set_capability(self, name: str, value: float) -> None:
+        if name in self._held:
+            self.table.set_capability(name, value)
+
+    def set_pose(self, name: str, tick: int, x: float, y: float) -> None:
+        if name in self._held:
+            self.table.set_pose(name, tick, x, y)
+
+    def observe(self, targets, visit_radius: float) -> list[tuple[str, float]]:
+        """Weigh the evidence of one tick's targets (messages.Targets) against teammates'
+        poses of that tick; returns (name, new belief) for every teammate believed less
+        since it last asked (by its table, weighed for it or for a robot sharing it)."""
+        table = self.table
+        table.weigh(targets, visit_radius)
+        if self._told == len(table.lowered):
+            return []
+        told, self._told = table.lowered[self._told :], len(table.lowered)
+        return [(name, belief) for name, belief in told if name in self._held]
+
+    def new_episode(self, tick: int = 0) -> None:
+        """Ticks restarted: forget poses of the old episode (those after `tick`), keep who
+        is there and what they can do. Poses of the new episode that came first are kept."""
+        self.table.new_episode(tick)
         self._scan = None
 
-    def _fresh(self, mate: Teammate, tick: int) -> bool:
-        return tick - mate.last_tick() <= self.stale_ticks
+    def _holds_all(self) -> bool:
+        """It holds every teammate of its table (the table holds at most itself besides)."""
+        return len(self._held) + (self.ego in self.table.mates) == len(self.table.mates)
 
     def _awaited(self, mate: Teammate, tick: int) -> bool:
         """Not stale, and its capability or its pose of `tick` is missing (a pose of a later
         tick too: across an episode boundary it is the old episode's, come late). (Written
-        out, not through _fresh: N^2 calls a tick.)"""
+        out: N^2 calls a tick.)"""
         last = mate.pose_tick
         if last == tick:
             return mate.capability is None
@@ -125,29 +243,35 @@ class TeamModel:
     def waits(self, tick: int) -> bool:
         """waiting_for(tick) is not empty. Called on every message, so it resumes where it
         stopped: a mate that is done at a tick stays done until a pose of another tick comes
-        (set_pose then starts the scan again), and a robot scans its teammates about once a
-        tick instead of once per message (N^2 a tick, which made 50 robots O(N^3))."""
-        if self._order is None:
-            self._order = tuple(self.mates.values())  # not a copy per message: N of them a tick
-        mates = self._order
-        k = self._scan[1] if self._scan is not None and self._scan[0] == tick else 0
-        while k < len(mates) and not self._awaited(mates[k], tick):
+        (or a teammate comes or goes, or an episode starts), and a robot scans its teammates
+        about once a tick instead of once per message (N^2 a tick, which made 50 robots O(N^3))."""
+        t = self.table
+        mates = t.order()
+        s = self._scan
+        resume = s is not None and s[0] == tick and s[2] == t.version and (s[3] == t.poses or (s[4] == t.runs and t.run_tick == tick))
+        k = s[1] if resume else 0
+        me = t.mates.get(self.ego)
+        held = None if self._holds_all() else self._held
+        while k < len(mates):
+            m = mates[k]
+            if m is not me and (held is None or m.name in held) and self._awaited(m, tick):
+                break
             k += 1
-        self._scan = (tick, k)
+        self._scan = (tick, k, t.version, t.poses, t.runs)
         return k < len(mates)
 
     def waiting_for(self, tick: int) -> list[str]:
-        return [m.name for m in self.mates.values() if self._awaited(m, tick)]
+        return [m.name for m in self.table.mates.values() if m.name in self._held and self._awaited(m, tick)]
 
-    def members(self, tick: int) -> list[Teammate]:
+    def members(self, tick: int) -> list[Teammate] | Members:
         """Teammates in the team at `tick`, in team order (without the ego)."""
-        if self._sorted is None:  # (sorted once, not at every decision)
-            self._sorted = tuple(sorted(self.mates.values(), key=lambda m: m.key))
-        return [
-            m
-            for m in self._sorted
-            if m.capability is not None and m.pose_tick is not None and m.pose_tick <= tick and self._fresh(m, tick)
-        ]
+        shared = self.table.members(tick, self.stale_ticks)
+        if not self._holds_all():
+            return [m for m in shared if m.name in self._held]
+        me = self.table.mates.get(self.ego)
+        if me is not None and me in shared:
+            return Members(shared, shared.index(me))
+        return list(shared)
 
 
 _closest_of: list = [None, {}]  # [the targets message, {(x, y): (closest target, its distance)}]

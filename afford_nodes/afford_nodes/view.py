@@ -16,7 +16,7 @@ from sim_node.dynamics import ContinuousDynamics, Dynamics
 from sim_node.messages import Targets
 from sim_node.world import TeamView
 
-from .teammates import Teammate, natural_key
+from .teammates import Members, Teammate, natural_key
 
 Pose = tuple[int, float, float]  # (tick, x, y)
 
@@ -57,6 +57,34 @@ def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]
     container's 25 robots of a 100-robot team build 2,500 rows a tick: filled into arrays
     from flat lists, the mates taken in the team order members() gives them, sorted only
     when they come in another.)"""
+    first = robots[0].mates
+    if isinstance(first, Members) and all(isinstance(h.mates, Members) and h.mates.shared is first.shared for h in robots):
+        xy, capabilities, egos, names_of = _rows_of_one_table(robots, first.shared)
+    else:
+        xy, capabilities, egos, names_of = _rows_each(robots)
+    positions = xy.astype(np.float32)
+    previous = positions.copy()
+    for k, h in enumerate(robots):
+        if h.prev_pose is not None and h.prev_pose[0] == h.pose[0] - 1:
+            previous[k, egos[k]] = h.prev_pose[1:]
+
+    def stacked(field: str):
+        return torch.from_numpy(np.stack([getattr(h.targets, field) for h in robots]))
+
+    view = TeamView(
+        positions=torch.from_numpy(positions),
+        prev_positions=torch.from_numpy(previous),
+        capabilities=torch.from_numpy(capabilities.astype(np.float32)),
+        target_positions=stacked("positions").to(torch.float32),
+        requirements=stacked("requirements").to(torch.float32),
+        visited=stacked("visited"),
+        dynamics=robots[0].dynamics,
+    )
+    return view, egos, names_of
+
+
+def _rows_each(robots: list[Heard]):
+    """(positions, capabilities, egos, names) of each robot's rows, from its own mates."""
     n = len(robots[0].mates) + 1
     xy = np.empty((len(robots), n, 2))  # Python floats, rounded to float32 once at the end
     capabilities = np.empty((len(robots), n))  # (as torch.tensor(..., dtype=float32) rounds them)
@@ -78,22 +106,23 @@ def team_views(robots: list[Heard]) -> tuple[TeamView, list[int], list[list[str]
         names.insert(row, h.ego)
         egos.append(row)
         names_of.append(names)
-    positions = xy.astype(np.float32)
-    previous = positions.copy()
+    return xy, capabilities, egos, names_of
+
+
+def _rows_of_one_table(robots: list[Heard], shared: tuple):
+    """_rows_each of robots whose mates are one team table's members without themselves
+    (teammates.Members): the table's rows once, each robot's own pose and capability in
+    its row (the numbers _rows_each gives: 25 robots' rows of a 100-robot team from one
+    list instead of 25)."""
+    xy = np.array([v for m in shared for v in (m.x, m.y)]).reshape(len(shared), 2)
+    believed = [c if c <= b else b for c, b in ((m.capability, m.bound) for m in shared)]  # Teammate.believed (members have one)
+    xy = np.repeat(xy[None], len(robots), axis=0)
+    capabilities = np.repeat(np.array(believed)[None], len(robots), axis=0)
+    names = [m.name for m in shared]
+    egos = []
     for k, h in enumerate(robots):
-        if h.prev_pose is not None and h.prev_pose[0] == h.pose[0] - 1:
-            previous[k, egos[k]] = h.prev_pose[1:]
-
-    def stacked(field: str):
-        return torch.from_numpy(np.stack([getattr(h.targets, field) for h in robots]))
-
-    view = TeamView(
-        positions=torch.from_numpy(positions),
-        prev_positions=torch.from_numpy(previous),
-        capabilities=torch.from_numpy(capabilities.astype(np.float32)),
-        target_positions=stacked("positions").to(torch.float32),
-        requirements=stacked("requirements").to(torch.float32),
-        visited=stacked("visited"),
-        dynamics=robots[0].dynamics,
-    )
-    return view, egos, names_of
+        row = h.mates.row
+        xy[k, row] = h.pose[1:]
+        capabilities[k, row] = h.capability
+        egos.append(row)
+    return xy, capabilities, egos, [list(names) for _ in robots]
