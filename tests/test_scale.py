@@ -394,6 +394,7 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         for robot in robots:
             robot.destroy_node()
         assert not hub._poses  # the last taker of each topic took its subscription with it
+        assert not table.mates  # and the shared table let go of the teammates they held
         hub.node.destroy_node()
     finally:
         rclpy.shutdown()

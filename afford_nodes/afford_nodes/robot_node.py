@@ -148,6 +148,8 @@ class RobotNode(Node):
         for unsubscribers in [*self._mate_subs.values(), self._world_subs]:
             for unsubscribe in unsubscribers:
                 unsubscribe()
+        for name in self._mate_subs:
+            self.model.forget(name)  # (a team table its process's robots share lets go of them)
         self._mate_subs.clear()
         self._world_subs.clear()
         super().destroy_node()
