@@ -10,9 +10,10 @@ contract gives them: their teammates' pose and capability topics.
 
 Its robots hear their own pose and the targets through it too, so every message of a tick
 comes into the process once. A teammate's pose (for robots with no injected link fault)
-is read once and set straight into each robot's teammate model, and whether that makes
-robots ready is asked once the messages queued with it are in (`take_poses`, `_settle`):
-a container of K robots in an N-robot team took K x N poses a tick, each through a chain
+is read once and set straight into the team table those robots share (`team_table`:
+teammates.TeamTable, one for the robots that hear alike), and whether that makes robots
+ready is asked once the messages queued with it are in (`take_poses`, `_settle`): a
+container of K robots in an N-robot team took K x N poses a tick, each through a chain
 of callbacks and its own readiness check (2,500 at 100 robots). The decisions a message
 brings due (in lockstep, the last pose of a tick completes most robots' views at once)
 are taken together at the end of its fan-out or of that check: their own-motion
@@ -86,7 +87,9 @@ class TeamHub:
         """The team table of this process's robots that take teammates' poses through the
         hub (no injected link fault) and hear alike (`hearing`: the settings that change
         what a table holds: whether evidence lowers beliefs, the teammates listed)."""
-        return self._tables.setdefault(hearing, TeamTable())
+        if hearing not in self._tables:
+            self._tables[hearing] = TeamTable()
+        return self._tables[hearing]
 
     def _say_over(self) -> None:
         if self.over:
