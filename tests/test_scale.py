@@ -455,15 +455,34 @@ def test_a_team_under_a_discovery_server_plays_the_in_process_episode(per_proces
     assert not any("ROS_SUPER_CLIENT" in log.read_text() for log in run.glob("*robot_*.log"))  # no robot warned
 
 
+class _GraphOf:
+    """A fake node's graph: `publishers` by topic, counted as graph.count_publishers asks."""
+
+    publishers: dict = {}
+
+    @property
+    def handle(self):
+        node = self
+
+        class Handle:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                return False
+
+            def get_count_publishers(self, topic):
+                return node.publishers.get(topic, 0)
+
+        return Handle()
+
+
 def test_listed_teammates_are_looked_up_by_name():
     from afford_nodes import graph
 
-    class Node:  # what publishing_robots asks of a node
+    class Node(_GraphOf):  # what publishing_robots asks of a node
         context = object()
         publishers = {"/robot_1/capability": 1, "/robot_2/capability": 0, "/robot_9/capability": 1}
-
-        def count_publishers(self, topic):
-            return self.publishers.get(topic, 0)
 
         def get_topic_names_and_types(self):
             raise AssertionError("a listed team is not looked for in the graph")
@@ -488,12 +507,9 @@ def test_a_hubs_round_gives_every_robot_the_same_graph_answer():
     subscribe, once started before one of them had: a flaky lockstep episode)."""
     from afford_nodes import graph
 
-    class Node:
+    class Node(_GraphOf):
         context = object()
         publishers = {"/robot_1/capability": 1}
-
-        def count_publishers(self, topic):
-            return self.publishers.get(topic, 0)
 
     listed, t = frozenset({"robot_0", "robot_1", "robot_2"}), 1000.0
     first = graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t)
@@ -501,6 +517,27 @@ def test_a_hubs_round_gives_every_robot_the_same_graph_answer():
     Node.publishers["/robot_2/capability"] = 1  # robot_2 comes while the round goes on
     assert graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t) == first  # the round's answer
     assert graph.publishing_robots(Node(), 0.2, 1.0, listed, now=t + 0.1) == {"robot_1", "robot_2"}  # the next round
+
+
+def test_quiet_graph_looks_are_spread_so_that_processes_do_not_look_together():
+    """While the answer does not change the wait grows to the quiet period, and from there
+    each wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods: the containers of a team,
+    started together, no longer look in the same tick every second."""
+    from afford_nodes import graph
+
+    class Node(_GraphOf):
+        context = object()
+        publishers = {"/robot_1/capability": 1}
+
+    node, listed, t, waits = Node(), frozenset({"robot_1"}), 5000.0, []
+    for _ in range(40):
+        graph.publishing_robots(node, 0.2, 1.0, listed, now=t)
+        look = graph._looked[(id(node.context), listed)]
+        waits.append(look.wait_s)
+        t = look.when + look.wait_s + 0.001
+    quiet = waits[5:]
+    assert waits[:4] == [0.1, 0.2, 0.4, 0.8] and all(1.0 <= w <= 1.0 + graph.QUIET_SPREAD for w in quiet)
+    assert max(quiet) - min(quiet) > 0.1  # drawn, not one fixed period
 
 
 def test_teammates_and_discovery_are_checked(tmp_path):

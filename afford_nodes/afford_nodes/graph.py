@@ -14,6 +14,7 @@ A teammate that comes or goes in a quiet graph is seen up to one quiet period la
 
 from __future__ import annotations
 
+import random
 import time
 from dataclasses import dataclass
 
@@ -32,6 +33,19 @@ class _Look:
 
 
 _looked: dict[tuple, _Look] = {}  # by (id(context), the robots looked for)
+
+# A look at 100 robots takes a container 7 to 10 ms; the containers of one team, started
+# together, looked in the same tick every quiet period, and that tick came late for all of
+# them (docs/scale.md). Each quiet wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods.
+QUIET_SPREAD = 0.5
+_spread = random.Random()
+
+
+def count_publishers(node, topic: str) -> int:
+    """node.count_publishers of a fully qualified topic name, without rclpy's expansion and
+    validation of the name in Python (3.5x faster, measured; 100 of them a look)."""
+    with node.handle:
+        return node.handle.get_count_publishers(topic)
 
 _FASTDDS_TRUE = ("TRUE", "true", "True", "1")  # what Fast DDS takes for ROS_SUPER_CLIENT
 
@@ -70,15 +84,17 @@ def publishing_robots(
     if seen is not None and now - seen.when < seen.wait_s:
         return seen.robots
     if among is not None:
-        robots = {name for name in among if node.count_publishers(topics.CAPABILITY.path(name)) > 0}
+        robots = {name for name in among if count_publishers(node, topics.CAPABILITY.path(name)) > 0}
     else:
         robots = set()
         for topic, types in node.get_topic_names_and_types():
             name = topics.CAPABILITY.robot_of(topic)
-            if name and _CAPABILITY_TYPE in types and node.count_publishers(topic) > 0:
+            if name and _CAPABILITY_TYPE in types and count_publishers(node, topic) > 0:
                 robots.add(name)
     short = period_s / 2
     wait = min(max(short, quiet_period_s), 2 * seen.wait_s) if seen is not None and seen.robots == robots else short
+    if wait >= quiet_period_s:  # quiet: a little later each time, so that processes do not look together
+        wait = quiet_period_s * _spread.uniform(1.0, 1.0 + QUIET_SPREAD)
     _looked[key] = _Look(node.context, now, frozenset(robots), wait)
     return _looked[key].robots
 
@@ -93,6 +109,6 @@ def published_descriptions(node, now: float | None = None) -> frozenset[str]:
     seen = _described.get(id(node.context))
     if now is not None and seen is not None and seen[0] is node.context and seen[1] == now:
         return seen[2]
-    found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and node.count_publishers(k.description_topic))
+    found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and count_publishers(node, k.description_topic))
     _described[id(node.context)] = (node.context, now, found)
     return found

@@ -97,6 +97,7 @@ class RobotNode(Node):
         self._wait_tick = -1  # tick whose teammate wait has run out
         self._waiting = False  # the wait timer runs
         self._mate_subs: dict[str, list] = {}
+        self._looked: frozenset | None = None  # the graph's answer its team was last refreshed from
         self._capabilities: dict[str, float] = {}  # teammates' last capabilities heard
         self._links: dict[str, ExchangeLink] = {}
         self._pending = None
@@ -204,7 +205,12 @@ class RobotNode(Node):
         the team hub's round (graph.publishing_robots)."""
         tick = self._pose[0] if self._pose else 0
         period, quiet = self._value("graph_period_s"), self._value("graph_quiet_period_s")
-        present = publishing_robots(self, period, quiet, self._roster, now) - {self.robot}
+        looked = publishing_robots(self, period, quiet, self._roster, now)
+        if looked is self._looked:  # the same answer as last round (kept, not looked again)
+            self._refresh_world(now)
+            return
+        self._looked = looked
+        present = looked - {self.robot}
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             if name in self._capabilities:  # a listed teammate's, heard before it was seen

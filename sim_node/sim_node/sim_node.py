@@ -57,6 +57,7 @@ from .world import make_world
 from .world_kinds import kind_of
 
 STEPPING_MODES = ("lockstep", "realtime")
+COMMANDERS_PERIOD_S, COMMANDERS_SLICES = 1.0, 10  # each robot's cmd_vel publishers checked once a period
 LISTEN_GRACE_S = 1.0  # how long a robot node that hears no teammate may take to start hearing them
 _HEARS_NONE = "-"
 WAIT_REPORT_S = 5.0  # how often to log whom the start still waits for
@@ -130,7 +131,11 @@ class SimNode(Node):
         self._waiting_since = time.monotonic()
         self._last_wait_report = self._waiting_since
         self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=self._steady)
-        self.create_timer(1.0, self._check_commanders, clock=self._steady)
+        # Every robot's cmd_vel publishers are checked once a second, a tenth of them every
+        # 0.1 s: all 100 at once held the executor long enough, every second, to make a
+        # realtime tick late for whole containers (docs/scale.md).
+        self._checking = 0  # the tenth of the robots checked next
+        self.create_timer(COMMANDERS_PERIOD_S / COMMANDERS_SLICES, self._check_commanders, clock=self._steady)
         self._deadline_timer = None
         self._rate_timer = None
         # Lockstep with nobody to wait for: the next tick comes from this timer, so ticks
@@ -291,7 +296,8 @@ class SimNode(Node):
     def _check_commanders(self) -> None:
         if self._episode < 0:
             return  # the team is still coming up
-        for n in self._names:
+        k, self._checking = self._checking, (self._checking + 1) % COMMANDERS_SLICES
+        for n in self._names[k::COMMANDERS_SLICES]:
             self._report_intruders(n)
 
     def _report_intruders(self, n: str) -> None:
