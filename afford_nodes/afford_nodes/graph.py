@@ -9,7 +9,8 @@ While the answer does not change, the wait before the next look doubles, up to t
 quiet period; a change brings it back to the short period. One process per robot makes N
 processes list a graph of O(N^2) endpoints: at 30 robot processes the looks every 0.2 s
 halved the lockstep tick rate (3.6 against 6.3 ticks/s with every 1 s, docs/scale.md).
-A teammate that comes or goes in a quiet graph is seen up to one quiet period later.
+A teammate that comes or goes in a quiet graph is seen up to 1 + QUIET_SPREAD quiet
+periods later.
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ class _Look:
 _looked: dict[tuple, _Look] = {}  # by (id(context), the robots looked for)
 
 # A look at 100 robots takes a container 7 to 10 ms; the containers of one team, started
-# together, looked in the same tick every quiet period, and that tick came late for all of
-# them (docs/scale.md). Each quiet wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods.
+# together, looked in the same tick every quiet period, all their looks' work in one tick
+# (docs/scale.md). Each quiet wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods.
 QUIET_SPREAD = 0.5
 _spread = random.Random()
 

@@ -132,8 +132,8 @@ class SimNode(Node):
         self._last_wait_report = self._waiting_since
         self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=self._steady)
         # Every robot's cmd_vel publishers are checked once a second, a tenth of them every
-        # 0.1 s: all 100 at once held the executor long enough, every second, to make a
-        # realtime tick late for whole containers (docs/scale.md).
+        # 0.1 s: all of them in one callback was a burst in one tick every second, where a
+        # 100-robot realtime team has little room (docs/scale.md).
         self._checking = 0  # the tenth of the robots checked next
         self.create_timer(COMMANDERS_PERIOD_S / COMMANDERS_SLICES, self._check_commanders, clock=self._steady)
         self._deadline_timer = None
