@@ -206,11 +206,13 @@ class RobotNode(Node):
         tick = self._pose[0] if self._pose else 0
         period, quiet = self._value("graph_period_s"), self._value("graph_quiet_period_s")
         looked = publishing_robots(self, period, quiet, self._roster, now)
-        if looked is self._looked:  # the same answer as last round (kept, not looked again)
-            self._refresh_world(now)
-            return
-        self._looked = looked
-        present = looked - {self.robot}
+        if looked is not self._looked:  # (the answer kept from the last round changes nothing)
+            self._looked = looked
+            self._take_team(looked - {self.robot}, tick)
+        self._refresh_world(now)
+
+    def _take_team(self, present: frozenset[str], tick: int) -> None:
+        """Subscribe to the teammates in `present` it does not hear yet, let go of those gone."""
         for name in present - set(self._mate_subs):
             self.model.discover(name, tick)
             if name in self._capabilities:  # a listed teammate's, heard before it was seen
@@ -224,12 +226,11 @@ class RobotNode(Node):
                 self._capabilities.pop(name, None)
             self.model.forget(name)
             self.get_logger().info(f"teammate {name} left at tick {tick}")
-        self._refresh_world(now)
 
     def _hear_mate_pose(self, name: str):
         """Subscribe to teammate `name`'s pose; returns the function that unsubscribes. In a
         container, with no injected link fault, the hub sets its poses straight into this
-        robot's model and asks it to recheck() once a burst of them is in (team_hub)."""
+        robot's team table and asks it to recheck() once a burst of them is in (team_hub)."""
         qos = ros_io.reader_qos(self._pose_topic)
         if self._hub is not None and not self._radio.active:
             return self._hub.take_poses(self, name, qos)

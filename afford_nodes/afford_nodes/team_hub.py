@@ -251,11 +251,14 @@ class _PoseTakers:
 
     def join(self, robot) -> None:
         self.robots.append(robot)
-        self._tables = tuple({id(r.model.table): r.model.table for r in self.robots}.values())
+        self._tables_of_robots()
 
     def leave(self, robot) -> None:
         if robot in self.robots:
             self.robots.remove(robot)
+        self._tables_of_robots()
+
+    def _tables_of_robots(self) -> None:
         self._tables = tuple({id(r.model.table): r.model.table for r in self.robots}.values())
 
     def __call__(self, data: bytes) -> None:

@@ -45,9 +45,6 @@ class Teammate:
     def __post_init__(self) -> None:
         self.key = natural_key(self.name)
 
-    def last_tick(self) -> int:
-        return self.pose_tick if self.pose_tick is not None else self.seen_at
-
     @property
     def believed(self) -> float | None:
         return None if self.capability is None else min(self.capability, self.bound)
@@ -280,8 +277,9 @@ _closest_of: list = [None, {}]  # [the targets message, {(x, y): (closest target
 
 def _closest_targets(targets, positions: list[tuple[float, float]]) -> list[tuple[int, float]]:
     """(index, distance) of the closest target of each position, remembered for the last
-    targets message: a container's robots ask it for the same teammates' poses (N^2 asks a
-    tick, N distinct positions). float32 distances, as the targets' positions are."""
+    targets message: a table weighs one message again as more poses of its tick come, and
+    a container's tables (its robots with a link fault keep their own) ask for the same
+    teammates' poses. float32 distances, as the targets' positions are."""
     if _closest_of[0] is not targets:  # (held here, so its id cannot be reused)
         _closest_of[:] = targets, {}
     known = _closest_of[1]
