@@ -4,6 +4,7 @@ maths, the PettingZoo env, and the shipped checkpoints' behaviour."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -123,6 +124,26 @@ def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     assert any(g.abs().sum() > 0 for g in w_grads)
     start = Trainer(config)  # the step moved the parameters: the comparison is not of untouched ones
     assert any(not torch.equal(a, b) for a, b in zip(w_params, [p.detach() for p in start.actor.parameters()]))
+
+
+def test_the_compiled_update_takes_the_eager_step():
+    """--compile puts both networks and the losses in one compiled graph: its losses,
+    gradients and step are the eager update's, within float rounding, over a batch of two
+    pieces (the compiled function sees each piece's tensors, not its bounds)."""
+    config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5)
+    runs = []
+    for compiled in (False, True):
+        trainer = Trainer(replace(config, compile=compiled))
+        trainer.piece_rows = 30  # 60 rows: two pieces
+        stats = trainer.update(trainer.collect())
+        params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
+        runs.append((stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]))
+    (eager, e_params, e_grads), (compiled, c_params, c_grads) = runs
+    for name in eager:
+        assert compiled[name] == pytest.approx(eager[name], rel=1e-4, abs=1e-6)
+    for a, b in zip(e_grads + e_params, c_grads + c_params):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
+    assert any(g.abs().sum() > 0 for g in e_grads)
 
 
 def test_value_norm_tracks_mean_and_std():

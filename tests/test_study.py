@@ -248,9 +248,12 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     ran = afford_here("bench", "train", "--quick", "--iterations", "1", "--learning", "240", "--json", str(tmp_path / "b.json"))
     assert ran.returncode == 0, ran.stderr
     res = json.loads((tmp_path / "b.json").read_text())
-    for name in ("ours", "mlp_peer"):  # two updates of 120 env steps each, evaluated after each
+    # two updates of 120 env steps each (8 environments x 15 steps), or ten of 24 with
+    # 3-step rollouts: all evaluated at 120 and 240 env steps, the study's grid
+    for name, updates in (("ours", 2), ("mlp_peer", 2), ("ours_short_rollouts", 10)):
         learned = res["learning"][name]
-        assert learned["env_steps"] == 240 and learned["passed_at_env_steps"] is None and learned["train_s"] > 0
+        assert learned["env_steps"] == 240 and learned["updates"] == updates and learned["passed_at_env_steps"] is None
+        assert learned["train_s"] >= learned["first_update_s"] > 0
         assert 0 <= learned["last"]["sample_targets"] <= 5
     assert res["config"]["epochs"] == 10 and res["config"]["lr"] == 3e-4
     for key in ("before", "eager", "mlp_peer"):

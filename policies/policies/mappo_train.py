@@ -150,13 +150,12 @@ class Trainer:
             )
             for k in range(config.eval_episodes)
         ]
-        # The update's networks: compiled views of the same modules (shared parameters);
-        # the rollout and evaluation, whose batch shapes vary, stay eager.
-        self.update_actor, self.update_critic = self.actor, self.critic
+        # The update's losses, compiled: both networks and the losses in one graph (11% of
+        # an update of 3-step rollouts, against the two networks compiled apart: fewer calls
+        # and the losses' elementwise work fused). The rollout and evaluation, whose batch
+        # shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
-        if config.compile:
-            self.update_actor = torch.compile(self.actor, dynamic=False)
-            self.update_critic = torch.compile(self.critic, dynamic=False)
+        self._piece_losses = torch.compile(self._losses_of, dynamic=False) if config.compile else self._losses_of
 
     # ------------------------------------------------------------------ rollout
 
@@ -249,13 +248,17 @@ class Trainer:
 
     def _losses(self, batch: Rollout, adv: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(policy loss, value loss, entropy) of `rows` (Eq. 5 and 6): means over them."""
+        # indexed here, so the compiled losses see tensors of one shape, not each piece's bounds
+        b = batch
+        return self._piece_losses(b.obs.index(rows), b.state.index(rows), b.actions[rows], b.logp[rows], adv[rows],
+                                  b.values[rows], b.returns[rows])  # fmt: skip
+
+    def _losses_of(self, obs, state, actions, logp, a, old, ret) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         c = self.config
-        dist = torch.distributions.Categorical(logits=self.update_actor(batch.obs.index(rows)))
-        ratio = (dist.log_prob(batch.actions[rows]) - batch.logp[rows]).exp()
-        a = adv[rows]
+        dist = torch.distributions.Categorical(logits=self.actor(obs))
+        ratio = (dist.log_prob(actions) - logp).exp()
         policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
-        value = self.update_critic(batch.state.index(rows)).squeeze(-1)
-        old, ret = batch.values[rows], batch.returns[rows]
+        value = self.critic(state).squeeze(-1)
         clipped = old + (value - old).clamp(-c.clip, c.clip)
         value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
         return policy_loss, value_loss, dist.entropy().mean()

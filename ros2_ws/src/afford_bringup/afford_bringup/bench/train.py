@@ -16,10 +16,11 @@ Measured in one run, so the ratios mean something on a noisy machine:
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
   flattened observation (the network of BenchMARL's and MAPPO's MPE baselines), eager;
 - `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
-  study's recipe (two threads, evaluated on 100 sampled episodes every update) up to STEPS
-  env steps each: the env steps and training seconds at which each first has 4.75
-  targets and episodes under 100 steps, or None (a cheaper network is faster only if it
-  learns as fast);
+  study's recipe (two threads, evaluated on 100 sampled episodes every 1,920 env steps)
+  up to STEPS env steps each, and ours again with 3-step rollouts (SHORT_ROLLOUT, the
+  paper's other hyperparameters unchanged): the env steps and training seconds at which
+  each first has 4.75 targets and episodes under 100 steps, or None (a cheaper network is
+  faster only if it learns as fast);
 - `profile`: seconds per part of one iteration (rollout, and per network part of an
   update's forward and backward) and the top operators of an update;
 - `bound`: FLOPs per env step of the update (counted by torch's FlopCounterMode) against
@@ -138,32 +139,53 @@ def _mlp_peer(args) -> dict:
     return _iterations(_with_mlp_networks(Trainer(_config(args))), args.iterations)
 
 
+# Rollout length of the `learning` row that reaches the thresholds fastest: the paper gives
+# 128 environments and 10 epochs but no rollout length, and shorter rollouts update more
+# often per env step. Swept once (affordance, seed 0, compiled, two threads, wall seconds
+# of training to both thresholds): 15 steps 45.6 s (76,800 env steps), 8 31.8 (40,960),
+# 5 26.9 (39,680), 4 42.6 (27,648, of which 20 s a first compile), 3 29.2 (23,424, 16.6
+# s compiling), 2 24.9 to 31.6 (27,392 in 107 updates); docs/mappo.md.
+SHORT_ROLLOUT = 3
+
+
 def _learning(args, steps: int) -> dict:
-    """Train ours and the MLP peer with the study's recipe until both thresholds (4.75
-    targets, under 100 steps, sampled actions) or `steps` env steps."""
+    """Train ours (with the study's 15-step rollouts and with SHORT_ROLLOUT-step ones) and
+    the MLP peer until both thresholds (4.75 targets, under 100 steps, sampled actions) or
+    `steps` env steps. Each is evaluated on the same grid, every study update's worth of
+    env steps (1,920), so none passes by being looked at more often."""
     from afford_bringup.study.plan import FULL, THRESHOLDS
     from policies.mappo_train import Trainer
 
     def passed(row):
         return row["sample_targets"] >= THRESHOLDS["targets"][0] and row["sample_steps"] <= THRESHOLDS["steps"][0]
 
-    recipe = {"eval_every": FULL.envs * FULL.rollout, "eval_episodes": FULL.eval_episodes, "eval_argmax": False}
+    recipe = {"eval_episodes": FULL.eval_episodes, "eval_argmax": False}
     if args.quick:
         recipe["eval_episodes"] = 4
+    grid = _config(args).envs * FULL.rollout
+    compile = not args.quick
     out = {}
-    for name, make in (("ours", lambda: Trainer(_config(args, compile=not args.quick, **recipe))),
-                       ("mlp_peer", lambda: _with_mlp_networks(Trainer(_config(args, **recipe))))):  # fmt: skip
-        trainer, train_s, row = make(), 0.0, None
+    for name, make in (("ours", lambda: Trainer(_config(args, compile=compile, rollout=FULL.rollout, **recipe))),
+                       ("ours_short_rollouts", lambda: Trainer(_config(args, compile=compile, rollout=SHORT_ROLLOUT, **recipe))),
+                       ("mlp_peer", lambda: _with_mlp_networks(Trainer(_config(args, rollout=FULL.rollout, **recipe))))):  # fmt: skip
+        trainer, updates, row, next_look = make(), [], None, grid
         while trainer.env_steps < steps:
             start = time.perf_counter()
             trainer.update(trainer.collect())
-            train_s += time.perf_counter() - start
+            updates.append(time.perf_counter() - start)
+            if trainer.env_steps < next_look:
+                continue
+            next_look += grid
             row = trainer.evaluate()
             if passed(row):
                 break
         out[name] = {
+            "rollout": trainer.config.rollout,
             "passed_at_env_steps": row["env_steps"] if row and passed(row) else None,
-            "train_s": round(train_s, 1),
+            "train_s": round(sum(updates), 1),
+            # the first one compiles the update (from torch's on-disk cache after a first run)
+            "first_update_s": round(updates[0], 2),
+            "updates": len(updates),
             "env_steps": trainer.env_steps,
             "last": {k: row[k] for k in ("sample_targets", "sample_steps")} if row else None,
         }
@@ -192,8 +214,8 @@ def _with_mlp_networks(trainer):
         def forward(self, o):
             return self.mlp(torch.cat([o.ego, o.targets.flatten(1), o.mates.flatten(1)], dim=-1))
 
-    trainer.actor = trainer.update_actor = Flat(width(batch.obs), 5)
-    trainer.critic = trainer.update_critic = Flat(width(batch.state), 1)
+    trainer.actor = Flat(width(batch.obs), 5)
+    trainer.critic = Flat(width(batch.state), 1)
     init_output(trainer.actor.mlp[-1], 0.01)  # as the trainer's own networks
     init_output(trainer.critic.mlp[-1], 1.0)
     params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
@@ -305,7 +327,8 @@ def run(args) -> dict:
         out["learning"] = _learning(args, args.learning)
         for name, r in out["learning"].items():
             at = f"at {r['passed_at_env_steps']:,} env steps" if r["passed_at_env_steps"] else f"not within {r['env_steps']:,} env steps"
-            print(f"learning {name:<9} 4.75 targets and < 100 steps {at}, {r['train_s']} s of training (last: {r['last']})")
+            print(f"learning {name:<19} ({r['rollout']}-step rollouts) 4.75 targets and < 100 steps {at},"
+                  f" {r['train_s']} s of training, {r['first_update_s']} s of it the first update (last: {r['last']})")  # fmt: skip
     out["profile"] = _profile(args)
     for part, seconds in out["profile"]["per_minibatch_s"].items():
         print(f"  {part:<34} {seconds * 1000:>7.1f} ms per minibatch of {out['profile']['rows_per_minibatch']} samples")
