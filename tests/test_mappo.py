@@ -235,6 +235,11 @@ def test_resume_continues_the_step_count(tmp_path):
     more = TrainConfig(**{**config.to_dict(), "total_steps": 160})
     history = train(more, tmp_path / "r.pt", resume=str(tmp_path / "r.pt"), progress=False)
     assert history[-1]["env_steps"] == 160 and ckpt.load(tmp_path / "r.pt")["env_steps"] == 160
+    # a checkpoint saved before the optimiser was fused resumes with the fused one
+    shipped = ckpt.load(SHIPPED / "affordance_mappo.pt")
+    assert shipped["optimizer"]["param_groups"][0].get("fused") is not True
+    resumed = Trainer(TrainConfig.from_dict(shipped["config"]), shipped)
+    assert resumed.env_steps == shipped["env_steps"] and all(g["fused"] is True for g in resumed.optimizer.param_groups)
     with pytest.raises(ConfigError, match="cannot resume"):
         train(TrainConfig(**{**more.to_dict(), "variant": "baseline"}), tmp_path / "x.pt", resume=str(tmp_path / "r.pt"))
 

@@ -73,7 +73,7 @@ class TrainConfig:
     threads: int = 0  # torch threads; 0 leaves torch's default
     world: str = "continuous"
     critic_features: bool = True
-    compile: bool = False  # torch.compile the networks for the PPO update (same maths, faster)
+    compile: bool = False  # torch.compile the PPO update's networks and losses as one graph (same maths, faster)
     eval_argmax: bool = True  # evaluate argmax actions too, not only sampled ones
 
     @property

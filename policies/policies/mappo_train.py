@@ -131,12 +131,15 @@ class Trainer:
         init_output(self.critic.mlp[-1], 1.0)
         self.value_norm = ValueNorm()
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
+        # fused: one kernel for all parameters instead of ten small ops each (5-14% of an update)
+        self.optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5, fused=True)
         self.env_steps, self.updates, self.wall_s, self.history = 0, 0, 0.0, []
         if resume is not None:
             self.actor.load_state_dict(resume["actor"])
             self.critic.load_state_dict(resume["critic"])
             self.optimizer.load_state_dict(resume["optimizer"])
+            for group in self.optimizer.param_groups:  # (loading takes the saved flag: a checkpoint of before)
+                group["fused"] = True
             self.value_norm.load_state_dict(resume["value_norm"])
             self.env_steps, self.wall_s = resume["env_steps"], resume["wall_s"]
             self.updates = resume.get("updates", 0)
@@ -155,7 +158,14 @@ class Trainer:
         # and the losses' elementwise work fused). The rollout and evaluation, whose batch
         # shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
-        self._piece_losses = torch.compile(self._losses_of, dynamic=False) if config.compile else self._losses_of
+        self._piece_losses = self._losses_of
+        if config.compile:
+            # The encoders' autograd.Function made torch skip its on-disk cache of the traced
+            # forward and backward: each process's first update then took 8 s, 2.4 s with it
+            # (3-step rollouts). Its key hashes the Function's traced backward, so editing it
+            # misses the cache (checked).
+            torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
+            self._piece_losses = torch.compile(self._losses_of, dynamic=False)
 
     # ------------------------------------------------------------------ rollout
 

@@ -5,7 +5,8 @@ machine puts on it.
 
 Measured in one run, so the ratios mean something on a noisy machine:
 - `before`: the recipe before the study (50-step rollouts, 4 minibatches, eager);
-- `eager` and `compiled` (torch.compile of the update's networks), two torch threads;
+- `eager` and `compiled` (torch.compile of the update: both networks and the losses in one
+  graph), two torch threads;
 - `one_thread`: one compiled run of one torch thread (what each of the study's runs is)
   against the same with nn.Linear's own backward in the entity and ego encoders (the
   network before NarrowInputLinear) and against the same with each minibatch's gradient

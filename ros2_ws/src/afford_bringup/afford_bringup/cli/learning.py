@@ -182,7 +182,7 @@ def add_verbs(verbs) -> None:
         "--no-critic-features", dest="critic_features", action="store_false", default=None,
         help="ablation: the critic without its derived target features (nearest other able robot, fraction able)",
     )  # fmt: skip
-    p.add_argument("--compile", action="store_true", default=None, help="torch.compile the networks of the PPO update (faster)")
+    p.add_argument("--compile", action="store_true", default=None, help="torch.compile the PPO update (the same maths, faster)")
     p.add_argument(
         "--no-argmax-eval", dest="eval_argmax", action="store_false", default=None,
         help="evaluate sampled actions only (halves the evaluation time)",
