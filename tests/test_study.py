@@ -249,7 +249,7 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     assert ran.returncode == 0, ran.stderr
     res = json.loads((tmp_path / "b.json").read_text())
     # two updates of 120 env steps each (8 environments x 15 steps), or ten of 24 with
-    # 3-step rollouts: all evaluated at 120 and 240 env steps, the study's grid
+    # 3-step rollouts: all evaluated at 120 and 240 env steps, the grid of the 15-step updates
     for name, updates in (("ours", 2), ("mlp_peer", 2), ("ours_short_rollouts", 10)):
         learned = res["learning"][name]
         assert learned["env_steps"] == 240 and learned["updates"] == updates and learned["passed_at_env_steps"] is None

@@ -153,10 +153,10 @@ class Trainer:
             )
             for k in range(config.eval_episodes)
         ]
-        # The update's losses, compiled: both networks and the losses in one graph (11% of
-        # an update of 3-step rollouts, against the two networks compiled apart: fewer calls
-        # and the losses' elementwise work fused). The rollout and evaluation, whose batch
-        # shapes vary, stay eager.
+        # The update's losses, compiled: both networks and the losses in one graph (fewer
+        # calls, the losses' elementwise work fused; interleaved against the two networks
+        # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The rollout
+        # and evaluation, whose batch shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._piece_losses = self._losses_of
         if config.compile:
