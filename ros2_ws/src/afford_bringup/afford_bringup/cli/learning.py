@@ -157,7 +157,9 @@ def add_verbs(verbs) -> None:
         help="environment steps to train in all; with --resume, the total including the steps already trained",
     )  # fmt: skip
     p.add_argument("--envs", type=int, default=d.envs, help="environments stepped together (the paper's batch 128)")
-    p.add_argument("--rollout", type=int, default=d.rollout, help="steps per environment per update")
+    p.add_argument("--rollout", type=int, default=d.rollout,
+                   help="steps per environment per update (the paper does not say; 3 reaches the thresholds"
+                        " soonest, 15 ends better: docs/mappo.md)")  # fmt: skip
     p.add_argument("--epochs", type=int, default=d.epochs, help="PPO epochs per update")
     p.add_argument("--minibatches", type=int, default=d.minibatches, help="minibatches per epoch")
     p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate (actor and critic)")
