@@ -101,6 +101,15 @@ def test_the_encoders_fast_backward_gives_nn_linears_gradients(compiled):
     assert grads[0][0].abs().sum() > 0
 
 
+def _one_update(trainer, piece_rows: int):
+    """(the update's logged losses, the parameters after it, their gradients) of one update
+    of `trainer` over its first rollout, its minibatches summed over pieces of `piece_rows`."""
+    trainer.piece_rows = piece_rows
+    stats = trainer.update(trainer.collect())
+    params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
+    return stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]
+
+
 @pytest.mark.parametrize("minibatches", [1, 2])
 def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     """The update sums each minibatch's gradient over pieces of rows (cache-sized); the
@@ -108,14 +117,7 @@ def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     once, within float rounding, whether the pieces are views (one minibatch) or gathered
     rows (several)."""
     config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=minibatches, eval_episodes=1, seed=3)
-    runs = []
-    for piece_rows in (10_000, 37):  # one piece a minibatch; 3 to 6 of them
-        trainer = Trainer(config)
-        trainer.piece_rows = piece_rows
-        batch = trainer.collect()
-        stats = trainer.update(batch)
-        params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
-        runs.append((stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]))
+    runs = [_one_update(Trainer(config), piece_rows) for piece_rows in (10_000, 37)]  # one piece a minibatch; 3 to 6
     (whole, w_params, w_grads), (pieces, p_params, p_grads) = runs
     for name in whole:
         assert pieces[name] == pytest.approx(whole[name], rel=1e-5, abs=1e-6)
@@ -131,13 +133,7 @@ def test_the_compiled_update_takes_the_eager_step():
     gradients and step are the eager update's, within float rounding, over a batch of two
     pieces (the compiled function sees each piece's tensors, not its bounds)."""
     config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5)
-    runs = []
-    for compiled in (False, True):
-        trainer = Trainer(replace(config, compile=compiled))
-        trainer.piece_rows = 30  # 60 rows: two pieces
-        stats = trainer.update(trainer.collect())
-        params = list(trainer.actor.parameters()) + list(trainer.critic.parameters())
-        runs.append((stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]))
+    runs = [_one_update(Trainer(replace(config, compile=compiled)), 30) for compiled in (False, True)]  # 60 rows: two pieces
     (eager, e_params, e_grads), (compiled, c_params, c_grads) = runs
     for name in eager:
         assert compiled[name] == pytest.approx(eager[name], rel=1e-4, abs=1e-6)

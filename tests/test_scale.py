@@ -456,7 +456,7 @@ def test_a_team_under_a_discovery_server_plays_the_in_process_episode(per_proces
 
 
 class _GraphOf:
-    """A fake node's graph: `publishers` by topic, counted as graph.count_publishers asks."""
+    """A fake node's graph: `publishers` by topic, counted as ros_io.count_publishers asks."""
 
     publishers: dict = {}
 

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass
 
 from sim_node import topics
+from sim_node.ros_io import count_publishers
 from sim_node.world_kinds import KINDS
 
 _CAPABILITY_TYPE = "std_msgs/msg/Float32"
@@ -41,12 +42,6 @@ _looked: dict[tuple, _Look] = {}  # by (id(context), the robots looked for)
 QUIET_SPREAD = 0.5
 _spread = random.Random()
 
-
-def count_publishers(node, topic: str) -> int:
-    """node.count_publishers of a fully qualified topic name, without rclpy's expansion and
-    validation of the name in Python (3.5x faster, measured; 100 of them a look)."""
-    with node.handle:
-        return node.handle.get_count_publishers(topic)
 
 _FASTDDS_TRUE = ("TRUE", "true", "True", "1")  # what Fast DDS takes for ROS_SUPER_CLIENT
 

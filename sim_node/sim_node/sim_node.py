@@ -305,7 +305,7 @@ class SimNode(Node):
         (afford/intruder on /diagnostics): its commands are ignored."""
         topic = topics.CMD_VEL.path(n)
         answering = self._owners.get(n) is not None and self._missed[self._names.index(n)] < self._max_missed
-        if answering and self.count_publishers(topic) <= 1:  # its owner, alone: no intruder (a count is
+        if answering and ros_io.count_publishers(self, topic) <= 1:  # its owner, alone: no intruder (a count is
             return  # a sixth of an endpoint listing, and this runs for every robot each second)
         infos = self.get_publishers_info_by_topic(topic)
         owner = self._commander(n, infos)
