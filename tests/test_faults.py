@@ -539,7 +539,7 @@ def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
             weigh(together)
     weigh(together)
     for a, b in zip(alone, together):
-        assert torch.equal(a.errors, b.errors) and a.lag == b.lag
+        assert a.errors.tobytes() == b.errors.tobytes() and a.lag == b.lag
     assert any(m.errors.sum() > 0 for m in alone)
 
 

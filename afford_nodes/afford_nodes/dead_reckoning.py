@@ -37,7 +37,7 @@ class OwnMotion:
         self.dynamics = dynamics
         self.poses: dict[int, tuple[float, float]] = {}  # tick -> own position heard
         self.sent: dict[int, tuple[float, float]] = {}  # tick answered -> command sent
-        self.errors = torch.zeros(MAX_LAG + 1)
+        self.errors = np.zeros(MAX_LAG + 1, dtype=np.float32)  # decayed error of each latency hypothesis
         self._lag = 0
         self._unweighed: list[tuple] = []  # (previous two positions, commands by hypothesis, position), oldest first
 
@@ -51,7 +51,7 @@ class OwnMotion:
     def reset(self) -> None:
         self.poses.clear()
         self.sent.clear()
-        self.errors.zero_()
+        self.errors = np.zeros(MAX_LAG + 1, dtype=np.float32)
         self._lag = 0
         self._unweighed.clear()
 
@@ -194,7 +194,10 @@ def _visits_near(reaches: list[torch.Tensor], capabilities: list[float], require
 
 def weigh(motions: list[OwnMotion]) -> None:
     """Weigh the poses the motions have not weighed yet against every latency hypothesis:
-    the oldest of each together, one integrate per world's dynamics for all of them."""
+    the oldest of each together, one integrate per world's dynamics for all of them, and
+    their errors decayed and summed as one array (a few torch calls per motion were 1.2 ms
+    a tick for a container's 25 robots)."""
+    hypotheses = MAX_LAG + 1
     while True:
         groups: dict[int, list[OwnMotion]] = {}
         for m in motions:
@@ -204,14 +207,16 @@ def weigh(motions: list[OwnMotion]) -> None:
             return
         for group in groups.values():
             items = [m._unweighed.pop(0) for m in group]
-            hypotheses = MAX_LAG + 1
-            start = torch.tensor([[p1] * hypotheses for p1, _, _, _ in items])  # [R, L, 2]
-            vel = (start - torch.tensor([[p2] * hypotheses for _, p2, _, _ in items])) / DT
-            predicted, _ = group[0].dynamics.integrate(start, vel, torch.tensor([c for _, _, c, _ in items]))
-            error = (predicted - torch.tensor([[xy] for _, _, _, xy in items])).norm(dim=-1)  # [R, L]
-            spread = (error.max(dim=-1).values - error.min(dim=-1).values).tolist()
-            for m, e, differ in zip(group, error, spread):
-                if differ < 1e-6:
-                    continue  # the predictions did not differ (a wall): no evidence
-                m.errors.mul_(DECAY).add_(e)
-                m._lag = int(m.errors.argmin())
+            shape = (len(items), hypotheses, 2)
+            p1 = torch.tensor([p1 for p1, _, _, _ in items]).unsqueeze(1)  # [R, 1, 2], every hypothesis's start
+            vel = (p1 - torch.tensor([p2 for _, p2, _, _ in items]).unsqueeze(1)) / DT
+            commands = torch.tensor([c for _, _, c, _ in items])  # [R, L, 2]
+            predicted, _ = group[0].dynamics.integrate(p1.expand(shape), vel.expand(shape), commands)
+            error = (predicted - torch.tensor([[xy] for _, _, _, xy in items])).norm(dim=-1).numpy()  # [R, L]
+            # where the predictions did not differ (a wall) there is no evidence
+            evidence = error.max(axis=-1) - error.min(axis=-1) >= 1e-6
+            summed = np.stack([m.errors for m in group]) * np.float32(DECAY) + error
+            lags = summed.argmin(axis=-1).tolist()
+            for m, row, lag, weighed in zip(group, summed, lags, evidence.tolist()):
+                if weighed:
+                    m.errors, m._lag = row, lag

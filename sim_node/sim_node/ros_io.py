@@ -111,8 +111,9 @@ _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number with a dec
 
 def count_publishers(node, topic: str) -> int:
     """node.count_publishers of a fully qualified topic name, without rclpy's expansion and
-    validation of the name in Python (3.5x faster, measured; a graph look and the
-    simulator's cmd_vel check ask it once per robot)."""
+    validation of the name in Python (3.5x faster, measured; a graph look asks it once
+    per robot). It is linear in the graph's writers (about 0.2 ms at 100 robots on 4
+    hosts): what can ask its own subscription's matched count instead should."""
     with node.handle:
         return node.handle.get_count_publishers(topic)
 

@@ -68,6 +68,13 @@ class SenderSubscription:
         if self._owed < 0 <= was:
             self._since = now  # ahead from now on
 
+    def publisher_count(self) -> int:
+        """Publishers matched with it (QoS-compatible ones: those whose messages can come);
+        its own count, not a lookup in the graph (which is linear in the graph's writers:
+        about 0.2 ms each at 100 robots on 4 hosts, 9% of the simulator's time asked for
+        every robot each second)."""
+        return self._doorbell.get_publisher_count()
+
     def destroy(self) -> None:
         if self._reader is None:
             return

@@ -91,6 +91,7 @@ class SimNode(Node):
         except ValueError as exc:
             raise AffordError(f"the scenarios of one run must share one world: {exc}") from None
         self._names = names
+        self._index = {n: i for i, n in enumerate(names)}
         self._capabilities = {r.name: r.capability for r in self._scenarios[0].robots}
         self._claims: dict[str, float] = {}
 
@@ -259,7 +260,7 @@ class SimNode(Node):
         speaks takes over (the restarted node), and any publisher once the owner has left
         the graph."""
         owner = self._owners.get(n)
-        i = self._names.index(n)
+        i = self._index[n]
         if owner is not None and self._missed[i] < self._max_missed:
             return owner
         infos = self.get_publishers_info_by_topic(topics.CMD_VEL.path(n)) if infos is None else infos
@@ -304,9 +305,10 @@ class SimNode(Node):
         """Report, once each, every publisher of robot n's cmd_vel other than its own
         (afford/intruder on /diagnostics): its commands are ignored."""
         topic = topics.CMD_VEL.path(n)
-        answering = self._owners.get(n) is not None and self._missed[self._names.index(n)] < self._max_missed
-        if answering and ros_io.count_publishers(self, topic) <= 1:  # its owner, alone: no intruder (a count is
-            return  # a sixth of an endpoint listing, and this runs for every robot each second)
+        i = self._index[n]
+        if self._owners.get(n) is not None and self._missed[i] < self._max_missed and self._cmd_subs[i].publisher_count() <= 1:
+            return  # its owner, alone: no intruder (this runs for every robot each second; a publisher
+            # whose QoS does not match cannot command, and is looked for once it matches)
         infos = self.get_publishers_info_by_topic(topic)
         owner = self._commander(n, infos)
         if owner is None:
