@@ -211,8 +211,11 @@ def weigh(motions: list[OwnMotion]) -> None:
             p1 = torch.tensor([p1 for p1, _, _, _ in items]).unsqueeze(1)  # [R, 1, 2], every hypothesis's start
             vel = (p1 - torch.tensor([p2 for _, p2, _, _ in items]).unsqueeze(1)) / DT
             commands = torch.tensor([c for _, _, c, _ in items])  # [R, L, 2]
-            predicted, _ = group[0].dynamics.integrate(p1.expand(shape), vel.expand(shape), commands)
-            error = (predicted - torch.tensor([[xy] for _, _, _, xy in items])).norm(dim=-1).numpy()  # [R, L]
+            # each hypothesis a row of its own, [R * L, 1, 2]: a world with contacts
+            # (MpeDynamics) must not push one robot's hypotheses apart as if they were robots
+            alone = (-1, 1, 2)
+            predicted, _ = group[0].dynamics.integrate(p1.expand(shape).reshape(alone), vel.expand(shape).reshape(alone), commands.view(alone))
+            error = (predicted.view(shape) - torch.tensor([[xy] for _, _, _, xy in items])).norm(dim=-1).numpy()  # [R, L]
             # where the predictions did not differ (a wall) there is no evidence
             evidence = error.max(axis=-1) - error.min(axis=-1) >= 1e-6
             summed = np.stack([m.errors for m in group]) * np.float32(DECAY) + error
