@@ -110,6 +110,17 @@ def _one_update(trainer, piece_rows: int):
     return stats, [p.detach().clone() for p in params], [p.grad.clone() for p in params]
 
 
+def _assert_same_update(want, got, loss_rel: float, atol: float) -> None:
+    """Two _one_update results: the same logged losses (within loss_rel), gradients and
+    parameters after the step (within atol), and gradients that are not all zero."""
+    (w_stats, w_params, w_grads), (g_stats, g_params, g_grads) = want, got
+    for name in w_stats:
+        assert g_stats[name] == pytest.approx(w_stats[name], rel=loss_rel, abs=1e-6)
+    for a, b in zip(w_grads + w_params, g_grads + g_params):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=atol)
+    assert any(g.abs().sum() > 0 for g in w_grads)
+
+
 @pytest.mark.parametrize("minibatches", [1, 2])
 def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     """The update sums each minibatch's gradient over pieces of rows (cache-sized); the
@@ -117,15 +128,10 @@ def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     once, within float rounding, whether the pieces are views (one minibatch) or gathered
     rows (several)."""
     config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=minibatches, eval_episodes=1, seed=3)
-    runs = [_one_update(Trainer(config), piece_rows) for piece_rows in (10_000, 37)]  # one piece a minibatch; 3 to 6
-    (whole, w_params, w_grads), (pieces, p_params, p_grads) = runs
-    for name in whole:
-        assert pieces[name] == pytest.approx(whole[name], rel=1e-5, abs=1e-6)
-    for a, b in zip(w_grads + w_params, p_grads + p_params):
-        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
-    assert any(g.abs().sum() > 0 for g in w_grads)
+    whole, pieces = [_one_update(Trainer(config), piece_rows) for piece_rows in (10_000, 37)]  # one piece a minibatch; 3 to 6
+    _assert_same_update(whole, pieces, loss_rel=1e-5, atol=1e-6)
     start = Trainer(config)  # the step moved the parameters: the comparison is not of untouched ones
-    assert any(not torch.equal(a, b) for a, b in zip(w_params, [p.detach() for p in start.actor.parameters()]))
+    assert any(not torch.equal(a, b) for a, b in zip(whole[1], [p.detach() for p in start.actor.parameters()]))
 
 
 def test_the_compiled_update_takes_the_eager_step():
@@ -133,13 +139,8 @@ def test_the_compiled_update_takes_the_eager_step():
     gradients and step are the eager update's, within float rounding, over a batch of two
     pieces (the compiled function sees each piece's tensors, not its bounds)."""
     config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5)
-    runs = [_one_update(Trainer(replace(config, compile=compiled)), 30) for compiled in (False, True)]  # 60 rows: two pieces
-    (eager, e_params, e_grads), (compiled, c_params, c_grads) = runs
-    for name in eager:
-        assert compiled[name] == pytest.approx(eager[name], rel=1e-4, abs=1e-6)
-    for a, b in zip(e_grads + e_params, c_grads + c_params):
-        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
-    assert any(g.abs().sum() > 0 for g in e_grads)
+    eager, compiled = [_one_update(Trainer(replace(config, compile=c)), 30) for c in (False, True)]  # 60 rows: two pieces
+    _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
 
 def test_value_norm_tracks_mean_and_std():
