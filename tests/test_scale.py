@@ -333,7 +333,8 @@ def test_a_containers_robots_on_sim_time_share_one_clock_subscription(ros_env):
 def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_env, monkeypatch):
     """In a container the hub reads a teammate's pose once and sets it into each robot's
     model; whether the robots are ready is asked once the burst is in (the settle timer),
-    and those it makes ready decide in one batch. A robot with an injected link fault
+    and those it makes ready decide in one batch, with a robot its own pose made ready
+    meanwhile. A robot with an injected link fault
     takes its own copies (its radio delays or drops them one by one); a malformed pose is
     each taker's dropped message."""
     import rclpy
@@ -373,8 +374,10 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         assert takers == {topics.POSE.path(n): [r for r in ("robot_0", "robot_1", "robot_2") if r != n] for n in start}
         for robot in robots:
             robot._on_targets(targets)
-        for name, (x, y) in start.items():  # the executor would hand each pose to the hub
-            pose = serialize_message(messages.make_pose(0, x, y))
+        # the executor would hand each pose to the hub; robot_2's comes last, which makes it
+        # ready at once (its teammates' poses are in): it waits for the others' check all the same
+        for name in ("robot_3", "robot_0", "robot_1", "robot_2"):
+            pose = serialize_message(messages.make_pose(0, *start[name]))
             for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
                 hub._together(lambda c=callback, p=pose: c(p))
         # the poses are in every taker's model, and nobody has been asked yet

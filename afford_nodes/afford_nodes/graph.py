@@ -95,16 +95,18 @@ def publishing_robots(
     return _looked[key].robots
 
 
-_described: dict[int, tuple] = {}  # id(context) -> (context, round, topics)
+_described: dict[int, tuple] = {}  # id(context) -> (context, round, topics, when looked)
 
 
-def published_descriptions(node, now: float | None = None) -> frozenset[str]:
+def published_descriptions(node, now: float | None = None, since: float | None = None) -> frozenset[str]:
     """The world kinds' description topics (a grid's map) that have a publisher; `now`, a
     team hub's round: one look for all its robots (25 looks every 0.2 s were 2% of a
-    100-robot container)."""
+    100-robot container); `since` (time.monotonic()'s): an answer looked up at or after
+    it will do (a container's robots about to act at tick 0 take one look made after that
+    tick's targets came, not a look each)."""
     seen = _described.get(id(node.context))
-    if now is not None and seen is not None and seen[0] is node.context and seen[1] == now:
+    if seen is not None and seen[0] is node.context and ((now is not None and seen[1] == now) or (since is not None and seen[3] >= since)):
         return seen[2]
     found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and count_publishers(node, k.description_topic))
-    _described[id(node.context)] = (node.context, now, found)
+    _described[id(node.context)] = (node.context, now, found, time.monotonic())
     return found

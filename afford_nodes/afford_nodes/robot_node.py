@@ -25,6 +25,7 @@ from __future__ import annotations
 import array
 import os
 import sys
+import time
 
 import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -91,6 +92,7 @@ class RobotNode(Node):
             self.get_logger().warning(said)
 
         self._targets: messages.Targets | None = None  # the last valid cloud
+        self._targets_at: float | None = None  # when it came (time.monotonic())
         self._pose: tuple[int, float, float] | None = None
         self._prev_pose: tuple[int, float, float] | None = None
         self._acted_tick = -1
@@ -253,10 +255,10 @@ class RobotNode(Node):
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=raw)
         return lambda: self.destroy_subscription(sub)
 
-    def _refresh_world(self, now: float | None = None) -> None:
+    def _refresh_world(self, now: float | None = None, since: float | None = None) -> None:
         """Which world descriptions are published (so: to wait for before deciding); `now`:
-        the team hub's round."""
-        self._describing = published_descriptions(self, now)
+        the team hub's round; `since`: a look made since then will do."""
+        self._describing = published_descriptions(self, now, since)
 
     def _via_radio(self, topic: str, tick: int, deliver) -> None:
         """Hand a valid message on, through the injected loss and delay if any (links.py)."""
@@ -323,6 +325,7 @@ class RobotNode(Node):
             self._warn.drop(topics.TARGETS.path(), str(exc))
             return
         self._targets = targets
+        self._targets_at = time.monotonic()
         if targets.tick < self._now:  # ticks start again: a new episode
             self._radio.reset()
         self._now = targets.tick  # the targets are not delayed: they say what time it is
@@ -390,7 +393,8 @@ class RobotNode(Node):
                 self._wait_timer.reset()
             return
         if tick == 0:
-            self._refresh_world()  # the graph may have changed since the last refresh (once it would act)
+            # the graph may have changed since the last refresh: a look since its targets came
+            self._refresh_world(since=self._targets_at)
         if self._describing - self._described:
             return  # e.g. a grid world: wait for its map (latched, it comes)
         self._stop_waiting()

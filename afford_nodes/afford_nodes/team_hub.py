@@ -214,13 +214,16 @@ class TeamHub:
 
     def _together(self, deliver) -> None:
         """deliver(); the robots it made ready act at its end, together (a delivery may
-        subscribe, and a latched message then fan out within it)."""
+        subscribe, and a latched message then fan out within it), or with those the
+        readiness check under way makes ready: the last pose of a tick is a teammate's to
+        all but its own robot, which it makes ready at once (a batch of one a tick, in
+        the container of the robot the simulator publishes last)."""
         self._fanning_out += 1
         try:
             deliver()
         finally:
             self._fanning_out -= 1
-        if not self._fanning_out and self._acting:
+        if not self._fanning_out and self._acting and not self._settling:
             self._act_due()
 
     def _act_due(self) -> None:

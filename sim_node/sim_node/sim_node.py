@@ -415,7 +415,6 @@ class SimNode(Node):
     # ------------------------------------------------------------------ ticks
 
     def _publish_tick(self) -> None:
-        self._say_robot_events()  # those of the tick before
         w = self._world
         tick = int(w.t[0])
         stamp = messages.tick_stamp(tick)
@@ -444,6 +443,7 @@ class SimNode(Node):
         self._releasing = True  # commands held by the injected delay whose tick has come
         self._radio.release(tick)
         self._releasing = False
+        self._say_robot_events()  # those of the tick before, once this tick is out (a log line is 0.4 ms)
 
     def _on_command(self, i: int, data: bytes, sender: bytes) -> None:
         name = self._names[i]
