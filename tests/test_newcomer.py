@@ -177,3 +177,4 @@ def test_a_simulator_whose_robots_all_dropped_out_steps_on(ros_env, tmp_path):
     (result,) = sim.results
     assert result["steps"] == 3000 and result["targets_completed"] < 3
     assert result["missed_deadlines"] == {f"robot_{i}": 3 for i in range(3)}
+    assert result["missed_by_tick"] == [[0, 3], [1, 3], [2, 3]]  # then lost: not awaited any more

@@ -298,6 +298,7 @@ def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
     assert "robot_4 exited" in err
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["missed_deadlines"]["robot_4"] > 0
+    assert sum(c for _, c in result["missed_by_tick"]) == sum(result["missed_deadlines"].values())
     assert "policy is now greedy" in (run_dir / "robot_0.log").read_text()
     assert "policy is now" not in (run_dir / "robot_1.log").read_text()
 

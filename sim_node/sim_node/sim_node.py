@@ -395,6 +395,7 @@ class SimNode(Node):
         self._ignored = dict.fromkeys(self._names, 0)
         self._missed = [self._max_missed if late and name in self._late else 0 for name in self._names]
         self._missed_total = [0] * n
+        self._missed_at: dict[int, int] = {}  # tick -> robots that gave no command for it
         self._events: list[list] = []  # [tick, robot, "lost" | "back"]
         self._started = time.perf_counter()
         self._started_monotonic = time.monotonic()
@@ -492,6 +493,8 @@ class SimNode(Node):
         """Robot i gave no command for this tick; after max_missed in a row it is lost."""
         self._missed[i] += 1
         self._missed_total[i] += 1
+        tick = int(self._world.t[0])
+        self._missed_at[tick] = self._missed_at.get(tick, 0) + 1
         if self._missed[i] == self._max_missed:
             self._robot_event(i, "lost")
 
@@ -597,6 +600,7 @@ class SimNode(Node):
             self._world,
             self._scenario,
             missed_deadlines=dict(zip(self._names, self._missed_total)),
+            missed_by_tick=[[t, c] for t, c in sorted(self._missed_at.items())],
             robot_events=list(self._events),
             ignored_commands={n: c for n, c in self._ignored.items() if c},
             wall_time_s=time.perf_counter() - self._started,

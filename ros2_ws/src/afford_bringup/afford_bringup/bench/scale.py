@@ -187,6 +187,7 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
         "realtime_hz": round(rt["steps"] / wall, 2),
         "ticks": rt["steps"],
         "missed_share": round(missed / max(1, rt["steps"] * n), 4),
+        "missed_by_tick": rt.get("missed_by_tick", []),
         "latency_ms_p50": rt["latency_ms"].get("p50"),
         "latency_ms_p99": rt["latency_ms"].get("p99"),
         "messages_per_tick": rt["messages_per_tick"],
