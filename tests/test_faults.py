@@ -518,7 +518,9 @@ def test_the_targets_visited_on_a_path_are_algorithm_2_point_by_point():
 
 def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
     """A container weighs its robots' own poses in one batch (dead_reckoning.weigh): the
-    same errors and latency estimates, bit for bit, as each robot weighing its own."""
+    same errors and latency estimates, bit for bit, as each robot weighing its own, also
+    with a robot twice in the batch (a container's hub can hold one robot ready for two
+    ticks when its executor is behind)."""
     import torch
 
     from afford_nodes.dead_reckoning import OwnMotion, weigh
@@ -536,7 +538,7 @@ def test_dead_reckoning_weighs_several_robots_poses_together_as_one_by_one():
                 m.command(t, *command)
             assert alone[k].lag >= 0  # reading the estimate weighs this robot's pose alone
         if t % 3 == 0:  # the others hold several poses each, weighed in order, together
-            weigh(together)
+            weigh(together + together[:2])
     weigh(together)
     for a, b in zip(alone, together):
         assert a.errors.tobytes() == b.errors.tobytes() and a.lag == b.lag

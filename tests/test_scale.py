@@ -334,7 +334,7 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
     """In a container the hub reads a teammate's pose once and sets it into each robot's
     model; whether the robots are ready is asked once the burst is in (the settle timer),
     and those it makes ready decide in one batch, with a robot its own pose made ready
-    meanwhile. A robot with an injected link fault
+    meanwhile (one made ready at two ticks meanwhile acts once, for the newer). A robot with an injected link fault
     takes its own copies (its radio delays or drops them one by one); a malformed pose is
     each taker's dropped message."""
     import rclpy
@@ -391,6 +391,21 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         hub._settle()
         assert sorted(answered) == ["robot_0", "robot_1", "robot_2"] and batches == [3]
         assert not hub._settling
+        # two ticks in before the check runs (an executor behind): robot_2, made ready by its
+        # own pose at both, acts once, with the others, for the newer tick
+        answered.clear()
+        batches.clear()
+        for tick in (1, 2):
+            cloud = messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
+            hub._fan_out(next(k for k in hub._topics if k[0] == topics.TARGETS.path()), cloud, False)  # as the executor would
+            for name in ("robot_3", "robot_0", "robot_1", "robot_2"):
+                pose = serialize_message(messages.make_pose(tick, *start[name]))
+                for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
+                    hub._together(lambda c=callback, p=pose: c(p))
+        shared = lambda: sorted(r for r in answered if r != "robot_3")  # noqa: E731 (robot_3's radio answers on its own)
+        assert shared() == [] and [t for r, t in hub._acting if r is robots[2]] == [1, 2]
+        hub._settle()
+        assert shared() == ["robot_0", "robot_1", "robot_2"]  # robot_2 once
         dropped = [r._warn.dropped for r in robots]
         hub._poses[(topics.POSE.path("robot_3"), next(iter(hub._poses))[1])](b"not a pose")
         assert [r._warn.dropped - d for r, d in zip(robots, dropped)] == [1, 1, 1, 0]

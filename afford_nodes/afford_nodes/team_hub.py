@@ -227,7 +227,10 @@ class TeamHub:
             self._act_due()
 
     def _act_due(self) -> None:
-        present, self._acting = [(r, t) for r, t in self._acting if r in self._robots], []  # not one that left
+        # not one that left; a robot ready for two ticks (its executor behind) acts once, on
+        # what it has now: the newer tick
+        present = list({id(r): (r, t) for r, t in self._acting if r in self._robots}.values())
+        self._acting = []
         self._newest.poll()
         acting = [(r, t) for r, t in present if not r.answers_a_tick_over(self._newest)]
         self.over += len(present) - len(acting)
@@ -236,7 +239,6 @@ class TeamHub:
         asked = [(r, q) for r, q in asked if q is not None]  # robots behind: they predict together
         reckoned = dict(zip((id(r) for r, _ in asked), reckon_together([(r.motion, *q) for r, q in asked])))
         for robot, tick in acting:
-            # (a robot twice in the list predicts anew the second time, its first command sent)
             robot.act(tick, reckoned.pop(id(robot), None))  # a decision that can be taken together joins _due
         due, self._due = self._due, []
         decide_together(due)
