@@ -635,6 +635,35 @@ def test_hosts_are_namespaces_on_an_addressless_bridge_and_go_away(tmp_path):
 
 
 @needs_hosts
+def test_the_hosts_of_a_killed_launcher_go_with_the_next_one(tmp_path):
+    """A launcher killed outright (SIGKILL: no finally runs) leaves its namespaces and
+    bridge; the next one to make hosts removes them (their names carry the dead pid)."""
+    import signal
+    import sys
+
+    from afford_bringup.launch.hosts import SimulatedHosts
+
+    code = (
+        "import sys, time\nfrom pathlib import Path\nfrom afford_bringup.launch.hosts import SimulatedHosts\n"
+        f"h = SimulatedHosts(2, Path({str(tmp_path / 'killed')!r}))\nprint(h.bridge, *h.namespaces, flush=True)\ntime.sleep(120)\n"
+    )
+    (tmp_path / "killed").mkdir()
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        bridge, *namespaces = child.stdout.readline().split()
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    assert namespaces and set(namespaces) <= set(_netns())  # left behind
+    hosts = SimulatedHosts(1, tmp_path)  # the next run
+    try:
+        assert not set(namespaces) & set(_netns())
+        assert subprocess.run(["ip", "link", "show", bridge], capture_output=True).returncode != 0
+    finally:
+        hosts.close()
+
+
+@needs_hosts
 @pytest.mark.parametrize("discovery", ["multicast", "peers", "server"])
 def test_a_lockstep_episode_across_hosts_equals_the_single_host_one(discovery, tmp_path, ros_env):
     config = write_config(tmp_path, HOSTS_TEAM)
