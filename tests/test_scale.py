@@ -334,9 +334,9 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
     """In a container the hub reads a teammate's pose once and sets it into each robot's
     model; whether the robots are ready is asked once the burst is in (the settle timer),
     and those it makes ready decide in one batch, with a robot its own pose made ready
-    meanwhile (one made ready at two ticks meanwhile acts once, for the newer). A robot with an injected link fault
-    takes its own copies (its radio delays or drops them one by one); a malformed pose is
-    each taker's dropped message."""
+    meanwhile (one made ready at two ticks meanwhile acts once, for the newer). A robot
+    with an injected link fault takes its own copies (its radio delays or drops them one
+    by one); a malformed pose is each taker's dropped message."""
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
@@ -374,12 +374,16 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         assert takers == {topics.POSE.path(n): [r for r in ("robot_0", "robot_1", "robot_2") if r != n] for n in start}
         for robot in robots:
             robot._on_targets(targets)
-        # the executor would hand each pose to the hub; robot_2's comes last, which makes it
-        # ready at once (its teammates' poses are in): it waits for the others' check all the same
-        for name in ("robot_3", "robot_0", "robot_1", "robot_2"):
-            pose = serialize_message(messages.make_pose(0, *start[name]))
-            for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
-                hub._together(lambda c=callback, p=pose: c(p))
+
+        def poses_of(tick: int) -> None:
+            """Every robot's pose of `tick`, handed to the hub as its executor would; robot_2's
+            last, which makes it ready at once (its teammates' poses are in)."""
+            for name in ("robot_3", "robot_0", "robot_1", "robot_2"):
+                pose = serialize_message(messages.make_pose(tick, *start[name]))
+                for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
+                    hub._together(lambda c=callback, p=pose: c(p))
+
+        poses_of(0)  # robot_2, ready at once, waits for the others' check all the same
         # the poses are in every taker's model, and nobody has been asked yet
         assert answered == [] and hub._settling
         assert [r.model.mates["robot_3"].pose_tick for r in robots[:3]] == [0, 0, 0]
@@ -398,10 +402,7 @@ def test_a_containers_robots_take_teammates_poses_once_and_decide_together(ros_e
         for tick in (1, 2):
             cloud = messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
             hub._fan_out(next(k for k in hub._topics if k[0] == topics.TARGETS.path()), cloud, False)  # as the executor would
-            for name in ("robot_3", "robot_0", "robot_1", "robot_2"):
-                pose = serialize_message(messages.make_pose(tick, *start[name]))
-                for callback in hub._topics[next(k for k in hub._topics if k[0] == topics.POSE.path(name))][1]:
-                    hub._together(lambda c=callback, p=pose: c(p))
+            poses_of(tick)
         shared = lambda: sorted(r for r in answered if r != "robot_3")  # noqa: E731 (robot_3's radio answers on its own)
         assert shared() == [] and [t for r, t in hub._acting if r is robots[2]] == [1, 2]
         hub._settle()

@@ -95,18 +95,18 @@ def publishing_robots(
     return _looked[key].robots
 
 
-_described: dict[int, tuple] = {}  # id(context) -> (context, round, topics, when looked)
+_described: dict[int, tuple] = {}  # id(context) -> (context, topics, when looked)
 
 
-def published_descriptions(node, now: float | None = None, since: float | None = None) -> frozenset[str]:
-    """The world kinds' description topics (a grid's map) that have a publisher; `now`, a
-    team hub's round: one look for all its robots (25 looks every 0.2 s were 2% of a
-    100-robot container); `since` (time.monotonic()'s): an answer looked up at or after
-    it will do (a container's robots about to act at tick 0 take one look made after that
-    tick's targets came, not a look each)."""
+def published_descriptions(node, since: float | None = None) -> frozenset[str]:
+    """The world kinds' description topics (a grid's map) that have a publisher. `since`
+    (time.monotonic()'s): an answer looked up at or after it will do. A team hub's round
+    passes its start, so that one look serves all its robots (25 looks every 0.2 s were 2%
+    of a 100-robot container); a robot about to act at tick 0 passes when its targets came,
+    so that a container's robots take one look made since, not a look each."""
     seen = _described.get(id(node.context))
-    if seen is not None and seen[0] is node.context and ((now is not None and seen[1] == now) or (since is not None and seen[3] >= since)):
-        return seen[2]
+    if since is not None and seen is not None and seen[0] is node.context and seen[2] >= since:
+        return seen[1]
     found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and count_publishers(node, k.description_topic))
-    _described[id(node.context)] = (node.context, now, found, time.monotonic())
+    _described[id(node.context)] = (node.context, found, time.monotonic())
     return found

@@ -211,7 +211,7 @@ class RobotNode(Node):
         if looked is not self._looked:  # (the answer kept from the last round changes nothing)
             self._looked = looked
             self._take_team(looked - {self.robot}, tick)
-        self._refresh_world(now)
+        self._refresh_world(since=now)  # in a hub's round, one look made since it began
 
     def _take_team(self, present: frozenset[str], tick: int) -> None:
         """Subscribe to the teammates in `present` it does not hear yet, let go of those gone."""
@@ -255,10 +255,10 @@ class RobotNode(Node):
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=raw)
         return lambda: self.destroy_subscription(sub)
 
-    def _refresh_world(self, now: float | None = None, since: float | None = None) -> None:
-        """Which world descriptions are published (so: to wait for before deciding); `now`:
-        the team hub's round; `since`: a look made since then will do."""
-        self._describing = published_descriptions(self, now, since)
+    def _refresh_world(self, since: float | None = None) -> None:
+        """Which world descriptions are published (so: to wait for before deciding); `since`
+        (a team hub's round, or when the targets came): a look made since then will do."""
+        self._describing = published_descriptions(self, since)
 
     def _via_radio(self, topic: str, tick: int, deliver) -> None:
         """Hand a valid message on, through the injected loss and delay if any (links.py)."""
