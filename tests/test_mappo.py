@@ -326,7 +326,7 @@ def test_compact_play_asks_only_about_unfinished_episodes_and_changes_no_result(
 
     scenarios = [generate_continuous(5, 5, seed=3_000_000 + k) for k in range(40)]
     for policy in (MappoPolicy(str(SHIPPED / "affordance_mappo.pt")), Greedy()):
-        assert policy.acts_per_environment()
+        assert policy.stateless
         rows = []
 
         def act(view, policy=policy, rows=rows):

@@ -7,10 +7,12 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 import yaml
 from conftest import REPO, afford, afford_here, one_error
 
 from sim_node.scenario import generate_continuous, save
+from sim_node.world import make_world
 
 EXAMPLES = REPO / "examples"
 STICKY = "my_policies.sticky:StickyAffordance"
@@ -29,6 +31,33 @@ def test_builtin_options_known_without_import_are_the_classes_own():
 
     for name in BUILTIN:
         assert options_of(name) == policy_class(name).options, name
+
+
+def test_a_class_written_for_the_whole_team_answers_for_one_robot_too():
+    """A user's act(view) or goals(view) without `egos` (the interface as it was): asked for
+    robot egos[b] of each environment, it answers with that robot's row of its own answer."""
+    from policies import GoalPolicy, Policy
+    from sim_node.episode import rollout
+
+    class Still(Policy):
+        name = "still"
+
+        def act(self, view):
+            return torch.arange(view.capabilities.numel()).view(view.capabilities.shape) % 5
+
+    class Nearest(GoalPolicy):
+        name = "nearest"
+
+        def goals(self, view):
+            return view.distances().argmin(-1)
+
+    s = generate_continuous(4, 6, seed=3)
+    view = make_world([s, generate_continuous(4, 6, seed=4)]).view()
+    egos = torch.tensor([2, 1])
+    for p in (Still(), Nearest()):
+        team = p.act(view)
+        assert p.act(view, egos).tolist() == [int(team[0, 2]), int(team[1, 1])]
+    assert rollout(s, Nearest().act)[0].targets_completed > 0
 
 
 @pytest.fixture

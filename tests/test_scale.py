@@ -51,66 +51,72 @@ def test_one_robots_affordance_is_its_row_of_the_teams(seed):
 
 
 @pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
-def test_act_one_is_the_robots_action_of_act(policy):
+def test_a_robots_action_is_its_row_of_the_teams(policy):
     p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
     for seed in range(6):
         v = random_view(7, 12, 100 + seed)
         team = p.act(v)[0].tolist()
-        mine = [p.act_one(random_view(7, 12, 100 + seed), ego) for ego in range(7)]  # a fresh view: no shared cache
+        mine = [int(p.act(random_view(7, 12, 100 + seed), torch.tensor([ego]))[0]) for ego in range(7)]
         assert mine == team
+
+
+def _assert_stacked_is_each_ones_own(p, views, egos, policy):
+    """A container's decision for its robots' views stacked (act with egos, one row each):
+    the same actions, published affordances and actor inputs as each robot's batch-1 one."""
+    from policies.base import team_affordance
+    from policies.observations import observe
+
+    alone = [int(p.act(v, torch.tensor([e]))[0]) for v, e in zip(views, egos)]
+    alone_aff = torch.cat([team_affordance(v, egos=torch.tensor([e])) for v, e in zip(views, egos)])
+    stacked, rows = stack_views(views), torch.tensor(egos)
+    assert p.act(stacked, rows).tolist() == alone
+    assert torch.equal(team_affordance(stacked, egos=rows), alone_aff)
+    if policy == "mappo":
+        one = [observe(v, "affordance", egos=torch.tensor([e])) for v, e in zip(views, egos)]
+        both = observe(stacked, "affordance", egos=rows)
+        for part in ("ego", "targets", "mates"):
+            assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
 
 
 @pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
 def test_decisions_taken_together_are_each_robots_own_bit_for_bit(policy):
-    """A container decides the robots it brings due together (stacked views, act_rows):
-    the same actions and published affordances as each robot's batch-1 decision."""
-    from policies.base import team_affordance
-    from policies.observations import observe
-
-    options = {"checkpoint": CKPT} if policy == "mappo" else {}
-    p = make_policy(policy, options)
-    assert p.batch_key() == make_policy(policy, options).batch_key() is not None
-    for seed in range(12):
-        egos = [(5 * k + seed) % 9 for k in range(6)]
-        views = [random_view(9, 14, 1000 * seed + k) for k in range(6)]
-        alone = [p.act_one(v, e) for v, e in zip(views, egos)]
-        alone_aff = torch.cat([team_affordance(v, ego=torch.tensor([e]))[:, 0] for v, e in zip(views, egos)])
-        stacked = stack_views([random_view(9, 14, 1000 * seed + k) for k in range(6)])  # fresh: no shared cache
-        together = p.act_rows(stacked, torch.tensor(egos)).tolist()
-        assert together == alone
-        assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)
-        if policy == "mappo":  # the actor's input too, bit for bit
-            one = [observe(random_view(9, 14, 1000 * seed + k), "affordance", ego=e) for k, e in enumerate(egos)]
-            both = observe(stacked, "affordance", ego=torch.tensor(egos))
-            for part in ("ego", "targets", "mates"):
-                assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
-    assert make_policy("affordance", {"rho": 1.0}).batch_key() != make_policy("affordance", {}).batch_key()
-    assert make_policy("mappo", {"checkpoint": CKPT, "sample": True}).batch_key() is None  # its own generator: alone
-
-
-@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
-def test_decisions_of_one_teams_robots_together_are_each_robots_own_bit_for_bit(policy):
-    """A container's robots mostly see the same team (lockstep): their stacked views are
-    then computed from one environment with several egos (base._one_team): the same
-    actions, affordances and actor inputs as each robot's batch-1 decision."""
-    from policies.base import _one_team, team_affordance
-    from policies.observations import observe
+    """Views of different teams, of one team (a container in lockstep: base._one_team,
+    the teammates' tensors once), and of one team but each robot's own row and visited
+    flags (robots answering from a predicted pose: dead_reckoning.py)."""
+    from policies.base import _one_team
 
     p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
+    assert p.stateless
     for seed in range(12):
         egos = [(5 * k + seed) % 9 for k in range(6)]
-        alone = [p.act_one(random_view(9, 14, seed), e) for e in egos]
-        alone_aff = torch.cat([team_affordance(random_view(9, 14, seed), ego=torch.tensor([e]))[:, 0] for e in egos])
-        stacked = stack_views([random_view(9, 14, seed) for _ in egos])
-        assert _one_team(stacked)
-        assert p.act_rows(stacked, torch.tensor(egos)).tolist() == alone
-        assert torch.equal(team_affordance(stacked, ego=torch.tensor(egos))[:, 0], alone_aff)
-        if policy == "mappo":
-            one = [observe(random_view(9, 14, seed), "affordance", ego=e) for e in egos]
-            both = observe(stack_views([random_view(9, 14, seed) for _ in egos]), "affordance", ego=torch.tensor(egos))
-            for part in ("ego", "targets", "mates"):
-                assert torch.equal(getattr(both, part), torch.cat([getattr(o, part) for o in one]))
-    assert not _one_team(stack_views([random_view(9, 14, 1), random_view(9, 14, 2)]))
+        _assert_stacked_is_each_ones_own(p, [random_view(9, 14, 1000 * seed + k) for k in range(6)], egos, policy)
+        same = [random_view(9, 14, seed) for _ in egos]
+        assert _one_team(stack_views(same), torch.tensor(egos)) is not None
+        _assert_stacked_is_each_ones_own(p, same, egos, policy)
+        own = [_with_own_row(random_view(9, 14, seed), e, 100 * seed + k) for k, e in enumerate(egos)]
+        assert _one_team(stack_views(own), torch.tensor(egos)) is not None
+        _assert_stacked_is_each_ones_own(p, own, egos, policy)
+    assert _one_team(stack_views([random_view(9, 14, 1), random_view(9, 14, 2)]), torch.tensor([0, 1])) is None
+    # a teammate's row that differs in another robot's view is not one team
+    other = [random_view(9, 14, 1), random_view(9, 14, 1)]
+    other[1] = _with_own_row(other[1], 4, 0)
+    assert _one_team(stack_views(other), torch.tensor([0, 1])) is None
+    assert _one_team(stack_views(other), torch.tensor([0, 4])) is not None
+
+
+def test_robots_share_a_policy_object_only_where_it_keeps_nothing_per_robot(tmp_path):
+    from afford_nodes.shared_policies import SharedPolicies
+
+    shared = SharedPolicies()
+    assert shared.get("affordance", {"rho": 1.0}) is shared.get("affordance", {"rho": 1.0})
+    assert shared.get("affordance", {"rho": 1.0}) is not shared.get("affordance", {"rho": 2.0})
+    assert shared.get("cbba", {}) is not shared.get("cbba", {})  # its plan is its robot's
+    ckpt = tmp_path / "actor.pt"
+    ckpt.write_bytes(Path(CKPT).read_bytes())
+    first = shared.get("mappo", {"checkpoint": str(ckpt)})
+    assert shared.get("mappo", {"checkpoint": str(ckpt)}) is first
+    os.utime(ckpt, ns=(0, 10**9))  # rewritten since: loaded anew
+    assert shared.get("mappo", {"checkpoint": str(ckpt)}) is not first
 
 
 def _with_own_row(view: TeamView, ego: int, seed: int) -> TeamView:
@@ -121,35 +127,6 @@ def _with_own_row(view: TeamView, ego: int, seed: int) -> TeamView:
     positions[0, ego] += 0.05 * torch.randn(2, generator=g)
     visited[0, int(torch.randint(visited.shape[1], (1,), generator=g))] = True
     return dataclasses.replace(view, positions=positions, visited=visited)
-
-
-@pytest.mark.parametrize("policy", ["greedy", "affordance", "mappo"])
-def test_decisions_of_robots_that_predict_their_own_poses_together_are_each_ones_own(policy):
-    """Robots of a container that fall behind answer from their predicted poses
-    (dead_reckoning.py): their stacked views hold one team except each one's own row and
-    visited flags, and Algorithm 1 is computed with the teammates' tensors once
-    (base._one_team_but_egos): the same actions and affordances, bit for bit, as each
-    robot's batch-1 decision."""
-    from policies.base import _one_team, _one_team_but_egos, team_affordance
-
-    p = make_policy(policy, {"checkpoint": CKPT} if policy == "mappo" else {})
-    for seed in range(12):
-        egos = [(5 * k + seed) % 9 for k in range(6)]
-
-        def views(seed=seed, egos=egos):  # fresh: no shared cache
-            return [_with_own_row(random_view(9, 14, seed), e, 100 * seed + k) for k, e in enumerate(egos)]
-
-        alone = [p.act_one(v, e) for v, e in zip(views(), egos)]
-        alone_aff = torch.cat([team_affordance(v, ego=torch.tensor([e]))[:, 0] for v, e in zip(views(), egos)])
-        stacked = stack_views(views())
-        assert not _one_team(stacked) and _one_team_but_egos(stacked, torch.tensor(egos)) is not None
-        assert p.act_rows(stacked, torch.tensor(egos)).tolist() == alone
-        assert torch.equal(team_affordance(stack_views(views()), ego=torch.tensor(egos))[:, 0], alone_aff)
-    # a teammate's row that differs in another robot's view is not one team
-    other = [random_view(9, 14, 1), random_view(9, 14, 1)]
-    other[1] = _with_own_row(other[1], 4, 0)
-    assert _one_team_but_egos(stack_views(other), torch.tensor([0, 1])) is None
-    assert _one_team_but_egos(stack_views(other), torch.tensor([0, 4])) is not None
 
 
 def test_poses_read_in_place_equal_the_deserialized_ones():

@@ -1,4 +1,4 @@
-"""How a robot node carries the Exchange of a policy that talks (policies.base.Exchange;
+"""How a robot node carries the Exchange of a policy that talks (policies.exchange.Exchange;
 CBBA's consensus is one): the same for every such policy, on the topic the policy names.
 
 Messages are std_msgs/String holding one JSON object per robot and round: the envelope
@@ -22,7 +22,7 @@ from collections.abc import Callable
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import String
 
-from policies.base import Exchange
+from policies.exchange import Exchange
 from sim_node import ros_io
 from sim_node.topics import EXCHANGE_QOS, Topic
 

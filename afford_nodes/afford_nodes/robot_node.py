@@ -36,6 +36,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32, Float32MultiArray
 
 from policies.base import team_affordance
+from policies.exchange import exchange_topic
 from policies.registry import POLICY_NAMES, check_plays, make_policy, options_of
 from sim_node import messages, ros_io, topics
 from sim_node.dynamics import ACTIONS, ContinuousDynamics
@@ -168,7 +169,7 @@ class RobotNode(Node):
     def _build(self, name: str, changed: dict):
         """Policy `name` with its options from this node's parameters, `changed` applied."""
         values = {o.name: changed.get(o.name, self._value(o.name)) for o in options_of(name) if o.name in self._settings}
-        return make_policy(name, values)
+        return self._hub.policies.get(name, values) if self._hub is not None else make_policy(name, values)
 
     def _check_parameters(self, params) -> SetParametersResult:
         changed = {p.name: p.value for p in params}
@@ -196,7 +197,7 @@ class RobotNode(Node):
 
     def _ensure_link(self) -> None:
         """A policy that talks gets the link for its topic (kept for later swaps back)."""
-        topic = self._policy.exchange_topic
+        topic = exchange_topic(self._policy)
         if topic and topic not in self._links:
             self._links[topic] = ExchangeLink(self, self.robot, topic, type(self._policy).check_payload)
 
@@ -419,11 +420,11 @@ class RobotNode(Node):
             )
         pose, prev, targets, now = self._own_pose_now(reckoned)
         heard = Heard(self.robot, self._capability, pose, prev, self.model.members(tick), targets, self._dynamics)
-        if self._hub is not None and self._policy.batch_key() is not None:
+        if self._hub is not None and self._policy.stateless:
             self._hub.decide(self, now, heard)  # its view built and decided with the others this message brought due
             return
         view, ego, names = team_view(*heard)
-        link = self._links.get(self._policy.exchange_topic or "")
+        link = self._links.get(exchange_topic(self._policy) or "")
         if link is not None:
             exchange = self._policy.start_exchange(view, ego, names, link.talking())
             if exchange is not None:
@@ -460,8 +461,8 @@ class RobotNode(Node):
         return pose, prev, targets, asked[1]
 
     def _command(self, tick: int, view, ego: int) -> None:
-        aff = team_affordance(view, *self._published_affordance, ego=torch.tensor([ego]))  # act_one's, where it computed one
-        self.answer(tick, self._policy.act_one(view, ego), aff[0, 0])
+        egos = torch.tensor([ego])
+        self.answer(tick, int(self._policy.act(view, egos)[0]), lambda: team_affordance(view, *self._published_affordance, egos=egos)[0])
 
     @property
     def policy(self):
@@ -476,12 +477,11 @@ class RobotNode(Node):
         """(rho, delta) of the affordance it publishes."""
         return self._published_affordance
 
-    def answer(self, tick: int, action: int, aff) -> None:
-        """Publish its decision for `tick`: the affordance vector and the command."""
-        # only for someone who listens (a recorder, a viewer): 25 robots of a container
-        # hearing 100 teammates spent 1.5% of its time on it; as float32 bytes, because the
-        # message's list check costs more than the rest of publishing
-        if self._pub_aff.get_subscription_count():
+    def answer(self, tick: int, action: int, affordance) -> None:
+        """Publish its decision for `tick`: the command, and the affordance vector
+        (affordance(), computed only for someone who listens: a recorder, a viewer)."""
+        if self._pub_aff.get_subscription_count():  # (float32 bytes: the message's list check costs more)
+            aff = affordance()
             self._pub_aff.publish(Float32MultiArray(data=array.array("f", aff.to(torch.float32).numpy().tobytes())))
         vx, vy = ACTIONS[action].tolist()
         self._motion.command(tick, vx, vy)

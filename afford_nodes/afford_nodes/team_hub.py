@@ -20,7 +20,7 @@ are taken together at the end of its fan-out or of that check: their own-motion
 evidence weighed in one batch (dead_reckoning.weigh), the motion of those that answer
 from a predicted pose predicted in one batch
 (dead_reckoning.reckon_together), then, for the robots whose policies allow it, their
-views built and decided in one batch (Policy.batch_key; batched_decisions.py): the same
+views built and decided in one batch (Policy.stateless; batched_decisions.py): the same
 actions, a fraction of the small-tensor overhead. Elsewhere (a wait that ran out) a robot
 decides alone, at once. A decision that would answer a tick older than the newest one that
 has reached the process is not taken (newest_tick.py): a process that fell behind catches
@@ -52,6 +52,7 @@ from sim_node import messages, ros_io, topics
 from .batched_decisions import Decision, decide_together
 from .dead_reckoning import reckon_together, weigh
 from .newest_tick import NewestTick
+from .shared_policies import SharedPolicies
 from .teammates import TeamTable
 
 _names = itertools.count()
@@ -82,6 +83,7 @@ class TeamHub:
         self._on_sim_time: set = set()  # robot nodes whose clocks the hub's /clock sets
         self._clock_sub = None
         self._tables: dict[tuple, TeamTable] = {}  # the team tables its robots share, by how they hear
+        self.policies = SharedPolicies()  # one object per stateless policy and settings
 
     def team_table(self, hearing: tuple) -> TeamTable:
         """The team table of this process's robots that take teammates' poses through the
@@ -199,7 +201,7 @@ class TeamHub:
             self._act_due()
 
     def decide(self, robot, tick: int, heard) -> None:
-        """Robot node `robot` (of a policy with a batch_key), acting in _act_due, is to
+        """Robot node `robot` (of a stateless policy), acting in _act_due, is to
         answer `tick` from what it heard (view.Heard): taken with the others once all have
         acted."""
         self._due.append(Decision(robot, tick, heard))

@@ -40,7 +40,10 @@ class StickyAffordance(GoalPolicy):
     def reset(self) -> None:
         self._goal: torch.Tensor | None = None  # [B, N] goal per robot, -1: none
 
-    def goals(self, view) -> torch.Tensor:
+    def goals(self, view, egos: torch.Tensor | None = None) -> torch.Tensor:
+        """Each robot's goal [B, N]; with egos [B] (a robot node asks for its own row), robot
+        egos[b]'s of environment b, [B]. It remembers every robot's goal, so it decides for
+        the whole team and hands back the rows asked for."""
         aff = team_affordance(view, self.rho, self.delta)  # [B, N, M]; 0 where visited or unaffordable
         best = aff.argmax(dim=-1)
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
@@ -50,4 +53,4 @@ class StickyAffordance(GoalPolicy):
         current_value = aff.gather(-1, current.unsqueeze(-1)).squeeze(-1)
         keep = (self._goal >= 0) & (current_value > 0) & (best_value <= self.margin * current_value)
         self._goal = torch.where(keep, self._goal, torch.where(best_value > 0, best, -1))
-        return self._goal
+        return self._goal if egos is None else self._goal.gather(1, egos.view(-1, 1))[:, 0]

@@ -14,7 +14,10 @@ import importlib
 
 # Imported on first use (PEP 562): `policies.registry` and `policies.options` stay free of
 # torch, so the CLI parses its flags without it.
-_LAZY = {"Exchange": "base", "Policy": "base", "team_affordance": "base", "GoalPolicy": "heuristics", "Option": "options"}
+_LAZY = {
+    "Exchange": "exchange", "Talking": "exchange", "Policy": "base", "team_affordance": "base", "GoalPolicy": "heuristics",
+    "Option": "options",
+}  # fmt: skip
 __all__ = sorted(_LAZY)
 
 

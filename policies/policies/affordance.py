@@ -40,49 +40,60 @@ def affordance(
     delta: float = DELTA,
     distances: torch.Tensor | None = None,
     egos: torch.Tensor | None = None,
-    own: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Affordance vectors of every robot: [B, N, M], row i is ego i's (normalised) vector.
 
     positions [B, N, 2], capabilities [B, N], target_positions [B, M, 2],
     requirements [B, M] (> 0), visited [B, M] bool. `distances` [B, N, M] replaces the
-    Euclidean robot-to-target distances (the grid world passes path lengths). `egos` [K]
-    (row indices): only those robots' vectors, [B, K, M], the same numbers as their rows
-    of the full result at O(K N M) instead of O(N^2 M) (a robot node needs its own only);
-    [B, K]: rows per environment (the batch-1 views of several robot nodes, stacked).
-    `own` (with `egos` [K]): what each ego knows of itself where that differs from the
-    team's rows, (distances [B, K, M], capabilities [B, K], visited [B, K, M]): several
-    robot nodes that hear one team but each its own predicted pose (dead reckoning) and
-    the targets it will have visited; the team's rows serve as its teammates.
+    Euclidean robot-to-target distances (the grid world passes path lengths). `egos`
+    [B, K] (or [K], the same in every environment): only those robots' vectors, [B, K, M],
+    the same numbers as their rows of the full result at O(K N M) instead of O(N^2 M).
     """
     if distances is None:
         distances = euclidean(positions, target_positions)
-    n = capabilities.shape[1]
-    cap = capabilities.unsqueeze(-1)  # [B, N, 1]
-    req = requirements.unsqueeze(1)  # [B, 1, M]
-    able = cap >= req  # [B, N, M]
-    beta = cap / req  # [B, N, M]
+    b, n = capabilities.shape
     if egos is None:
-        beta_e, dist_e, able_e = beta, distances, able
-        itself = torch.eye(n, dtype=torch.bool, device=beta.device).view(1, n, n, 1)  # [1, i, m, 1]
-    elif egos.dim() == 1:
-        beta_e, dist_e, able_e = beta[:, egos], distances[:, egos], able[:, egos]
-        itself = (egos.view(-1, 1) == torch.arange(n, device=egos.device).view(1, -1)).view(1, -1, n, 1)
+        own_distances, own_capabilities = distances, capabilities
+        itself = torch.eye(n, dtype=torch.bool, device=capabilities.device).view(1, n, n, 1)
     else:
-        rows = egos.unsqueeze(-1).expand(-1, -1, beta.shape[-1])  # [B, K, M]
-        beta_e, dist_e, able_e = beta.gather(1, rows), distances.gather(1, rows), able.gather(1, rows)
-        itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, m, 1]
-    if own is not None:
-        dist_e, cap_e, visited_e = own
-        beta_e, able_e = cap_e.unsqueeze(-1) / req, cap_e.unsqueeze(-1) >= req
-    base = beta_e / dist_e.clamp(min=delta)  # lines 11-15
+        egos = egos.expand(b, -1)
+        own_distances = distances.gather(1, egos.unsqueeze(-1).expand(-1, -1, distances.shape[-1]))
+        own_capabilities = capabilities.gather(1, egos)
+        itself = (egos.unsqueeze(-1) == torch.arange(n, device=egos.device)).unsqueeze(-1)  # [B, K, N, 1]
+    return affordance_rows(
+        own_distances, own_capabilities, visited.unsqueeze(1), capabilities, requirements, distances, itself, rho, delta
+    )
+
+
+def affordance_rows(
+    own_distances: torch.Tensor,
+    own_capabilities: torch.Tensor,
+    own_visited: torch.Tensor,
+    capabilities: torch.Tensor,
+    requirements: torch.Tensor,
+    distances: torch.Tensor,
+    itself: torch.Tensor,
+    rho: float = RHO,
+    delta: float = DELTA,
+) -> torch.Tensor:
+    """Algorithm 1 for K egos given as their own rows, [B, K, M]: own_distances [B, K, M],
+    own_capabilities [B, K], own_visited [B, K or 1, M], against the team's capabilities
+    [B', N], requirements [B', M] and distances [B', N, M] (B' is B, or 1 for a team that
+    every environment shares); itself [B or 1, K, N, 1] marks each ego's own row."""
+    cap = capabilities.unsqueeze(-1)  # [B', N, 1]
+    req = requirements.unsqueeze(1)  # [B', 1, M]
+    able = cap >= req  # [B', N, M]
+    beta = cap / req  # [B', N, M]
+    beta_e = own_capabilities.unsqueeze(-1) / req  # [B, K, M]
+    able_e = own_capabilities.unsqueeze(-1) >= req
+    base = beta_e / own_distances.clamp(min=delta)  # lines 11-15
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M]: (d_m / rho) * (beta_i / beta_m)
     # where beta_m > beta_i, else (d_m / rho) * (1 + (beta_i - beta_m)); 1 for a teammate not
-    # near or not able, and for the ego itself. This is most of the cost, so it is chosen
-    # with arithmetic, not torch.where / masked_fill (whose bool-mask kernels are 10x slower
-    # here): lerp with a weight of exactly 0 or 1, and x * 1 + 0 or x * 0 + 1, give each
-    # value bit for bit, as all of them are finite (beta_m of a masked teammate is set to 1).
+    # near or not able, and for the ego itself. Chosen with arithmetic, not torch.where or
+    # masked_fill (whose bool-mask kernels are much slower here): lerp with a weight of exactly
+    # 0 or 1, and x * 1 + 0 or x * 0 + 1, give each value bit for bit, as all of them are
+    # finite (beta_m of a masked teammate is set to 1).
     beta_i = beta_e.unsqueeze(2)
     beta_m = torch.where(able, beta, 1.0).unsqueeze(1)
     d_m = distances.unsqueeze(1)
@@ -95,7 +106,7 @@ def affordance(
     factor.mul_(1.0 - mine).add_(mine)
     alpha = base * factor.prod(dim=2)
 
-    open_ = able_e & ~(visited.unsqueeze(1) if own is None else visited_e)
+    open_ = able_e & ~own_visited
     alpha = torch.where(open_, alpha, torch.zeros_like(alpha))
     redo = _out_of_range(alpha, open_)
     if redo is not None:  # those rows: the same factors multiplied as a sum of their logs

@@ -36,7 +36,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from sim_node.topics import BIDS
 
-from .base import Exchange
+from .exchange import Exchange
 from .options import CBBA_OPTIONS
 from .plans import NONE, Instance, PathScore, PlanPolicy, instance_of
 

@@ -14,31 +14,28 @@ import torch
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
-from .base import Policy, take_rows, team_affordance
+from .base import Policy, adapt_rows, take_rows, team_affordance
 from .options import AFFORDANCE_OPTIONS
 
 
 class GoalPolicy(Policy):
     """A policy defined by its choice of goal target; steering comes from the world."""
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        adapt_rows(cls, "goals")
+
     @abstractmethod
-    def goals(self, view: TeamView) -> torch.Tensor:
-        """Target index per robot [B, N], -1 where the robot has nothing to do."""
+    def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
+        """Target index per robot [B, N] (with `egos` [B]: robot egos[b]'s, [B]), -1 where
+        the robot has nothing to do."""
 
-    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
-        """The goal of robot egos[b] in environment b, [B, 1]; override to choose it
-        without the whole team's."""
-        return take_rows(self.goals(view), egos.view(-1, 1))
-
-    def act(self, view: TeamView) -> torch.Tensor:
-        return view.dynamics.steer(view.positions, view.prev_positions, *self._goal_positions(view, self.goals(view)))
-
-    def act_one(self, view: TeamView, ego: int) -> int:
-        return int(self.act_rows(view, torch.tensor([ego]))[0])
-
-    def act_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
+    def act(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
+        goal = self.goals(view, egos)
+        if egos is None:
+            return view.dynamics.steer(view.positions, view.prev_positions, *self._goal_positions(view, goal))
         rows = egos.view(-1, 1)
-        goal_pos, has_goal = self._goal_positions(view, self.goal_rows(view, egos))
+        goal_pos, has_goal = self._goal_positions(view, goal.view(-1, 1))
         return view.dynamics.steer(take_rows(view.positions, rows), take_rows(view.prev_positions, rows), goal_pos, has_goal)[:, 0]
 
     @staticmethod
@@ -49,26 +46,24 @@ class GoalPolicy(Policy):
 
 class Greedy(GoalPolicy):
     name = "greedy"
+    stateless = True
 
-    def goals(self, view: TeamView, rows: torch.Tensor | None = None) -> torch.Tensor:
+    def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
         caps, dist = view.capabilities, view.distances()
-        if rows is not None:
+        if egos is not None:
+            rows = egos.view(-1, 1)
             caps, dist = take_rows(caps, rows), take_rows(dist, rows)
         valid = (caps.unsqueeze(-1) >= view.requirements.unsqueeze(1)) & ~view.visited.unsqueeze(1)
         dist = torch.where(valid, dist, torch.inf)
         best = dist.argmin(dim=-1)
-        return torch.where(valid.any(-1), best, -1)
-
-    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
-        return self.goals(view, egos.view(-1, 1))
-
-    def batch_key(self):
-        return (Greedy,)
+        goal = torch.where(valid.any(-1), best, -1)
+        return goal if egos is None else goal[:, 0]
 
 
 class AffordanceHeuristic(GoalPolicy):
     name = "affordance"
     options = AFFORDANCE_OPTIONS
+    stateless = True
 
     def __init__(self, rho: float = RHO, delta: float = DELTA, euclidean: bool = False):
         self.rho, self.delta, self.euclidean = float(rho), float(delta), bool(euclidean)
@@ -78,9 +73,3 @@ class AffordanceHeuristic(GoalPolicy):
         best = aff.argmax(dim=-1)  # first index on ties
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return torch.where(best_value > 0, best, -1)
-
-    def goal_rows(self, view: TeamView, egos: torch.Tensor) -> torch.Tensor:
-        return self.goals(view, egos.view(-1))
-
-    def batch_key(self):
-        return (AffordanceHeuristic, self.rho, self.delta, self.euclidean)

@@ -280,7 +280,7 @@ class Trainer:
         row = {"env_steps": self.env_steps, "updates": self.updates, "wall_s": round(self.wall_s, 2)}
         for mode in ("sample", "argmax") if self.config.eval_argmax else ("sample",):
             policy = _LivePolicy(self.actor, self.config, sample=mode == "sample")
-            stats = rollout_batch(self.eval_scenarios, policy.act, self.config.rewards(), compact=policy.acts_per_environment())
+            stats = rollout_batch(self.eval_scenarios, policy.act, self.config.rewards(), compact=policy.stateless)
             row[f"{mode}_targets"] = round(float(stats["completed"].float().mean()), 4)
             row[f"{mode}_target_rate"] = round(stats["target_rate"], 4)
             row[f"{mode}_steps"] = round(stats["avg_steps"], 2)

@@ -66,17 +66,15 @@ def _others(n: int) -> torch.Tensor:
     return k + (k >= torch.arange(n).unsqueeze(1)).long()  # skip the ego (no masking: compiles)
 
 
-def observe(
-    view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, ego: int | torch.Tensor | None = None
-) -> Observation:
-    """The actor's observation of every robot of the view ([B, N, ...]), or of robot
-    `ego` only ([B, 1, ...], the same numbers as its row: what a robot node needs); `ego`
-    a tensor [B]: robot ego[b] of environment b (several robot nodes' views, stacked)."""
+def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, egos: torch.Tensor | None = None) -> Observation:
+    """The actor's observation of every robot of the view ([B, N, ...]), or with `egos` [B]
+    of robot egos[b] of environment b only ([B, 1, ...], the same numbers as its row: what
+    a robot node needs, and a container for its robots' views stacked)."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
     n_all = view.positions.shape[1]
-    if isinstance(ego, torch.Tensor):
-        rows, mate_rows = ego.view(-1, 1), _others(n_all)[ego]  # [B, 1], [B, N-1]
+    if egos is not None:
+        rows, mate_rows = egos.view(-1, 1), _others(n_all)[egos]  # [B, 1], [B, N-1]
 
         def pick(t):  # [B, N, ...] -> [B, 1, ...]
             return take_rows(t, rows)
@@ -84,11 +82,10 @@ def observe(
         def pick_mates(t):  # [B, N, ...] -> [B, 1, N-1, ...]
             return take_rows(t, mate_rows).unsqueeze(1)
     else:
-        rows = slice(None) if ego is None else slice(ego, ego + 1)
-        others = _others(n_all)[rows]  # [N or 1, N-1]
+        others = _others(n_all)  # [N, N-1]
 
         def pick(t):
-            return t[:, rows]
+            return t
 
         def pick_mates(t):
             return t[:, others]
@@ -99,18 +96,15 @@ def observe(
     me = torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1)
 
     rel = view.target_positions.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, M, 2]
-    if isinstance(ego, torch.Tensor) and "_distances" not in view.__dict__:
-        # stacked robot nodes' views: their egos' rows only, not every robot of every view
-        # (the world's distances are row by row: the same numbers)
-        dist = view.dynamics.distances(pos, view.target_positions).unsqueeze(-1)
-    else:
-        dist = pick(view.distances()).unsqueeze(-1)
+    # (a robot's own rows only: the world's distances are row by row, the same numbers)
+    dist = (view.distances() if egos is None else view.dynamics.distances(pos, view.target_positions)).unsqueeze(-1)
     req = view.requirements.view(b, 1, m, 1).expand(b, n, m, 1)
     capm = cap.view(b, n, 1, 1).expand(b, n, m, 1)
     vis = view.visited.view(b, 1, m, 1).expand(b, n, m, 1).to(pos.dtype)
     parts = [rel, dist, req, capm, vis]
     if layout == "affordance":
-        parts.append(team_affordance(view, rho, delta, ego=ego).unsqueeze(-1))
+        aff = team_affordance(view, rho, delta, egos=egos)
+        parts.append((aff if egos is None else aff.unsqueeze(1)).unsqueeze(-1))
     targets = torch.cat(parts, dim=-1)
 
     mrel = pick_mates(view.positions) - pos.unsqueeze(2)  # [B, N, N-1, 2]

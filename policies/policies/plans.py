@@ -27,6 +27,7 @@ import torch
 
 from sim_node.world import TeamView
 
+from .base import take_rows
 from .heuristics import GoalPolicy
 
 NONE = -1
@@ -214,7 +215,7 @@ class PlanPolicy(GoalPolicy):
         }
         self.stats.plans += 1
 
-    def goals(self, view: TeamView) -> torch.Tensor:
+    def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
         b, n_all = view.capabilities.shape
         goal = torch.full((b, n_all), -1, dtype=torch.long)
         for env in range(b):
@@ -235,7 +236,7 @@ class PlanPolicy(GoalPolicy):
             visited = view.visited[env]
             for r, lst in self._plans[env]["routes"].items():
                 goal[env, r] = next((j for j in lst if not bool(visited[j])), -1)
-        return goal
+        return goal if egos is None else take_rows(goal, egos.view(-1, 1))[:, 0]
 
     def routes(self, env: int = 0) -> dict[int, list[int]]:
         """The current plan of environment `env`: robot row -> target indices in order."""

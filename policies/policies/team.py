@@ -6,7 +6,7 @@ import torch
 
 from sim_node.world import TeamView
 
-from .base import Policy
+from .base import Policy, take_rows
 
 
 class TeamPolicy(Policy):
@@ -27,10 +27,14 @@ class TeamPolicy(Policy):
         for p, _ in self._groups.values():
             p.reset()
 
-    def act(self, view: TeamView) -> torch.Tensor:
+    @property
+    def stateless(self) -> bool:
+        return all(p.stateless for p in self.policies)
+
+    def act(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
         if len(self._groups) == 1:
-            return self.policies[0].act(view)
+            return self.policies[0].act(view, egos)
         actions = torch.zeros(view.capabilities.shape, dtype=torch.long)
         for p, rows in self._groups.values():
             actions[:, rows] = p.act(view)[:, rows]
-        return actions
+        return actions if egos is None else take_rows(actions, egos.view(-1, 1))[:, 0]

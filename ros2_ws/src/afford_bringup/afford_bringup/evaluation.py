@@ -20,7 +20,7 @@ def evaluate(policy, scenarios, rewards, timing_episodes: int = 50) -> dict:
     done = steps = reward = visited = total = 0.0
     for group in groups.values():
         policy.reset()
-        stats = rollout_batch(group, policy.act, rewards, compact=policy.acts_per_environment())
+        stats = rollout_batch(group, policy.act, rewards, compact=policy.stateless)
         visited += float(stats["completed"].sum())
         total += sum(len(s.targets) for s in group)
         steps += float(stats["steps"].float().sum())

@@ -483,6 +483,7 @@ def _run(
 
 
 def _exchange_topic(policy: str) -> str | None:
+    from policies.exchange import exchange_topic
     from policies.registry import policy_class
 
-    return policy_class(policy).exchange_topic
+    return exchange_topic(policy_class(policy))
