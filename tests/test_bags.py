@@ -5,6 +5,7 @@ Bags are checked with readers other than the project's own: the `mcap` library w
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -20,8 +21,8 @@ import yaml
 from conftest import REPO, afford, afford_here
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 pytestmark = pytest.mark.timeout(300)
@@ -120,7 +121,7 @@ def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
     )  # fmt: skip
     try:
-        time.sleep(2.0)
+        assert recorder.stdout.readline().startswith("recording into")
         replay = afford("replay", str(bag), "--wait-for-subscribers", "30", env=ros_env, timeout=120)
         assert replay.returncode == 0, replay.stderr
         time.sleep(0.5)
@@ -129,7 +130,7 @@ def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp
         out, err = recorder.communicate(timeout=30)
     assert recorder.returncode == 0, err
     original = BagReader(bag)
-    assert f"replayed {len(original.messages)} messages on {len(original.topics)} topics" in replay.stdout
+    assert f"replayed {original.message_count} messages on {len(original.topics)} topics" in replay.stdout
     received = BagReader(copy)
     assert set(received.topics) == set(original.topics)
     for name, info in original.topics.items():
@@ -143,7 +144,7 @@ def test_replay_into_a_fresh_subscriber_matches_message_by_message(team_bag, tmp
         for k, m in enumerate(original.iter([name])):
             position[(name, k)] = m.log_time_ns
     seen, latest = {}, 0
-    for m in received.messages:
+    for m in received.iter():
         k = seen.get(m.topic, 0)
         seen[m.topic] = k + 1
         t = position[(m.topic, k)]
@@ -240,8 +241,8 @@ while True:
 """
 
 
-def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_path, ros_env):
-    from afford_bringup.bags.format import BagReader
+def test_a_recorder_killed_a_second_after_it_says_recording_keeps_that_second(tmp_path, ros_env):
+    from afford_bringup.bags.format import BagReader, NotClosedError
 
     bag = tmp_path / "killed"
     script = tmp_path / "counter.py"
@@ -249,14 +250,12 @@ def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_pat
     publisher = subprocess.Popen([sys.executable, str(script)], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     recorder = subprocess.Popen(
         [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(bag)],
-        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO,
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=REPO, text=True,
     )  # fmt: skip
     try:
-        mcap_file = bag / "killed_0.mcap"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (not mcap_file.exists() or mcap_file.stat().st_size < 8000):
-            time.sleep(0.1)
-        time.sleep(2.6)  # two or three more once-a-second chunks, and part of the next
+        said = recorder.stdout.readline()  # once its node has subscribed to what it found
+        assert said.startswith(f"recording into {bag}"), said
+        time.sleep(1.5)  # one flush, and part of the next second
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(timeout=10)
     finally:
@@ -266,46 +265,36 @@ def test_sigkilled_recorder_recovers_every_message_before_the_last_chunk(tmp_pat
             recorder.kill()
             recorder.wait()
     assert not (bag / "metadata.yaml").exists()
+    mcap_file = bag / "killed_0.mcap"
 
-    # What the mcap library finds in the complete chunks of the torn file.
-    in_chunks, chunks = [], 0
-    with open(mcap_file, "rb") as f:
-        try:
-            for record in StreamReader(f, emit_chunks=True).records:
-                if isinstance(record, Chunk):
-                    chunks += 1
-                    in_chunks += [r for r in breakup_chunk(record) if isinstance(r, Message)]
-        except McapError:
-            pass
-    assert chunks >= 2 and len(in_chunks) > 100
+    # What the mcap library streams of the torn file: everything up to its last record.
+    streamed = []
+    with open(mcap_file, "rb") as f, contextlib.suppress(McapError, EOFError, ValueError, struct.error):
+        for record in StreamReader(f).records:
+            streamed += [record] if isinstance(record, Message) else []
+    assert len(streamed) > 20
 
-    direct = BagReader(bag)  # reading directly works too
-    assert not direct.complete
-    counts = [m for m in direct.iter(["/count"])]
-    assert len(direct.messages) == len(in_chunks)
-    from rclpy.serialization import deserialize_message
-    from std_msgs.msg import Float32
-
-    values = [deserialize_message(m.data, Float32).data for m in counts]
-    assert values == [float(v) for v in range(int(values[0]), int(values[0]) + len(values))]  # no gap
-    assert [m.data for m in direct.iter(["/latched"])]  # the latched message is in the first chunk
-
+    with pytest.raises(NotClosedError):  # replay and render refuse it and say how to repair it
+        BagReader(bag)
     info = afford("bag", "info", str(bag), env=ros_env)
-    assert info.returncode == 0 and "no summary" in info.stdout and f"messages  {len(in_chunks)}" in info.stdout
+    assert info.returncode == 0 and "not closed" in info.stdout and f"messages  {len(streamed)}" in info.stdout
 
     repaired = afford("bag", "repair", str(bag), env=ros_env)
     assert repaired.returncode == 0, repaired.stderr
-    assert f"{len(in_chunks)} messages kept" in repaired.stdout
+    assert f"{len(streamed)} messages kept" in repaired.stdout
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert meta["message_count"] == len(in_chunks)
+    assert meta["message_count"] == len(streamed)
     msgs = independent_messages(bag / meta["relative_file_paths"][0])  # now with a summary
-    assert [d.data for t, _, _, d in msgs if t == "/count"] == values
+    values = [d.data for t, _, _, d in msgs if t == "/count"]
+    assert values == [float(v) for v in range(int(values[0]), int(values[0]) + len(values))]  # no gap
+    assert [d.data for t, _, _, d in msgs if t == "/latched"] == ["hello"]
     with open(bag / meta["relative_file_paths"][0], "rb") as f:
         assert make_reader(f).get_summary() is not None
 
 
 def test_bad_input_fails_with_one_clear_error(tmp_path, team_bag):
-    from afford_bringup.bags.format import BagWriter, TopicInfo
+    from afford_bringup.bags.format import TopicInfo
+    from afford_bringup.bags.journal import BagWriter
 
     bag, _ = team_bag
 

@@ -126,7 +126,8 @@ def test_replay_stopped_by_a_signal_from_a_script(tmp_path, ros_env):
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    from afford_bringup.bags.format import BagWriter, TopicInfo
+    from afford_bringup.bags.format import TopicInfo
+    from afford_bringup.bags.journal import BagWriter
     from sim_node.messages import tick_stamp
 
     bag = tmp_path / "clock_bag"

@@ -34,6 +34,21 @@ def result_table(result: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
+def _can_write(folder: Path) -> bool:
+    """Whether a file can be made in `folder`: asked of the file system itself, since
+    access() says yes to root, and on some file systems (sysfs) where nobody can."""
+    import os
+    import tempfile
+
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
 def check_out(path: str | Path | None, flag: str = "--json") -> None:
     """Fail now, before any work, if an output file cannot be written where asked."""
     if not path:
@@ -48,8 +63,30 @@ def check_out(path: str | Path | None, flag: str = "--json") -> None:
         raise ConfigError(f"{flag} {path}: is a directory, expected a file name")
     if not parent.is_dir():
         raise ConfigError(f"{flag} {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+    if not _can_write(parent) or (p.exists() and not os.access(p, os.W_OK)):
         raise ConfigError(f"{flag} {path}: not writable")
+
+
+def check_out_dir(path: str | Path | None, flag: str, new: bool = False) -> None:
+    """Fail now, before any work, if an output folder cannot be made (or written) where
+    asked; a `new` one must not exist yet. Missing parents are fine (they are made)."""
+    if not path:
+        return
+    from sim_node.errors import ConfigError
+
+    p = Path(path).absolute()
+    if p.exists():
+        if new:
+            raise ConfigError(f"{flag} {path}: already exists; choose a new path")
+        if not p.is_dir():
+            raise ConfigError(f"{flag} {path}: is a file, expected a folder")
+        folder = p
+    else:
+        folder = next(a for a in p.parents if a.exists())
+        if not folder.is_dir():
+            raise ConfigError(f"{flag} {path}: {folder} is a file, not a folder")
+    if not _can_write(folder):
+        raise ConfigError(f"{flag} {path}: folder {folder} is not writable")
 
 
 def write_json(path: str | Path | None, data: dict, flag: str = "--json") -> None:

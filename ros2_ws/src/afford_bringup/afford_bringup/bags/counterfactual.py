@@ -42,6 +42,15 @@ def split_episodes(stamped: list[tuple[int, object]]) -> list[list[tuple[int, ob
     return out
 
 
+def bag_world(reader: BagReader) -> str:
+    """The world kind a bag was recorded in: the kind whose description topic it holds,
+    continuous when there is none."""
+    for kind in KINDS.values():
+        if kind.description_topic and kind.description_topic in reader.topics:
+            return kind.name
+    return "continuous"
+
+
 def bag_dynamics(reader: BagReader):
     """The world's Dynamics as a robot node sets it: from the last recorded description
     (a grid's /world/map) of the bag's world kind, continuous when there is none."""
@@ -113,8 +122,10 @@ def counterfactual(bag: str, robot: str, policy, rho: float, delta: float, label
     """Decisions of `policy` (a built Policy) on `robot`'s recorded inputs, beside the
     recorded ones; the affordance check uses rho and delta."""
     from policies.base import team_affordance
+    from policies.registry import check_plays
 
     reader = BagReader(bag)
+    check_plays(policy, bag_world(reader), f"{bag}: --policy {label}")
     for topic in (topics.POSE.path(robot), topics.CMD_VEL.path(robot), topics.CAPABILITY.path(robot), topics.TARGETS.path()):
         if topic not in reader.topics:
             robots = ", ".join(topics.robots_in(reader.topics)) or "none"

@@ -1,22 +1,12 @@
-"""rosbag2 bags (metadata.yaml + one MCAP file) without rosbag2, on the rosbags library.
+"""rosbag2 bags (metadata.yaml + one MCAP file) without rosbag2: message types, and
+reading a bag that was closed, with the rosbags library.
 
-Writing is rosbags' rosbag2 Writer (version 9, MCAP storage): metadata.yaml, ros2msg
-schemas, channels with their offered QoS, CDR messages stamped with their receive time.
 Message definitions and type hashes come from rosbags' Jazzy type store; a type it does
-not know (a user's message) is registered from this install's .msg files. Two things
-stay by hand here, because rosbags cannot do them:
-
-- crash safety: rosbags' MCAP storage keeps the open chunk in memory until it reaches
-  1 MiB, so a recorder killed outright would lose everything since; flush_chunk() ends
-  the chunk (the storage's close_chunk) and hands it to the OS once a second. Schemas and
-  channels live inside the chunk before their first message, so every complete chunk of
-  a torn file is readable;
-- reading a torn file: rosbags' Reader needs metadata.yaml and the MCAP summary, which a
-  killed recorder never wrote; BagReader streams the file with the mcap library up to its
-  last complete chunk instead, and repair() rewrites it whole.
-
-The MCAP file is named BAG/BAG_0.mcap, as `ros2 bag record` names it (rosbags would name
-it BAG/BAG.mcap). Messages decode with rosbags too, so reading a bag needs no rclpy.
+not know (a user's message) is registered from this install's .msg files. Messages
+decode with rosbags too, so reading a bag needs no rclpy. A bag is written through a
+journal that a killed recorder cannot lose (journal.py); a bag that was never closed
+(no metadata.yaml) is read only by `afford bag repair` (journal.repair), which makes it
+one. The MCAP file is named BAG/BAG_0.mcap, as `ros2 bag record` names it.
 """
 
 from __future__ import annotations
@@ -26,19 +16,14 @@ import functools
 import json
 import os
 import re
-import shutil
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import TypesysError
 
@@ -47,6 +32,10 @@ from sim_node.errors import AffordError
 
 class BagError(AffordError):
     """A path that is not a bag, a damaged bag, or a bag this install cannot play."""
+
+
+class NotClosedError(BagError):
+    """A bag whose recorder did not close it: `afford bag repair` makes it one."""
 
 
 # --------------------------------------------------------------------------- message types
@@ -75,7 +64,7 @@ def split_type(msg_type: str) -> tuple[str, str, str]:
     return parts[0], parts[1], parts[2]
 
 
-def _full(msg_type: str) -> str:
+def full_type(msg_type: str) -> str:
     return "/".join(split_type(msg_type))
 
 
@@ -97,7 +86,7 @@ def typestore():
 
 def _known(msg_type: str) -> str:
     """The type's full name, registered in the type store (from the .msg files if need be)."""
-    store, name = typestore(), _full(msg_type)
+    store, name = typestore(), full_type(msg_type)
     for _ in range(64):  # one registration per missing dependency
         try:
             store.generate_msgdef(name, ros_version=2)
@@ -124,7 +113,7 @@ def deserialize(data: bytes, msg_type: str):
     return typestore().deserialize_cdr(data, _known(msg_type))
 
 
-# --------------------------------------------------------------------------- writing
+# --------------------------------------------------------------------------- topics
 
 
 @dataclass
@@ -141,80 +130,6 @@ def mcap_path(bag: Path) -> Path:
     return bag / f"{bag.name}_0.mcap"
 
 
-class _Rosbag2Mcap(McapWriter):
-    """rosbags' MCAP storage, its file named as rosbag2 names it (renamed once created;
-    the open file follows the rename)."""
-
-    def __init__(self, path: Path, compression):
-        super().__init__(path, compression)
-        target = mcap_path(path)
-        self.path.rename(target)
-        self.path = target
-
-
-class BagWriter:
-    """Writes one bag directory: add_topic once per topic, then write(); close() writes
-    the MCAP summary and metadata.yaml. flush_chunk() ends the current chunk now."""
-
-    def __init__(self, bag: str | Path, overwrite: bool = False):
-        self.path = Path(bag)
-        if self.path.exists():
-            if not overwrite:
-                raise BagError(f"{self.path} already exists; choose a new --out path")
-            shutil.rmtree(self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.STORAGE_PLUGINS = {StoragePlugin.MCAP: _Rosbag2Mcap}
-        self._writer.set_custom_data("written_by", "afford_bringup")
-        self._writer.open()
-        self.file = self._writer.storage.path
-        self.topics: dict[str, TopicInfo] = {}
-        self._connections = {}
-        self._chunks = 0
-        self.closed = False
-
-    def add_topic(self, info: TopicInfo) -> None:
-        if info.name in self._connections:
-            return
-        if not (info.definition and info.type_hash):
-            text, digest = definition(info.type)
-            info.definition, info.type_hash = info.definition or text, info.type_hash or digest
-        info.count = 0
-        self.topics[info.name] = info
-        self._connections[info.name] = self._writer.add_connection(
-            info.name, _full(info.type), msgdef=info.definition, rihs01=info.type_hash,
-            offered_qos_profiles=parse_qos(info.qos),
-        )  # fmt: skip
-
-    def update_qos(self, name: str, qos: list[dict], type_hash_value: str = "") -> None:
-        """Offered QoS learnt after the topic was added (it goes to metadata.yaml)."""
-        if qos:
-            self.topics[name].qos = qos
-            self._connections[name].ext.offered_qos_profiles[:] = parse_qos(qos)
-
-    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        self._writer.write(self._connections[topic], log_time_ns, data)
-        self.topics[topic].count += 1
-        storage = self._writer.storage
-        if len(storage.chunks) != self._chunks:  # the storage just ended a full chunk
-            self._chunks = len(storage.chunks)
-            storage.bio.flush()
-
-    def flush_chunk(self) -> None:
-        """End the open chunk and hand it to the OS, so a SIGKILL loses nothing before it."""
-        storage = self._writer.storage
-        if storage is not None and storage.chunk.bio.tell():
-            storage.close_chunk()
-            self._chunks = len(storage.chunks)
-            storage.bio.flush()
-
-    def close(self) -> Path:
-        if not self.closed:
-            self.closed = True
-            self._writer.close()
-        return self.path
-
-
 # --------------------------------------------------------------------------- reading
 
 
@@ -227,111 +142,46 @@ class BagMessage:
 
 
 class BagReader:
-    """Reads a bag directory (or a bare .mcap file): topics from metadata.yaml when
-    present, else from the MCAP channels; messages in log-time order. A file without a
-    summary (a recorder that was killed) is read up to its last complete chunk."""
+    """Reads a closed bag (its directory, or the .mcap file in it) with rosbags' Reader:
+    topics with their types, counts, QoS and type hashes from metadata.yaml and the MCAP
+    summary, messages in log-time order. A NotClosedError for a bag without metadata.yaml
+    (its recorder was killed: `afford bag repair BAG` closes it)."""
+
+    complete = True
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if not self.path.exists():
             raise BagError(f"{self.path}: no such file or directory")
-        self.file = self._find_mcap()
-        self.meta = self._read_metadata()
-        self.complete = False  # True when the MCAP file ended with its footer
-        self.topics: dict[str, TopicInfo] = {}
-        self.messages: list[BagMessage] = []
-        self.loaded_metadata: dict[str, str] = {}
-        self._load()
-
-    def _find_mcap(self) -> Path:
-        if self.path.is_file():
-            return self.path
-        meta = self.path / "metadata.yaml"
-        if meta.exists():
-            try:
-                info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-                storage = info.get("storage_identifier")
-                files = info.get("relative_file_paths") or []
-            except (yaml.YAMLError, KeyError, TypeError, AttributeError):
-                raise BagError(f"{meta}: not a rosbag2 metadata file") from None
-            if storage != "mcap":
-                raise BagError(f"{self.path}: storage {storage!r}; only mcap bags can be read here")
-            if files and (self.path / files[0]).exists():
-                return self.path / files[0]
-        found = sorted(self.path.glob("*.mcap"))
-        if not found:
+        folder = self.path.parent if self.path.is_file() else self.path
+        self.source = folder if (folder / "metadata.yaml").exists() else self.path  # rosbags reads a bare .mcap too
+        if self.source.is_dir() and not any(self.source.glob("*.mcap")):
             raise BagError(f"{self.path} is not a bag: no metadata.yaml or .mcap file in it")
-        return found[0]
+        with self._open() as reader:
+            self.message_count = reader.message_count
+            self.start_ns = reader.start_time if reader.message_count else 0
+            self.duration_ns = reader.end_time - 1 - reader.start_time if reader.message_count else 0
+            self.topics = {
+                c.topic: TopicInfo(c.topic, c.msgtype, dump_qos_v9(c.ext.offered_qos_profiles), c.digest, c.msgdef.data, c.msgcount)
+                for c in reader.connections
+            }
+        self.file = self.source if self.source.is_file() else next(iter(sorted(folder.glob("*.mcap"))), mcap_path(folder))
 
-    def _read_metadata(self) -> dict | None:
-        meta = self.file.parent / "metadata.yaml"
-        if not meta.exists():
-            return None
-        return yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-
-    def _load(self) -> None:
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        with open(self.file, "rb") as f:
-            reader = StreamReader(f, record_size_limit=None)
-            try:
-                for record in reader.records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel) and record.id not in channels:
-                        channels[record.id] = record
-                        self._add_channel(record, schemas)
-                    elif isinstance(record, Message):
-                        channel = channels.get(record.channel_id)
-                        if channel is None:
-                            raise BagError(f"{self.file}: message on unknown channel {record.channel_id}")
-                        self.messages.append(
-                            BagMessage(channel.topic, self.topics[channel.topic].type, bytes(record.data), record.log_time)
-                        )
-                        self.topics[channel.topic].count += 1
-                    elif isinstance(record, Metadata):
-                        self.loaded_metadata.update(record.metadata)
-                self.complete = True
-            except (McapError, ValueError, EOFError) as exc:
-                if not schemas and not channels and not self.messages:
-                    raise BagError(f"{self.file} is not an MCAP bag ({exc})") from None
-            except Exception as exc:  # a torn record can fail inside any record parser
-                if not channels:
-                    raise BagError(f"{self.file} is not an MCAP bag ({type(exc).__name__}: {exc})") from None
-        self.messages.sort(key=lambda m: m.log_time_ns)
-        if self.meta:
-            for entry in self.meta.get("topics_with_message_count", []):
-                tm = entry["topic_metadata"]
-                if tm["name"] in self.topics:
-                    info = self.topics[tm["name"]]
-                    qos = tm.get("offered_qos_profiles")
-                    if isinstance(qos, str):  # version 8 stored a YAML string
-                        qos = yaml.safe_load(qos) or []
-                    info.qos = qos or info.qos
-                    info.type_hash = tm.get("type_description_hash") or info.type_hash
-
-    def _add_channel(self, channel: Channel, schemas: dict[int, Schema]) -> None:
-        schema = schemas.get(channel.schema_id)
-        if schema is None or channel.message_encoding != "cdr":
-            raise BagError(f"{self.file}: topic {channel.topic} is not a ROS 2 (cdr, ros2msg) channel")
-        qos = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "") or "[]") or []
-        self.topics[channel.topic] = TopicInfo(
-            name=channel.topic, type=schema.name, qos=qos if isinstance(qos, list) else [],
-            type_hash=channel.metadata.get("topic_type_hash", ""), definition=schema.data.decode(errors="replace"),
-        )  # fmt: skip
-        if not self.topics[channel.topic].type_hash:  # rosbags keeps it in metadata.yaml only
-            with contextlib.suppress(AffordError, TypesysError):
-                self.topics[channel.topic].type_hash = definition(schema.name)[1]
-
-    # ------------------------------------------------------------------ views
-
-    @property
-    def start_ns(self) -> int:
-        return self.messages[0].log_time_ns if self.messages else 0
-
-    @property
-    def duration_ns(self) -> int:
-        return self.messages[-1].log_time_ns - self.messages[0].log_time_ns if self.messages else 0
+    @contextlib.contextmanager
+    def _open(self) -> Iterator[Reader]:
+        if self.source.is_dir() and not (self.source / "metadata.yaml").exists():
+            raise NotClosedError(f"{self.path}: not closed (no metadata.yaml: was its recorder killed?); afford bag repair {self.path} recovers it")
+        try:
+            reader = Reader(self.source)
+            reader.open()
+        except (ReaderError, ValueError, OSError, KeyError, IndexError) as exc:
+            if self.source.is_file() and self.source.suffix == ".mcap":  # no summary: a recorder's torn file
+                raise NotClosedError(f"{self.path}: not closed (no MCAP summary); afford bag repair {self.path} recovers it") from None
+            raise BagError(f"{self.path} is not a readable rosbag2 bag ({exc})") from None
+        try:
+            yield reader
+        finally:
+            reader.close()
 
     def select(self, patterns: list[str] | None) -> list[str]:
         """Topic names matching any of `patterns` (exact names or fnmatch globs)."""
@@ -345,10 +195,13 @@ class BagReader:
         return chosen
 
     def iter(self, topics: list[str] | None = None) -> Iterator[BagMessage]:
-        wanted = set(topics) if topics is not None else None
-        for m in self.messages:
-            if wanted is None or m.topic in wanted:
-                yield m
+        """The messages (of `topics`, default all) in log-time order."""
+        with self._open() as reader:
+            wanted = [c for c in reader.connections if topics is None or c.topic in topics]
+            if not wanted:
+                return
+            for connection, log_time, data in reader.messages(connections=wanted):
+                yield BagMessage(connection.topic, connection.msgtype, bytes(data), log_time)
 
     def decoded(self, topic: str):
         """(log_time_ns, message) of one topic, deserialised (rosbags; no rclpy)."""
@@ -361,33 +214,6 @@ class BagReader:
     def check_types(self, topics: list[str]) -> None:
         for name in topics:
             message_class(self.topics[name].type)
-
-
-def repair(bag: str | Path) -> tuple[Path, int, bool]:
-    """Rewrite a bag's MCAP file with every message of its complete chunks plus a summary,
-    and write metadata.yaml. Returns (bag dir, messages kept, whether it was complete)."""
-    reader = BagReader(bag)
-    bag_dir = reader.file.parent if reader.path.is_file() else reader.path
-    tmp_dir = bag_dir.parent / f".{bag_dir.name}.repair"
-    shutil.rmtree(tmp_dir, ignore_errors=True)
-    writer = BagWriter(tmp_dir)
-    for info in reader.topics.values():
-        writer.add_topic(TopicInfo(info.name, info.type, info.qos, info.type_hash, info.definition))
-    for m in reader.messages:
-        writer.write(m.topic, m.data, m.log_time_ns)
-    writer.close()
-    target = mcap_path(bag_dir)
-    mcap_path(tmp_dir).replace(target)
-    if reader.file != target and reader.file.exists():
-        reader.file.unlink()
-    meta = yaml.safe_load((tmp_dir / "metadata.yaml").read_text())
-    meta["rosbag2_bagfile_information"]["relative_file_paths"] = [target.name]
-    meta["rosbag2_bagfile_information"]["files"][0]["path"] = target.name
-    tmp = bag_dir / "metadata.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
-    tmp.replace(bag_dir / "metadata.yaml")
-    shutil.rmtree(tmp_dir)
-    return bag_dir, len(reader.messages), reader.complete
 
 
 def episode_summaries(reader: BagReader) -> list[dict]:

@@ -17,7 +17,7 @@ NODE_NAME = "foxglove_bridge"
 
 
 class FoxgloveSink:
-    """Same interface as BagWriter (add_topic, update_qos, write, flush_chunk, close)."""
+    """Same interface as BagWriter (add_topic, update_qos, write, flush, close)."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1"):
         import foxglove
@@ -48,7 +48,7 @@ class FoxgloveSink:
         self._channels[topic].log(data, log_time=log_time_ns)
         self.topics[topic].count += 1
 
-    def flush_chunk(self) -> None:
+    def flush(self) -> None:
         """Nothing to flush: messages go out as they are logged."""
 
     def close(self) -> None:

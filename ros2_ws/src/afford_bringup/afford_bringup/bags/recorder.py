@@ -9,8 +9,9 @@ written as they arrive, as serialized CDR, stamped with their receive time. A te
 team_topics), so they are subscribed before the simulator publishes tick 0.
 
 Run alone: `python -m afford_bringup.bags.recorder --out BAG [--topics ...]`; SIGINT or
-SIGTERM closes the bag (summary + metadata.yaml). A chunk is flushed at least every
-FLUSH_PERIOD_S, so a SIGKILL loses at most that much.
+SIGTERM closes the bag (journal.BagWriter.close: metadata.yaml and the indexed MCAP file).
+What it has written is handed to the OS every FLUSH_PERIOD_S, so a SIGKILL loses at
+most that much.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from afford_bringup.launch.processes import cpu_seconds, die_with_parent, ros_en
 from sim_node import ros_io, topics
 from sim_node.errors import AffordError
 
-from .format import BagWriter, TopicInfo, message_class
+from .format import TopicInfo, message_class
+from .journal import BagWriter
 from .qos import qos_from_dicts, qos_to_dict
 
 DISCOVERY_PERIOD_S = 0.1
@@ -80,7 +82,7 @@ def _is_episode_summary(data: bytes) -> bool:
 
 class Recorder(Node):
     """`writer`: a BagWriter, or another sink with the same add_topic, update_qos, write
-    and flush_chunk (bags.foxglove.FoxgloveSink serves the messages live instead)."""
+    and flush (bags.foxglove.FoxgloveSink serves the messages live instead)."""
 
     def __init__(
         self,
@@ -116,8 +118,8 @@ class Recorder(Node):
         self._matched_at = None
         if self._held:
             self._match_timer = self.create_timer(0.02, self._release_held, clock=steady)
-        self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
-        self.create_timer(FLUSH_PERIOD_S, self.writer.flush_chunk, clock=steady)
+        self.create_timer(DISCOVERY_PERIOD_S, self.discover, clock=steady)
+        self.create_timer(FLUSH_PERIOD_S, self.writer.flush, clock=steady)
         self._write_status(ready=True)
 
     def _release_held(self) -> None:
@@ -148,7 +150,8 @@ class Recorder(Node):
         hashes = [str(i.topic_type_hash) for i in infos if str(i.topic_type_hash).startswith("RIHS01_")]
         return qos, hashes[0] if hashes else ""
 
-    def _discover(self) -> None:
+    def discover(self) -> None:
+        """Subscribe to the wanted topics that have a publisher now."""
         for topic, types in self.get_topic_names_and_types():
             if not self._wanted(topic) or topic in self._held:
                 continue
@@ -208,10 +211,12 @@ def record(
     overwrite: bool = False,
     foxglove_port: int | None = None,
     optional: dict[str, tuple[str, QoSProfile]] | None = None,
+    on_recording=None,
 ) -> tuple[Path | None, dict[str, int]]:
     """Record until SIGINT/SIGTERM (or `duration_s` wall seconds); returns the bag path and
     the message count per topic. Initialises and shuts down rclpy itself. With
-    `foxglove_port` (and no `out`) the messages are served to Foxglove instead."""
+    `foxglove_port` (and no `out`) the messages are served to Foxglove instead.
+    `on_recording(topics)` is called once the node has subscribed to what it found."""
     if foxglove_port is not None:
         from .foxglove import NODE_NAME as FOXGLOVE_NODE
         from .foxglove import FoxgloveSink
@@ -223,6 +228,9 @@ def record(
     node = None
     try:
         node = Recorder(writer, patterns, known, status_file, node_name=node_name, optional=optional)
+        node.discover()
+        if on_recording is not None:
+            on_recording(node.topics)
         end = time.monotonic() + duration_s if duration_s else None
         with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a recording ends
             ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)

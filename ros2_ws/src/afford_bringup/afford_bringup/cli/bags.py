@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from afford_bringup.argtypes import positive
-from afford_bringup.report import check_out, write_json
+from afford_bringup.report import check_out, check_out_dir, write_json
 from sim_node.errors import ConfigError
 
 from .policy_flags import add_policy_flags, flag_value, given_flags, policy_values
@@ -21,27 +21,35 @@ def _qos_text(profiles: list[dict]) -> str:
 
 
 def bag_info(path: str) -> dict:
-    from afford_bringup.bags.format import BagReader, episode_summaries
+    """A bag's topics, counts, QoS and episode summaries; for a bag that was not closed,
+    what `afford bag repair` would keep of it."""
+    from afford_bringup.bags.format import BagReader, NotClosedError, episode_summaries
 
-    reader = BagReader(path)
+    try:
+        reader = BagReader(path)
+    except NotClosedError:
+        from afford_bringup.bags.journal import scan
+
+        found = scan(path)
+        topics, episodes = found["topics"], []
+        head = {"path": path, "file": str(found["file"]), "complete": False, "messages": found["messages"],
+                "start_ns": found["start_ns"], "duration_s": (found["end_ns"] - found["start_ns"]) / 1e9}  # fmt: skip
+    else:
+        topics, episodes = reader.topics, episode_summaries(reader)
+        head = {"path": str(reader.path), "file": str(reader.file), "complete": True, "messages": reader.message_count,
+                "start_ns": reader.start_ns, "duration_s": reader.duration_ns / 1e9}  # fmt: skip
     return {
-        "path": str(reader.path),
-        "file": str(reader.file),
-        "complete": reader.complete,
-        "has_metadata": reader.meta is not None,
-        "messages": len(reader.messages),
-        "start_ns": reader.start_ns,
-        "duration_s": reader.duration_ns / 1e9,
+        **head,
         "topics": [
             {"name": t.name, "type": t.type, "count": t.count, "qos": t.qos, "type_hash": t.type_hash}
-            for t in sorted(reader.topics.values(), key=lambda t: t.name)
+            for t in sorted(topics.values(), key=lambda t: t.name)
         ],
-        "episodes": episode_summaries(reader),
+        "episodes": episodes,
     }
 
 
 def info_table(info: dict) -> str:
-    state = "complete" if info["complete"] else "no summary: read up to its last complete chunk (afford bag repair)"
+    state = "complete" if info["complete"] else "not closed: what afford bag repair would keep of it"
     lines = [
         f"bag       {info['path']}",
         f"file      {Path(info['file']).name} ({state})",
@@ -65,10 +73,12 @@ def info_table(info: dict) -> str:
 def _record(args) -> int:
     from afford_bringup.bags.recorder import record
 
-    if Path(args.out).exists():
-        raise ConfigError(f"--out {args.out}: already exists; choose a new bag path")
-    print(f"recording into {args.out} (Ctrl-C to stop)", flush=True)
-    path, counts = record(args.out, args.topics, duration_s=args.duration)
+    check_out_dir(args.out, "--out", new=True)
+
+    def recording(topics):
+        print(f"recording into {args.out}: {len(topics)} topics so far, more as they appear (Ctrl-C to stop)", flush=True)
+
+    path, counts = record(args.out, args.topics, duration_s=args.duration, on_recording=recording)
     print(info_table(bag_info(str(path))))
     return 0
 
@@ -82,10 +92,13 @@ def _bag_info(args) -> int:
 
 
 def _bag_repair(args) -> int:
-    from afford_bringup.bags.format import repair
+    from afford_bringup.bags.journal import repair
 
+    bag = Path(args.bag)
+    if bag.exists():  # it is rewritten in place
+        check_out_dir(bag.parent if bag.is_file() else bag, "bag repair")
     path, kept, complete = repair(args.bag)
-    note = "it was complete; rewritten" if complete else "recovered up to the last complete chunk"
+    note = "it was closed; rewritten" if complete else "recovered up to its last complete record"
     print(f"{path}: {kept} messages kept ({note}); metadata.yaml written")
     return 0
 
@@ -143,6 +156,8 @@ def _render(args) -> int:
     if Path(args.out).suffix.lower() not in FORMATS:
         raise ConfigError(f"--out {args.out}: expected a .png, .gif or .mp4 file name")
     source = Path(args.source)
+    if source.is_dir() and args.team:
+        raise ConfigError(f"--team {args.team}: plays a scenario file in-process; {source} is a bag, drawn as recorded (no --team)")
     if args.team or (source.is_file() and source.suffix == ".json"):
         if not source.is_file():
             raise ConfigError(f"{source}: no such scenario file")
@@ -173,7 +188,7 @@ def add_verbs(verbs) -> None:
     p.add_argument("--out", required=True, metavar="BAG", help="bag directory to create")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="topic names or globs ('/robot_*/pose'); default: all")
     p.add_argument("--duration", type=positive, metavar="S", help="stop after S wall seconds")
-    p.set_defaults(func=_record)
+    p.set_defaults(func=_record, ros=True)
 
     p = verbs.add_parser("bag", help="inspect or repair a bag", description="Inspect or repair a rosbag2 bag.")
     sub = p.add_subparsers(dest="bag_verb", required=True, metavar="WHAT")
@@ -200,7 +215,7 @@ def add_verbs(verbs) -> None:
     p.add_argument("--policy", metavar="NAME", help="counterfactual: the policy to try instead (a name or module:Class)")
     p.add_argument("--json", metavar="PATH", help="write the result (per tick for --as) as JSON here")
     add_policy_flags(p, "the counterfactual policy (--rho/--delta also set the affordance check)")
-    p.set_defaults(func=_replay)
+    p.set_defaults(func=_replay, ros=True)
 
     p = verbs.add_parser(
         "render", help="draw an episode (PNG still, GIF/MP4 animation)",
