@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -51,6 +52,8 @@ def _team_file(tmp_path, config) -> str:
         ({"scenario": {"robots": 3}, "robots": {"robot_9": {"policy": "greedy"}}}, ["robots.robot_9", "no robot"]),
         ({"scenario": {"robots": 3}, "default": {"rho": -1.0}}, ["default.rho", "positive"]),
         ({"scenario": {"robots": 3}, "stepping": {"mode": "warp"}}, ["stepping.mode"]),
+        ({"scenario": {"robots": 3}, "stepping": {"mode": "realtime", "rate_hz": -5}}, ["stepping.rate_hz", "positive, got -5"]),
+        ({"scenario": {"robots": 3}, "stepping": {"deadline_s": 0}}, ["stepping.deadline_s", "positive, got 0"]),
         ({"scenario": "missing.json"}, ["missing.json", "cannot read"]),
         ("scenario: [unclosed", ["not valid YAML"]),
     ],
@@ -96,8 +99,30 @@ def test_unknown_planner(tmp_path):
     one_error(afford_here("solve", str(path), "--planner", "telepathy"), "unknown policy 'telepathy'")
 
 
-def test_policy_swap_with_nobody_running(ros_env):
-    one_error(afford("policy", "robot_7", "greedy", "--timeout", "1", env=ros_env), "no robot answers", "robot_7")
+def test_policy_swap_with_nobody_running(ros_env, tmp_path):
+    """One line, also when /dev/shm holds another process's Fast DDS port locks with no
+    segment behind them, which Fast DDS reports in ANSI colours as it takes other ports:
+    those lines are kept from the user unless the user names a profile of their own."""
+    import fcntl
+
+    domain = int(ros_env["ROS_DOMAIN_ID"])
+    ports = [7400 + 250 * domain + 11 + 2 * k for k in range(8)]  # the user-data ports of its participants
+    held = [open(f"/dev/shm/fastrtps_port{p}_el", "w") for p in ports]  # noqa: SIM115
+    try:
+        for f in held:
+            fcntl.flock(f, fcntl.LOCK_SH)  # "in use" by this (other) process
+        own = tmp_path / "mine.xml"
+        own.write_text('<?xml version="1.0"?><dds xmlns="http://www.eprosima.com"><profiles/></dds>')
+        ran = afford("policy", "robot_7", "greedy", "--timeout", "1", env={**ros_env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(own)})
+        assert ran.returncode == 2 and "RTPS_TRANSPORT_SHM" in ran.stdout + ran.stderr  # what the project's profile keeps away
+        ran = afford("policy", "robot_7", "greedy", "--timeout", "1", env=ros_env)
+        one_error(ran, "no robot answers", "robot_7")
+        assert not ran.stdout, ran.stdout
+    finally:
+        for f, p in zip(held, ports):
+            f.close()
+            for name in (f"fastrtps_port{p}_el", f"sem.fastrtps_port{p}_mutex"):
+                Path("/dev/shm", name).unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize(

@@ -7,10 +7,14 @@ from __future__ import annotations
 
 import glob
 import json
+import os
+import subprocess
+import time
+from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, afford_here, one_error
+from conftest import REPO, afford, afford_here, one_error
 
 from sim_node.grid_patterns import generate_grid, save_grid
 from sim_node.scenario import generate_continuous, save
@@ -18,16 +22,49 @@ from sim_node.scenario import generate_continuous, save
 CKPT = str(REPO / "policies" / "checkpoints" / "affordance_mappo.pt")
 
 
+def _read_only(folder: Path) -> bool:
+    """Make `folder` read-only for this user (root too: the immutable attribute); whether
+    it took."""
+    folder.chmod(0o555)
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "+i", str(folder)], capture_output=True, check=False)
+    try:
+        (folder / "probe").touch()
+    except OSError:
+        return True
+    (folder / "probe").unlink()
+    return False
+
+
 @pytest.fixture
 def inputs(tmp_path):
-    """A continuous and a grid scenario, a team config, a training log and a file that is
-    not a folder, for the invocations below to point at."""
+    """A continuous and a grid scenario, a team config, a training log, a file that is
+    not a folder, a grid world's bag, a read-only folder `ro` and a read-only bag `robag`
+    (a recorder's unclosed one), for the invocations below to point at."""
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.serialization import serialize_message
+
+    from afford_bringup.bags.format import TopicInfo
+    from afford_bringup.bags.journal import BagWriter
+
     save(generate_continuous(3, 3, seed=1), tmp_path / "s.json")
     save_grid(generate_grid("uniform", 3, 4, 8, 8, seed=1), tmp_path / "g.json")
     (tmp_path / "team.yaml").write_text(yaml.safe_dump({"scenario": "s.json"}))
+    (tmp_path / "big.yaml").write_text(yaml.safe_dump({"scenario": {"robots": 20 * (os.cpu_count() or 1)}}))
     (tmp_path / "log.csv").write_text("env_steps,wall_s,sample_targets\n0,0,1\n")
     (tmp_path / "file").write_text("a file, not a folder")
-    return tmp_path
+    for name, close in (("gridbag", True), ("robag", False)):
+        writer = BagWriter(tmp_path / name)
+        writer.add_topic(TopicInfo("/world/map", "nav_msgs/msg/OccupancyGrid"))
+        writer.write("/world/map", serialize_message(OccupancyGrid()), 1_000_000_000)
+        writer.close() if close else writer.flush()
+    (tmp_path / "ro").mkdir()
+    made = [_read_only(tmp_path / "ro"), _read_only(tmp_path / "robag")]
+    yield tmp_path if all(made) else None
+    for folder in ("ro", "robag"):
+        if os.geteuid() == 0:
+            subprocess.run(["chattr", "-i", str(tmp_path / folder)], capture_output=True, check=False)
+        (tmp_path / folder).chmod(0o755)
 
 
 # (argv with {d} for the inputs' folder, fragments the error must name)
@@ -39,6 +76,14 @@ BAD = [
     (["team", "{d}/team.yaml", "--start-timeout", "0"], ["--start-timeout", "positive"]),
     (["team", "{d}/team.yaml", "--start-timeout", "soon"], ["--start-timeout", "expected a number"]),
     (["team", "{d}/team.yaml", "--foxglove", "70000"], ["--foxglove", "65535"]),
+    (["team", "{d}/team.yaml", "--record", "{d}/ro/bag"], ["--record", "folder {d}/ro is not writable"]),
+    (["team", "{d}/team.yaml", "--record", "{d}/gridbag"], ["--record", "already exists"]),
+    (["team", "{d}/team.yaml", "--run-dir", "{d}/ro/run"], ["--run-dir", "folder {d}/ro is not writable"]),
+    (["team", "{d}/team.yaml", "--run-dir", "{d}/file"], ["--run-dir", "is a file"]),
+    (["team", "{d}/team.yaml", "--hosts", "50"], ["--hosts 50", "3 robots", "at most 3 hosts"]),
+    (["team", "{d}/big.yaml", "--discovery", "multicast"], ["--discovery multicast", "do not start under simple discovery",
+                                                            "--discovery server", "composition"]),
+    (["faults", "{d}/big.yaml", "--faults", "die"], ["do not start under simple discovery", "faults need"]),
     # policy (argument errors; a missing robot is in test_cli)
     (["policy", "robot_0", "greedy", "--timeout", "0"], ["--timeout", "positive"]),
     (["policy", "robot_0"], ["policy", "name"]),
@@ -84,6 +129,8 @@ BAD = [
     # record, bag, replay, render
     (["record", "--out", "{d}/bag", "--duration", "0"], ["--duration", "positive"]),
     (["record", "--out", "{d}/s.json"], ["--out", "already exists"]),
+    (["record", "--out", "{d}/ro/bag"], ["--out", "folder {d}/ro is not writable"]),
+    (["bag", "repair", "{d}/robag"], ["bag repair {d}/robag", "not writable"]),
     (["bag", "info", "{d}/missing"], ["missing", "no such file"]),
     (["bag", "info", "{d}/s.json"], ["s.json"]),
     (["bag", "repair", "{d}/missing"], ["missing", "no such file"]),
@@ -92,6 +139,10 @@ BAD = [
     (["replay", "{d}/missing", "--rate", "0"], ["--rate", "positive"]),
     (["replay", "{d}/missing", "--rate", "fast"], ["--rate", "expected a number"]),
     (["replay", "{d}/missing", "--policy", "greedy"], ["--policy", "--as ROBOT"]),
+    (["replay", "{d}/gridbag", "--as", "robot_0", "--policy", "mappo", "--checkpoint", CKPT],
+     ["--policy mappo", "mappo plays continuous or mpe worlds only, not grid"]),
+    (["replay", "{d}/robag"], ["not closed", "afford bag repair {d}/robag"]),
+    (["render", "{d}/gridbag", "--out", "{d}/r.png", "--team", "ros2_ws/grid_team.yaml"], ["--team", "is a bag"]),
     (["render", "{d}/missing.json", "--out", "{d}/r.png", "--team", "{d}/team.yaml"], ["missing.json", "no such scenario"]),
     (["render", "{d}/s.json", "--out", "{d}/r.txt"], ["--out", ".png, .gif or .mp4"]),
     (["render", "{d}/s.json", "--out", "{d}/file/r.png"], ["--out", "does not exist"]),
@@ -116,11 +167,43 @@ def _listing(folder) -> set[str]:
 
 @pytest.mark.parametrize("argv, fragments", BAD, ids=[" ".join(a[:3]) for a, _ in BAD])
 def test_bad_invocation_is_one_line_and_leaves_nothing(inputs, argv, fragments):
+    if inputs is None:
+        pytest.skip("cannot make a read-only folder here")
     before, temp_before = _listing(inputs), set(glob.glob("/tmp/afford_*"))
     args = [a.replace("{d}", str(inputs)) for a in argv]
     one_error(afford_here(*args), *[f.replace("{d}", str(inputs)) for f in fragments])
     assert _listing(inputs) == before
     assert set(glob.glob("/tmp/afford_*")) <= temp_before
+
+
+@pytest.mark.parametrize("argv", [["team", "{d}/team.yaml"], ["policy", "robot_0", "greedy"], ["record", "--out", "{d}/b"],
+                                  ["bench", "ros", "--robots", "2"]], ids=lambda a: a[0])  # fmt: skip
+@pytest.mark.parametrize("domain", ["250", "-1", "five"])
+def test_a_domain_id_ros_refuses_is_refused_at_once(inputs, argv, domain, monkeypatch):
+    if inputs is None:
+        pytest.skip("cannot make a read-only folder here")
+    monkeypatch.setenv("ROS_DOMAIN_ID", domain)
+    started = time.monotonic()
+    one_error(afford_here(*[a.replace("{d}", str(inputs)) for a in argv]), f"ROS_DOMAIN_ID={domain}", "0 to 232")
+    assert time.monotonic() - started < 5 and not (inputs / "b").exists()
+
+
+def test_a_team_too_large_for_simple_discovery_gets_a_discovery_server(capsys):
+    from afford_bringup.launch.launcher import SIMPLE_DISCOVERY_PROCESSES_PER_CORE, choose_discovery
+    from afford_bringup.launch.team_config import parse
+
+    limit = SIMPLE_DISCOVERY_PROCESSES_PER_CORE * (os.cpu_count() or 1)
+
+    def team(robots, per_process=1):
+        return parse({"scenario": {"robots": robots}, "composition": {"robots_per_process": per_process}}, source="t")
+
+    assert choose_discovery(team(limit), "auto") == "multicast" and not capsys.readouterr().err
+    assert choose_discovery(team(limit + 1), "auto") == "server"
+    assert "running them under a discovery server" in capsys.readouterr().err
+    assert choose_discovery(team(limit + 1, per_process=2), "auto") == "multicast"  # composed: fewer processes
+    assert choose_discovery(team(limit + 1), "auto", single_process=True) == "multicast"
+    assert choose_discovery(team(limit + 1), "auto", hosts=4) == "multicast"
+    assert choose_discovery(team(limit + 1), "server") == "server"
 
 
 def test_a_team_with_a_missing_checkpoint_fails_before_anything_starts(inputs):
@@ -170,5 +253,20 @@ def test_every_verb_documents_its_options():
                 continue
             yield path, action
 
+    from afford_bringup.cli import HelpFormatter
+
+    shown = HelpFormatter("afford")
     for path, action in walk(parser, "afford"):
         assert action.help, f"{path}: {action.option_strings or action.dest} has no help"
+        text = shown._get_help_string(action)
+        where = f"{path} {action.option_strings}: {text!r}"
+        assert "default: None" not in text and "(default )" not in text and text.count("default") <= 1, where
+        if action.option_strings and action.default not in (None, False, [], ()) and action.nargs != 0:
+            assert "default" in text, where  # every flag with a value says its default
+
+
+def test_version():
+    from importlib.metadata import version
+
+    ran = afford("--version", env=dict(os.environ))
+    assert ran.returncode == 0 and ran.stdout.strip() == f"afford {version('afford_bringup')}", ran.stdout + ran.stderr

@@ -38,9 +38,9 @@ def add_options(parser) -> None:
         "--checkpoint", default="policies/checkpoints/affordance_mappo.pt", help="the mappo robots' actor (default: the shipped one)"
     )
     parser.add_argument(
-        "--discovery", choices=("multicast", "server"), default="multicast",
-        help="DDS discovery of the processes and hosts modes: simple (multicast, the default) or a discovery server"
-        " (afford team --discovery)",
+        "--discovery", choices=("auto", "multicast", "server"), default="auto",
+        help="DDS discovery of the processes and hosts modes: simple (multicast), a discovery server, or auto (the"
+        " default): as afford team --discovery auto, the server for more robot processes than simple discovery starts here",
     )  # fmt: skip
     parser.add_argument("--png", metavar="FILE", help="plot latency, CPU and messages per tick against robots here")
     parser.add_argument("--start-timeout", type=positive, default=120.0, help="seconds to wait for a team (default 120)")
@@ -160,9 +160,9 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
     kwargs = {"single_process": mode == "single-process", "start_timeout_s": args.start_timeout}
     per_process = 1
     if mode == "hosts":  # each host's robots in one container, as a fleet would compose them
-        kwargs["hosts"], per_process = args.hosts, -(-n // args.hosts)
-    discovery = args.discovery if mode != "single-process" else "multicast"
-    kwargs["discovery"] = discovery
+        k = min(args.hosts, n)  # a host per robot at most
+        kwargs["hosts"], per_process = k, -(-n // k)
+    kwargs["discovery"] = args.discovery if mode != "single-process" else "multicast"
     launched = time.monotonic()
     with ProcessSampler() as sampler:  # the realtime episode first: memory and start-up even if it fails
         realtime = {"mode": "realtime", "rate_hz": args.rate_hz}
@@ -180,7 +180,7 @@ def measure(n: int, mode: str, policy: str, args, checkpoint) -> dict:
         "robots": n,
         "mode": mode,
         "policy": policy,
-        "discovery": discovery,
+        "discovery": rt["discovery"],
         "targets": 2 * n,
         "lockstep_ticks_per_s": round(lock["steps"] / lock["wall_time_s"], 2) if "failed" not in lock else None,
         **({"lockstep_failed": lock["failed"]} if "failed" in lock else {}),

@@ -18,6 +18,9 @@ BENCHMARKS = {
 }
 
 
+USES_ROS = {"ros", "record", "scale"}  # the benchmarks that start ROS nodes
+
+
 def _run(args) -> int:
     check_out(args.json)
     write_json(args.json, importlib.import_module(BENCHMARKS[args.what][0]).run(args))
@@ -31,4 +34,4 @@ def add_verbs(verbs) -> None:
         q = which.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
         importlib.import_module(module).add_options(q)
         q.add_argument("--json", metavar="PATH", help="write the figures here")
-        q.set_defaults(func=_run)
+        q.set_defaults(func=_run, ros=name in USES_ROS)

@@ -25,14 +25,13 @@ def _faults(args) -> int:
     load_team(path)  # every problem of the file, said once, before any run
     data = yaml.safe_load(path.read_text())
     rows = []
+    print(table([]), flush=True)  # the header; a row as each run ends
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         config = team_for_seed(data, str(path), path.parent, seed)
         robot = victim(config, args.robot)
         for name in ["none", *[n for n in names if n != "none"]]:
             rows.append(run_fault(config, FAULTS[name], seed, robot, args.tick))
-            print(table(rows[-1:]).splitlines()[-1] if len(rows) > 1 else table(rows), flush=True)
-    print()
-    print(table(rows))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
     write_json(args.json, {"config": str(path), "tick": args.tick, "rows": rows})
     return 0
 
@@ -53,4 +52,4 @@ def add_verbs(verbs) -> None:
     p.add_argument("--robot", help="the victim: a robot's name, or weakest (default: the most capable robot)")
     p.add_argument("--tick", type=at_least(0), default=5, help="when the fault strikes (default tick 5)")
     p.add_argument("--json", metavar="PATH", help="write one row per fault and seed here")
-    p.set_defaults(func=_faults)
+    p.set_defaults(func=_faults, ros=True)

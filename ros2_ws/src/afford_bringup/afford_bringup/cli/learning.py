@@ -3,7 +3,6 @@ evaluation on unseen scenarios, training curves, the paper's results section."""
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import fields
 from pathlib import Path
 
@@ -142,9 +141,8 @@ def add_verbs(verbs) -> None:
     from policies.mappo_config import VARIANTS, TrainConfig
 
     d = TrainConfig()
-    defaults = argparse.ArgumentDefaultsHelpFormatter
     p = verbs.add_parser(
-        "train", help="train MAPPO on the batched continuous world", formatter_class=defaults,
+        "train", help="train MAPPO on the batched continuous world",
         description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters"
         " (docs/mappo.md says how each is read).",
     )  # fmt: skip
@@ -196,7 +194,7 @@ def add_verbs(verbs) -> None:
     p.set_defaults(func=_train)
 
     p = verbs.add_parser(
-        "eval", help="evaluate a checkpoint or a policy on unseen scenarios", formatter_class=defaults,
+        "eval", help="evaluate a checkpoint or a policy on unseen scenarios",
         description="Evaluate on scenarios never used in training (seeds from 1000000, or a folder of files).",
     )  # fmt: skip
     p.add_argument("--policy", help="a policy instead of a checkpoint: greedy, affordance, ..., or module:Class")

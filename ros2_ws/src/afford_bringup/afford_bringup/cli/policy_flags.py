@@ -23,9 +23,10 @@ def add_policy_flags(parser, what: str = "the policy") -> None:
             g.add_argument(opt.flag, dest=f"opt_{opt.name}", action="store_true", default=None, help=opt.help)
         else:
             metavar = opt.name.upper() if not opt.choices else "{" + ",".join(opt.choices) + "}"
+            shown = format(opt.default, "g") if isinstance(opt.default, float) else opt.default
             g.add_argument(
                 opt.flag, dest=f"opt_{opt.name}", metavar=metavar, default=None,
-                help=f"{opt.help} (default {opt.default!r})",
+                help=f"{opt.help} (default {'none' if shown in (None, '') else shown})",
             )  # fmt: skip
     g.add_argument("--option", action="append", default=[], metavar="NAME=VALUE", help="set any option of the policy")
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from afford_bringup.argtypes import count, partition, port, positive
-from afford_bringup.report import check_out, result_table, write_json
+from afford_bringup.report import check_out, check_out_dir, result_table, write_json
 
 
 def _team(args) -> int:
@@ -14,6 +14,8 @@ def _team(args) -> int:
     from afford_bringup.launch.team_config import load_team
 
     check_out(args.json)
+    check_out_dir(args.record, "--record", new=True)
+    check_out_dir(args.run_dir, "--run-dir")
     config = load_team(args.config)
     if args.foxglove is not None:
         print(f"serving the run to Foxglove: connect the app to ws://127.0.0.1:{args.foxglove}", flush=True)
@@ -30,8 +32,8 @@ def _team(args) -> int:
     k = config.robots_per_process
     mode = "single process" if args.single_process else "one process per node" if k == 1 else f"{k} robots per process"
     if args.hosts:
-        mode += f", on {args.hosts} simulated hosts ({args.discovery} discovery)"
-    elif args.discovery == "server":
+        mode += f", on {args.hosts} simulated hosts ({result['discovery']} discovery)"
+    elif result["discovery"] == "server":
         mode += ", under a discovery server"
     print(result_table(result, f"{args.config}: {len(config.scenario.robots)} robots, {mode}"))
     for tick, do, host in result.get("partitions", ()):
@@ -75,16 +77,17 @@ def add_verbs(verbs) -> None:
         help="run the simulator and the robots on K simulated hosts (network namespaces on one bridge, DDS over UDP; root)",
     )  # fmt: skip
     p.add_argument(
-        "--discovery", choices=("multicast", "peers", "server"), default="multicast",
-        help="DDS discovery: multicast (simple discovery, the default); with --hosts, peers: unicast to every host (a"
-        " network without multicast); server: a Fast DDS discovery server for the team (on host 0 with --hosts), whose"
-        " robots are told their teammates' names (a large team of processes starts faster)",
+        "--discovery", choices=("auto", "multicast", "peers", "server"), default="auto",
+        help="DDS discovery: multicast (simple discovery); with --hosts, peers: unicast to every host (a network without"
+        " multicast); server: a Fast DDS discovery server for the team (on host 0 with --hosts), whose robots are told"
+        " their teammates' names (a large team of processes starts faster); auto (the default): multicast, or the"
+        " server for more robot processes than simple discovery starts on this machine (15 a core)",
     )  # fmt: skip
     p.add_argument(
         "--partition", type=partition, action="append", metavar="HOST:FROM:TO",
         help="--hosts, realtime: cut host HOST's link at tick FROM and restore it at tick TO (repeatable)",
     )  # fmt: skip
-    p.set_defaults(func=_team)
+    p.set_defaults(func=_team, ros=True)
 
     p = verbs.add_parser(
         "policy", help="swap a running robot's policy",
@@ -97,4 +100,4 @@ def add_verbs(verbs) -> None:
         "--timeout", type=positive, default=30.0,
         help="seconds to wait for the robot to answer (default 30: a team just started on a busy machine takes a while)",
     )  # fmt: skip
-    p.set_defaults(func=_policy)
+    p.set_defaults(func=_policy, ros=True)

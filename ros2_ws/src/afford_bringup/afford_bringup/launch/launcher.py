@@ -37,7 +37,11 @@ from .processes import NodeProcesses, clean_stale_shm, ros_environment
 from .team_config import TeamConfig
 
 START_TIMEOUT_S = 30.0
-DISCOVERY = ("multicast", "peers", "server")  # run_team's `discovery`
+DISCOVERY = ("auto", "multicast", "peers", "server")  # run_team's `discovery`
+# Simple discovery starts 30 robot processes on this project's 2 cores, and not 50: every
+# participant hears of every endpoint (docs/scale.md). Past this many per core, "auto"
+# takes a discovery server and an explicit "multicast" is refused.
+SIMPLE_DISCOVERY_PROCESSES_PER_CORE = 15
 HOST_SERVER_PORT = 11811  # Fast DDS's default; host 0's namespace is new, so it is free
 
 
@@ -295,7 +299,7 @@ def run_team(
     await_nodes: tuple[str, ...] = (),
     plan: Plan | None = None,
     hosts: int = 0,
-    discovery: str = "multicast",
+    discovery: str = "auto",
     partitions: tuple[tuple[int, int, int], ...] = (),
     placement: dict[str, int] | None = None,
 ) -> dict:
@@ -311,7 +315,9 @@ def run_team(
     (multicast; peers: unicast to every host's address; server: a discovery server on
     host 0). On this host, `discovery` "server" runs a Fast DDS discovery server for the
     team (discovery_server.py; the robots are told their teammates' names) instead of
-    simple discovery. `partitions`: (host, tick
+    simple discovery; "auto" (the default) is multicast unless the team has more robot
+    processes than simple discovery starts here (choose_discovery); the result's
+    `discovery` says which ran. `partitions`: (host, tick
     from, tick to): host's link cut at `from` and restored at `to` (realtime stepping);
     the result's `partitions` lists [tick, "cut" | "restore", host] as done. `placement`:
     {robot: host} for robots placed otherwise than in blocks (afford faults' partition)."""
@@ -319,7 +325,9 @@ def run_team(
     run_dir = Path(run_dir) if keep else Path(tempfile.mkdtemp(prefix="afford_team_"))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
+        discovery = choose_discovery(config, discovery, single_process, hosts, plan)
         where = _Hosts(hosts, discovery, tuple(partitions), tuple(sorted((placement or {}).items())))
+        _check_hosts(config, where)
         serving = _check_discovery(where, single_process, plan)
         with discovery_server.running(run_dir, serving) as dds_env:
             result = _run(config, run_dir, single_process, verbose, start_timeout_s, record, foxglove, await_nodes, plan, where, dds_env)
@@ -329,6 +337,7 @@ def run_team(
         if not keep:
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
+    result["discovery"] = discovery
     if keep:
         result["run_dir"] = str(run_dir)
     else:
@@ -363,10 +372,35 @@ class _Partitions:
             self.applied.append([tick, do, k])
 
 
+def choose_discovery(config: TeamConfig, discovery: str, single_process: bool = False, hosts: int = 0, plan=None) -> str:
+    """The DDS discovery a team runs under: `discovery` as asked, "auto" resolved. A team
+    of more robot processes than simple discovery starts on this machine's cores gets a
+    discovery server (with a note on stderr), or is refused at once where it cannot."""
+    if discovery not in DISCOVERY:
+        raise AffordError(f"discovery: expected one of {', '.join(DISCOVERY)}, got {discovery!r}")
+    cores = os.cpu_count() or 1
+    limit = SIMPLE_DISCOVERY_PROCESSES_PER_CORE * cores
+    processes = 0 if single_process or hosts else len(config.process_groups())
+    if processes <= limit or discovery not in ("auto", "multicast"):
+        return "multicast" if discovery == "auto" else discovery
+    what = f"{processes} robot processes do not start under simple discovery on {cores} cores (at most {limit} do)"
+    if plan is not None:
+        raise AffordError(f"{what}, and faults need one process per robot without a discovery server: use at most {limit} robots")
+    if discovery == "multicast":
+        raise AffordError(f"--discovery multicast: {what}; use --discovery server, or composition: {{robots_per_process: K}} in the team config")
+    print(f"note: {what}; running them under a discovery server (--discovery server)", file=sys.stderr, flush=True)
+    return "server"
+
+
+def _check_hosts(config: TeamConfig, where: _Hosts) -> None:
+    """More simulated hosts than robots would leave hosts with nothing to run."""
+    robots = len(config.scenario.robots)
+    if where.k > robots:
+        raise AffordError(f"--hosts {where.k}: the team has {robots} robots; at most {robots} hosts (each runs a block of robots)")
+
+
 def _check_discovery(where: _Hosts, single_process: bool, plan: Plan | None) -> bool:
     """Whether the team gets a discovery server of its own (AffordError: not with these)."""
-    if where.discovery not in DISCOVERY:
-        raise AffordError(f"discovery: expected one of {', '.join(DISCOVERY)}, got {where.discovery!r}")
     if where.discovery == "peers" and not where.k:
         raise AffordError("--discovery peers sends discovery to every simulated host's address: give --hosts")
     if where.discovery != "server":

@@ -49,6 +49,27 @@ def ros_environment(python_path: list[str] | None = None, processes: int = 1) ->
     return env
 
 
+# ROS 2 takes domain ids 0 to 232 with Fast DDS on Linux: its ports are 7400 + 250 D + ...
+MAX_DOMAIN_ID = 232
+
+
+def prepare_ros_process() -> None:
+    """This process is about to use ROS: a ROS_DOMAIN_ID that rcl would refuse after a
+    timeout is refused now, and the DDS settings of ros_environment() apply to it as to
+    the node processes (unless set)."""
+    from sim_node.errors import ConfigError
+
+    domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if domain and not (domain.isdigit() and int(domain) <= MAX_DOMAIN_ID):
+        raise ConfigError(
+            f"ROS_DOMAIN_ID={domain}: expected a whole number from 0 to {MAX_DOMAIN_ID}"
+            " (0 to 101 keep clear of Linux's ephemeral ports)"
+        )
+    node_env = ros_environment()
+    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+        os.environ.setdefault(key, node_env[key])
+
+
 def die_with_parent() -> None:
     """preexec_fn of a child: its own process group, SIGTERM when the parent dies, and
     SIGINT at its default, which is how the launcher stops it. A launcher started in the

@@ -251,8 +251,9 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
             _fail(f"{source}: stepping.{key}", f"unknown key for {mode} (allowed: {', '.join(sorted(allowed_step[mode]))})")
     deadline = _check_type(stepping.get("deadline_s", 1.0), float, f"{source}: stepping.deadline_s")
     rate = _check_type(stepping.get("rate_hz", 10.0), float, f"{source}: stepping.rate_hz")
-    if deadline <= 0 or rate <= 0:
-        _fail(f"{source}: stepping", "deadline_s and rate_hz must be positive")
+    for key, value in (("deadline_s", deadline), ("rate_hz", rate)):
+        if not value > 0:
+            _fail(f"{source}: stepping.{key}", f"must be positive, got {value:g}")
 
     link_values = _links(data.get("links", {}) or {}, f"{source}: links")
     per_process = _composition(data.get("composition", {}) or {}, f"{source}: composition")
