@@ -19,6 +19,11 @@ from __future__ import annotations
 import time
 
 MODES = ("single-process", "processes", "hosts")
+LEGEND = """columns: lock t/s = lockstep ticks per second; then the realtime episode at --rate-hz: rt Hz = ticks a second
+  reached, missed = robot-ticks without a command by the tick's end, p50/p99 ms = decision latency (a tick published
+  to a robot's command for it received), msg/tick = DDS deliveries a tick, cpu s/t = CPU seconds a tick over every
+  process, PSS MB = peak memory of them all (proportional set size), start s = launch to tick 0; mach ms = this
+  machine's speed before the row (ms of Algorithm 1 for 25 egos of a 100-robot team on one thread; lower is faster)"""
 PSS_PER_PROCESS_MB = 160  # a robot node process (rclpy + torch), for the "memory allows" check
 
 
@@ -57,6 +62,7 @@ def run(args) -> dict:
     rows = []
     header = (f"{'robots':>6} {'mode':>14} {'policy':>10} {'lock t/s':>8} {'rt Hz':>6} {'missed':>7} {'p50 ms':>7}"
               f" {'p99 ms':>7} {'msg/tick':>8} {'cpu s/t':>7} {'PSS MB':>7} {'start s':>7} {'mach ms':>7}")  # fmt: skip
+    print(LEGEND)
     print(header, flush=True)
     checkpoint = Path(args.checkpoint).resolve()
     if "mappo" in args.policies and not checkpoint.is_file():
