@@ -291,7 +291,7 @@ def test_a_hundred_teammates_factors_stay_in_float32_range(case, monkeypatch):
     assert torch.isfinite(out).all() and torch.equal(out > 0, able)
     torch.testing.assert_close(out.double(), exact, rtol=1e-4, atol=1e-5)
 
-    monkeypatch.setattr(algorithm_1, "_out_of_range", lambda alpha, open_: None)  # the plain product
+    monkeypatch.setattr(algorithm_1, "_out_of_range", lambda alpha, open_: torch.zeros_like(open_[..., :1]))  # the plain product
     plain = affordance(*f32, visited)
     lost = ~torch.isfinite(plain).all(-1) | ((plain.sum(-1) == 0) & able.any(-1))
     assert int(lost.sum()) >= (10 if case == "underflow" else 1)  # what the logs are for

@@ -109,7 +109,9 @@ def affordance_rows(
     open_ = able_e & ~own_visited
     alpha = torch.where(open_, alpha, torch.zeros_like(alpha))
     redo = _out_of_range(alpha, open_)
-    if redo is not None:  # those rows: the same factors multiplied as a sum of their logs
+    # Compiled, both ways are taken and the rows chosen (a branch on the data would split
+    # the compiled graph); eagerly, the log sums only when some row needs them.
+    if torch.compiler.is_compiling() or bool(redo.any()):  # those rows: the factors multiplied as a sum of their logs
         logs = torch.where(open_, base.log() + factor.log_().sum(dim=2), -torch.inf)
         top = logs.amax(dim=-1, keepdim=True)
         alpha = torch.where(redo, torch.where(top > -torch.inf, (logs - top).exp(), 0.0), alpha)  # its largest: 1
@@ -117,13 +119,12 @@ def affordance_rows(
     return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha)
 
 
-def _out_of_range(alpha: torch.Tensor, open_: torch.Tensor) -> torch.Tensor | None:
-    """Rows [B, K, 1] (or None) where an open target's alpha is 0 or not finite: the
+def _out_of_range(alpha: torch.Tensor, open_: torch.Tensor) -> torch.Tensor:
+    """Rows [B, K, 1] where an open target's alpha is 0 or not finite: the
     product of the teammates' factors left the float range. Each far teammate's factor is
     below 1, and in float32 the product of a hundred of them is below 1e-45 (at 100 robots
     a fifth of the able robots of a generated scenario had an all-zero vector); a hundred
     factors of up to 1 + beta overflow. (A teammate standing on the target makes a true 0:
     the row is summed in logs too, and that target's log is -inf, its alpha 0 again.)"""
     lost = open_ & ((alpha == 0) | ~torch.isfinite(alpha))
-    rows = lost.any(dim=-1, keepdim=True)
-    return rows if bool(rows.any()) else None
+    return lost.any(dim=-1, keepdim=True)
