@@ -16,10 +16,15 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
 venv: $(STAMP)
 
+# `source .venv/bin/activate` also keeps DDS discovery on this machine, as the targets here
+# do (a shell that sets ROS_AUTOMATIC_DISCOVERY_RANGE or RMW_IMPLEMENTATION itself keeps it).
+ACTIVATE_DDS := export ROS_AUTOMATIC_DISCOVERY_RANGE="$${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}" RMW_IMPLEMENTATION="$${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+
 $(STAMP): requirements.txt $(SETUPS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -r requirements.txt
 	$(BIN)/python -m pip install --quiet --no-deps --config-settings editable_mode=compat $(addprefix -e ,$(PACKAGES))
+	grep -qF 'ROS_AUTOMATIC_DISCOVERY_RANGE' $(BIN)/activate || echo '$(ACTIVATE_DDS)' >> $(BIN)/activate
 	touch $@
 
 demo: $(STAMP)

@@ -143,3 +143,18 @@ def test_node_with_bad_parameters(module, args, fragments, ros_env):
     assert "Traceback" not in proc.stderr
     for fragment in fragments:
         assert fragment in proc.stderr, (fragment, proc.stderr)
+
+
+def test_sourcing_the_venv_keeps_dds_discovery_on_this_machine():
+    """README: `source .venv/bin/activate`, then hand-started nodes: `make venv` makes the
+    activate script set what the Makefile's targets set, unless the shell has its own."""
+    activate = REPO / ".venv" / "bin" / "activate"
+    if not activate.exists():
+        pytest.skip("no .venv made by `make venv` here")
+    env = {k: v for k, v in os.environ.items() if k not in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION")}
+    said = subprocess.run(["bash", "-c", f". {activate} && echo $ROS_AUTOMATIC_DISCOVERY_RANGE $RMW_IMPLEMENTATION"],
+                          env=env, capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
+    assert said == ["LOCALHOST", "rmw_fastrtps_cpp"]
+    said = subprocess.run(["bash", "-c", f". {activate} && echo $ROS_AUTOMATIC_DISCOVERY_RANGE"],
+                          env={**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}, capture_output=True, text=True, check=True)  # fmt: skip
+    assert said.stdout.split() == ["SUBNET"]
