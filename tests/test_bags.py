@@ -470,3 +470,12 @@ def test_grid_team_recording_and_counterfactual(tmp_path, ros_env):
     (replayed,) = rescore(str(bag))
     for key in ("targets_completed", "targets_total", "steps", "makespan", "credit", "visits"):
         assert replayed[key] == recorded[key], key
+
+
+def test_bench_record_offline_writes_closes_and_reads_every_message(tmp_path):
+    ran = afford_here("bench", "record", "--offline", "500", "--json", str(tmp_path / "b.json"))
+    assert ran.returncode == 0, ran.stderr
+    figures = json.loads((tmp_path / "b.json").read_text())
+    assert figures["messages"] == figures["read"] == 500
+    assert min(figures["write_per_s"], figures["close_per_s"], figures["read_per_s"]) > 0
+    assert "500 messages of 100 bytes: written" in ran.stdout

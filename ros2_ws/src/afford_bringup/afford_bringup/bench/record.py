@@ -1,6 +1,6 @@
 """`afford bench record`: lockstep ticks per second of the same teams without and with
 `--record` (one process per node), and the bag each recording left (in a temporary
-folder, removed afterwards)."""
+folder, removed afterwards); with --offline, the bag writer and reader alone."""
 
 from __future__ import annotations
 
@@ -10,6 +10,38 @@ def add_options(parser) -> None:
 
     parser.add_argument("--robots", type=count, nargs="+", default=[5, 15], help="team sizes (default 5 15)")
     parser.add_argument("--episodes", type=count, default=3, help="episodes per measurement (default 3)")
+    parser.add_argument(
+        "--offline", type=count, metavar="N",
+        help="instead, without ROS: N messages of 100 bytes written, closed into a bag and read back (messages/s)",
+    )  # fmt: skip
+
+
+def offline(n: int) -> dict:
+    """The bag writer's journal, its close (the rewrite by rosbags) and the reader, in
+    messages per second on this core."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from afford_bringup.bags.format import BagReader, TopicInfo
+    from afford_bringup.bags.journal import BagWriter
+
+    data = bytes(100)
+    with tempfile.TemporaryDirectory(prefix="afford_bench_") as folder:
+        start = time.perf_counter()
+        writer = BagWriter(Path(folder) / "bag")
+        writer.add_topic(TopicInfo("/data", "std_msgs/msg/UInt8MultiArray"))
+        for k in range(n):
+            writer.write("/data", data, 1_000_000_000 + k)
+        wrote = time.perf_counter()
+        writer.close()
+        closed = time.perf_counter()
+        read = sum(1 for _ in BagReader(Path(folder) / "bag").iter())
+        done = time.perf_counter()
+    figures = {"messages": n, "read": read, "write_per_s": n / (wrote - start), "close_per_s": n / (closed - wrote), "read_per_s": read / (done - closed)}
+    print(f"{n} messages of 100 bytes: written {figures['write_per_s']:,.0f}/s, closed into a bag {figures['close_per_s']:,.0f}/s,"
+          f" read {figures['read_per_s']:,.0f}/s")  # fmt: skip
+    return figures
 
 
 def _message_count(bag) -> int:
@@ -22,6 +54,9 @@ def _message_count(bag) -> int:
 def run(args) -> dict:
     import tempfile
     from pathlib import Path
+
+    if args.offline:
+        return offline(args.offline)
 
     from afford_bringup.launch.launcher import run_team
     from afford_bringup.launch.team_config import parse
