@@ -21,7 +21,7 @@ import yaml
 from conftest import REPO, afford, afford_here
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Message
+from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -241,22 +241,45 @@ while True:
 """
 
 
-def test_a_recorder_killed_a_second_after_it_says_recording_keeps_that_second(tmp_path, ros_env):
+def _streamed(mcap_file: Path) -> list[tuple[str, bytes]]:
+    """(topic, data) of every message the mcap library streams from a torn file."""
+    out, channels = [], {}
+    with open(mcap_file, "rb") as f, contextlib.suppress(McapError, EOFError, ValueError, struct.error):
+        for record in StreamReader(f).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message):
+                out.append((channels[record.channel_id], bytes(record.data)))
+    return out
+
+
+def _start_recorder(bag: Path, env: dict) -> subprocess.Popen:
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(bag)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=REPO, text=True,
+    )  # fmt: skip
+    said = recorder.stdout.readline()  # once its node has subscribed to what it found
+    assert said.startswith(f"recording into {bag}"), said
+    return recorder
+
+
+def test_a_recorder_killed_early_keeps_what_it_had_a_second_before(tmp_path, ros_env):
     from afford_bringup.bags.format import BagReader, NotClosedError
 
-    bag = tmp_path / "killed"
     script = tmp_path / "counter.py"
     script.write_text(PUBLISHER)
     publisher = subprocess.Popen([sys.executable, str(script)], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    recorder = subprocess.Popen(
-        [sys.executable, "-m", "afford_bringup.cli", "record", "--out", str(bag)],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=REPO, text=True,
-    )  # fmt: skip
+    at_once, killed = tmp_path / "at_once", tmp_path / "killed"
     try:
-        said = recorder.stdout.readline()  # once its node has subscribed to what it found
-        assert said.startswith(f"recording into {bag}"), said
-        time.sleep(1.5)  # one flush, and part of the next second
-        recorder.send_signal(signal.SIGKILL)
+        recorder = _start_recorder(at_once, ros_env)  # killed the moment it says it records
+        recorder.kill()
+        recorder.wait(timeout=10)
+        recorder = _start_recorder(killed, ros_env)  # killed within a second of its data
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and sum(t == "/count" for t, _ in _streamed(killed / "killed_0.mcap")) < 20:
+            time.sleep(0.1)
+        seen = _streamed(killed / "killed_0.mcap")
+        recorder.kill()
         recorder.wait(timeout=10)
     finally:
         publisher.terminate()
@@ -264,31 +287,33 @@ def test_a_recorder_killed_a_second_after_it_says_recording_keeps_that_second(tm
         if recorder.poll() is None:
             recorder.kill()
             recorder.wait()
-    assert not (bag / "metadata.yaml").exists()
-    mcap_file = bag / "killed_0.mcap"
+
+    # The header and the schemas are there from the start: the bag is repairable, empty or not.
+    assert not (at_once / "metadata.yaml").exists()
+    repaired = afford("bag", "repair", str(at_once), env=ros_env)
+    assert repaired.returncode == 0 and "messages kept" in repaired.stdout, repaired.stdout + repaired.stderr
+    with open(at_once / "at_once_0.mcap", "rb") as f:
+        assert make_reader(f).get_summary() is not None
 
     # What the mcap library streams of the torn file: everything up to its last record.
-    streamed = []
-    with open(mcap_file, "rb") as f, contextlib.suppress(McapError, EOFError, ValueError, struct.error):
-        for record in StreamReader(f).records:
-            streamed += [record] if isinstance(record, Message) else []
-    assert len(streamed) > 20
-
+    assert not (killed / "metadata.yaml").exists()
+    streamed = _streamed(killed / "killed_0.mcap")
+    assert len(streamed) >= len(seen) and sum(t == "/count" for t, _ in seen) >= 20
     with pytest.raises(NotClosedError):  # replay and render refuse it and say how to repair it
-        BagReader(bag)
-    info = afford("bag", "info", str(bag), env=ros_env)
+        BagReader(killed)
+    info = afford("bag", "info", str(killed), env=ros_env)
     assert info.returncode == 0 and "not closed" in info.stdout and f"messages  {len(streamed)}" in info.stdout
 
-    repaired = afford("bag", "repair", str(bag), env=ros_env)
+    repaired = afford("bag", "repair", str(killed), env=ros_env)
     assert repaired.returncode == 0, repaired.stderr
     assert f"{len(streamed)} messages kept" in repaired.stdout
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = yaml.safe_load((killed / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["message_count"] == len(streamed)
-    msgs = independent_messages(bag / meta["relative_file_paths"][0])  # now with a summary
+    msgs = independent_messages(killed / meta["relative_file_paths"][0])  # now with a summary
     values = [d.data for t, _, _, d in msgs if t == "/count"]
     assert values == [float(v) for v in range(int(values[0]), int(values[0]) + len(values))]  # no gap
     assert [d.data for t, _, _, d in msgs if t == "/latched"] == ["hello"]
-    with open(bag / meta["relative_file_paths"][0], "rb") as f:
+    with open(killed / meta["relative_file_paths"][0], "rb") as f:
         assert make_reader(f).get_summary() is not None
 
 

@@ -550,7 +550,7 @@ def test_teammates_and_discovery_are_checked(tmp_path):
     for kwargs, text in [
         ({"discovery": "peers"}, "--discovery peers .* give --hosts"),
         ({"discovery": "server", "single_process": True}, "not with --single-process"),
-        ({"discovery": "gossip"}, "expected one of multicast, peers, server"),
+        ({"discovery": "gossip"}, "expected one of auto, multicast, peers, server"),
     ]:
         with pytest.raises(AffordError, match=text):
             launch(config, run_dir=tmp_path / "run", **kwargs)
