@@ -38,7 +38,8 @@ def offline(n: int) -> dict:
         closed = time.perf_counter()
         read = sum(1 for _ in BagReader(Path(folder) / "bag").iter())
         done = time.perf_counter()
-    figures = {"messages": n, "read": read, "write_per_s": n / (wrote - start), "close_per_s": n / (closed - wrote), "read_per_s": read / (done - closed)}
+    figures = {"messages": n, "read": read, "write_per_s": n / (wrote - start), "close_per_s": n / (closed - wrote),
+               "read_per_s": read / (done - closed)}  # fmt: skip
     print(f"{n} messages of 100 bytes: written {figures['write_per_s']:,.0f}/s, closed into a bag {figures['close_per_s']:,.0f}/s,"
           f" read {figures['read_per_s']:,.0f}/s")  # fmt: skip
     return figures
