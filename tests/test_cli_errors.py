@@ -110,8 +110,10 @@ BAD = [
     (["solve", "{d}/s.json", "--team", "{d}/team.yaml", "--rho", "1"], ["--rho", "--team"]),
     (["solve", "{d}/s.json", "--option", "rho"], ["--option", "NAME=VALUE"]),
     # train
-    (["train", "--steps", "many"], ["--steps", "invalid int"]),
-    (["train", "--lr", "0", "--out", "{d}/m.pt"], ["lr must be positive"]),
+    (["train", "--steps", "many"], ["--steps", "expected an integer, got 'many'"]),
+    (["train", "--steps", "0"], ["argument --steps", "must be at least 1"]),
+    (["train", "--lr", "0", "--out", "{d}/m.pt"], ["argument --lr", "must be positive"]),
+    (["eval", "--checkpoint", "{d}/log.csv"], ["log.csv", "not a readable checkpoint", "a training log"]),
     (["train", "--resume", "{d}/missing.pt", "--out", "{d}/m.pt"], ["missing.pt", "no such checkpoint"]),
     (["train", "--out", "{d}/file/m.pt"], ["--out", "does not exist"]),
     # eval

@@ -68,6 +68,52 @@ def test_critic_state_adds_time_and_competition():
     assert st.targets.shape[-1] == obs.targets.shape[-1] + 2
 
 
+def test_the_paper_observation_is_the_papers_list_at_a_fixed_team_size():
+    from policies.observations import PaperLayout, observe_paper, paper_state
+
+    w = world_of(n=3, m=4)
+    w.step(torch.tensor([[1, 3, 0]]))
+    v = w.view()
+    base, aff = observe_paper(v, "baseline"), observe_paper(v, "affordance")
+    lay = PaperLayout(3, 4, affordance=False)
+    assert base.x.shape == (1, 3, lay.features) == (1, 3, 2 * 2 + 2 * 4 + 2 + 4 + 5 + 4)
+    assert aff.x.shape[-1] == PaperLayout(3, 4, affordance=True).features == lay.features + 4
+    x, p = base.x[0, 1], v.positions[0]
+    # agent positions (teammates 0 and 2, relative), target positions (relative), agent
+    # capabilities, target requirements, ego attributes, visited: the paper's order
+    assert torch.allclose(x[lay.mate_positions], torch.cat([p[0] - p[1], p[2] - p[1]]))
+    assert torch.allclose(x[4:12], (v.target_positions[0] - p[1]).flatten())
+    assert torch.equal(x[lay.mate_capabilities], v.capabilities[0, [0, 2]])
+    assert torch.equal(x[14:18], v.requirements[0])
+    assert torch.allclose(x[lay.ego], torch.cat([p[1], (p[1] - v.prev_positions[0, 1]) / 0.1, v.capabilities[0, 1:2]]))
+    assert torch.equal(x[23:27], v.visited[0].float())
+    alpha = affordance(v.positions, v.capabilities, v.target_positions, v.requirements, v.visited)
+    assert torch.allclose(aff.x[0, :, -4:], alpha[0]) and torch.equal(aff.x[..., :-4], base.x)
+    # one robot's vector is its row (one ego per environment of stacked views)
+    assert torch.equal(observe_paper(v, "affordance", egos=torch.tensor([2])).x[0, 0], aff.x[0, 2])
+    state = paper_state(v, base, torch.tensor([0.5]))
+    assert state.x.shape[-1] == lay.critic_features and float(state.x[0, 0, -1]) == 0.5
+
+
+def test_a_paper_network_actor_refuses_a_team_it_was_not_trained_for(tmp_path):
+    from policies.registry import check_plays
+
+    config = TrainConfig(net="paper", robots=3, targets=4, envs=4, rollout=4, eval_episodes=2, total_steps=16)
+    trainer = Trainer(config)
+    trainer.update(trainer.collect())
+    path = tmp_path / "p.pt"
+    ckpt.save(path, trainer.payload())
+    policy = MappoPolicy(str(path))
+    assert policy.act(world_of(3, 4).view()).shape == (1, 3)
+    assert ckpt.load(path)["features"] == {"flat": 31, "robots": 3, "targets": 4}
+    for n, m in ((5, 4), (3, 5)):
+        with pytest.raises(ConfigError, match=f"trained for 3 robots x 4 targets .* cannot play {n} robots x {m} targets"):
+            policy.act(world_of(n, m).view())
+        with pytest.raises(ConfigError, match="team.yaml: .*cannot play"):
+            check_plays(policy, "continuous", "team.yaml", team=(n, m))
+    check_plays(policy, "continuous", team=(3, 4))
+
+
 def test_one_network_for_any_team_size(tmp_path):
     trainer = Trainer(TrainConfig(robots=3, targets=3, envs=4, rollout=4, eval_episodes=2, total_steps=16))
     path = tmp_path / "a.pt"
@@ -224,6 +270,35 @@ def test_training_improves_a_tiny_team(tmp_path):
     assert data["env_steps"] == config.total_steps
 
 
+def test_a_run_trains_whole_updates():
+    from policies.mappo_train import planned_steps
+
+    config = TrainConfig(envs=128, rollout=15, total_steps=4000)
+    assert planned_steps(config) == 5760 and planned_steps(config, done=3840) == 5760
+    assert planned_steps(replace(config, total_steps=3840)) == 3840 and planned_steps(config, done=7680) == 7680
+
+
+def test_resume_takes_the_checkpoints_settings(tmp_path):
+    """A resumed run keeps its settings without repeating them; a flag that changes a
+    hyperparameter is applied with a note; one that changes what the run is, refused."""
+    first = afford_here(
+        "train", "--robots", "2", "--targets", "2", "--envs", "8", "--rollout", "5", "--epochs", "1", "--steps", "40",
+        "--eval-every", "40", "--eval-episodes", "2", "--max-steps", "30", "--no-argmax-eval", "--out", str(tmp_path / "r.pt"),
+        "--no-progress",
+    )  # fmt: skip
+    assert first.returncode == 0, first.stderr
+    again = afford_here("train", "--resume", str(tmp_path / "r.pt"), "--steps", "80", "--lr", "1e-3", "--no-progress")
+    assert again.returncode == 0, again.stderr
+    assert "note: --lr 0.001 replaces the checkpoint's 0.0003" in again.stderr and again.stderr.count("note:") == 1
+    data = ckpt.load(tmp_path / "r.pt")  # written in place: --out defaults to the resumed file
+    assert data["env_steps"] == 80 and data["config"]["lr"] == 1e-3
+    assert {k: data["config"][k] for k in ("robots", "max_steps", "eval_episodes", "eval_argmax", "envs")} == {
+        "robots": 2, "max_steps": 30, "eval_episodes": 2, "eval_argmax": False, "envs": 8}  # fmt: skip
+    refused = afford_here("train", "--resume", str(tmp_path / "r.pt"), "--net", "paper", "--targets", "3")
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+    assert "trained with --net entity (given paper), --targets 2 (given 3)" in refused.stderr
+
+
 def test_resume_continues_the_step_count(tmp_path):
     from policies.mappo_train import train
 
@@ -244,11 +319,12 @@ def test_resume_continues_the_step_count(tmp_path):
 @pytest.mark.parametrize(
     "change, message",
     [
-        ({"robots": 0}, "robots must be at least 1"),
-        ({"total_steps": -5}, "total steps must be positive"),
-        ({"variant": "quantum"}, "unknown variant 'quantum'"),
-        ({"lr": 0.0}, "lr must be positive"),
-        ({"gamma": 1.5}, "gamma must be in"),
+        ({"robots": 0}, "robots: must be at least 1"),
+        ({"total_steps": -5}, "total_steps: must be at least 1"),
+        ({"variant": "quantum"}, "variant: expected one of baseline, affordance"),
+        ({"lr": 0.0}, "lr: must be positive"),
+        ({"gamma": 1.5}, "gamma: must be in"),
+        ({"net": "paper", "critic_features": False}, "no derived features"),
     ],
 )
 def test_impossible_train_config(change, message):
@@ -282,12 +358,16 @@ def test_checkpoint_errors(tmp_path):
         MappoPolicy(str(tmp_path / "other.pt"))
     with pytest.raises(AffordError, match="observation layout 'baseline'"):
         MappoPolicy(str(_payload(tmp_path, layout="baseline")))  # an affordance-variant file
-    with pytest.raises(AffordError, match="entity features"):
+    with pytest.raises(AffordError, match="input sizes"):
         MappoPolicy(str(_payload(tmp_path, features={"ego": 5, "target": 9, "mate": 4})))
     with pytest.raises(AffordError, match="expected 'baseline'"):
         ckpt.load_actor(_payload(tmp_path), expect_layout="baseline")
     with pytest.raises(AffordError, match="needs a checkpoint"):
         MappoPolicy("")
+    log = tmp_path / "run.csv"  # the log beside a checkpoint, given in its place
+    log.write_text("env_steps,updates,wall_s\n0,0,0\n")
+    with pytest.raises(AffordError, match=r"run.csv: not a readable checkpoint \(a training log"):
+        MappoPolicy(str(log))
 
 
 def test_pettingzoo_parallel_api():
@@ -353,9 +433,10 @@ def _afford(*args):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--robots", "0"], "robots must be at least 1"),
-        (["--steps", "-5"], "total steps must be positive"),
-        (["--lr", "0"], "lr must be positive"),
+        (["--robots", "0"], "argument --robots: must be at least 1, got 0"),
+        (["--steps", "0"], "argument --steps: must be at least 1, got 0"),
+        (["--lr", "0"], "argument --lr: must be positive"),
+        (["--net", "mlp"], "argument --net: expected one of entity, paper"),
     ],
 )
 def test_train_refuses_an_impossible_config_before_any_work(tmp_path, args, message):

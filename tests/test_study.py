@@ -12,8 +12,9 @@ import pytest
 import torch
 from conftest import afford_here
 
+from policies.mappo_checkpoint import make_critic
 from policies.mappo_config import TrainConfig
-from policies.mappo_train import Trainer, make_critic, train
+from policies.mappo_train import Trainer, train
 from policies.observations import critic_state, observe
 from sim_node.dynamics import MpeDynamics, contact_forces
 from sim_node.errors import ConfigError, ScenarioError

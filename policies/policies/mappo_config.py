@@ -23,6 +23,12 @@ less, the resolution the sample-efficiency study needs.
 `world` is continuous (the clamped arena) or mpe (MPE's simple_spread: open, colliding
 agents). `critic_features` off drops the critic's two derived target features (the
 nearest other able robot, the fraction of robots able): the ablation of docs/mappo.md.
+`net` is the network and the observation it sees: `entity` (attention over target and
+teammate entities, any team size) or `paper` (the paper's flat observation at the trained
+team size).
+
+Every setting is an Option (policies.options) in TRAIN_OPTIONS: TrainConfig's fields,
+their checks and `afford train`'s flags all come from that one list.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from typing import TYPE_CHECKING
 from sim_node.errors import ConfigError
 
 from .affordance_params import DELTA, RHO
+from .options import Option, non_negative, positive
 
 if TYPE_CHECKING:  # sim_node.rewards imports torch; the CLI reads TrainConfig's defaults without it
     from sim_node.rewards import RewardConfig
@@ -43,39 +50,88 @@ VARIANTS = {
     "global": ("baseline", True),
     "global_affordance": ("affordance", True),
 }
+NETS = ("entity", "paper")  # (observations.NETS, without importing torch)
+WORLDS = ("continuous", "mpe")
 
 
-@dataclass
+@dataclass(frozen=True)
+class TrainOption(Option):
+    """An Option of training. `cli` spells its flag where that is not --name (a switch
+    whose default is on is --no-...); `identity` options make the run what it is, so a
+    resumed run may not change them."""
+
+    cli: str = ""
+    identity: bool = False
+
+    @property
+    def flag(self) -> str:
+        return self.cli or super().flag
+
+
+def _at_least_one(value) -> str | None:
+    return None if value >= 1 else "must be at least 1"
+
+
+def _unit(value) -> str | None:
+    return None if 0 < value <= 1 else "must be in (0, 1]"
+
+
+TRAIN_OPTIONS = (
+    TrainOption("variant", str, "affordance", "observation layout x reward structure", choices=tuple(VARIANTS), identity=True),
+    TrainOption("net", str, "entity", "network and observation: entity (attention over target and teammate entities, any"
+                " team size) or paper (the paper's flat observation, fixed team size; docs/mappo.md)",
+                choices=NETS, identity=True),  # fmt: skip
+    TrainOption("seed", int, 0, "seed of the networks, the scenarios and the sampling", identity=True),
+    TrainOption("robots", int, 5, "robots per training scenario", check=_at_least_one, identity=True),
+    TrainOption("targets", int, 5, "targets per training scenario", check=_at_least_one, identity=True),
+    TrainOption("total_steps", int, 300_000, "environment steps to train in all, in whole updates (envs x rollout);"
+                " with --resume, the total including the steps already trained", check=_at_least_one, cli="--steps"),  # fmt: skip
+    TrainOption("envs", int, 128, "environments stepped together (the paper's batch 128)", check=_at_least_one),
+    TrainOption("rollout", int, 15, "steps per environment per update (the paper does not say; 3 reaches the"
+                " thresholds soonest, 15 ends better: docs/mappo.md)", check=_at_least_one),  # fmt: skip
+    TrainOption("epochs", int, 10, "PPO epochs per update", check=_at_least_one),
+    TrainOption("minibatches", int, 1, "minibatches per epoch", check=_at_least_one),
+    TrainOption("lr", float, 3e-4, "Adam learning rate (actor and critic)", check=positive),
+    TrainOption("gamma", float, 0.99, "discount factor", check=_unit),
+    TrainOption("gae_lambda", float, 0.95, "GAE lambda", check=_unit),
+    TrainOption("clip", float, 0.2, "PPO clip range", check=positive),
+    TrainOption("entropy", float, 0.01, "entropy bonus coefficient", check=non_negative),
+    TrainOption("value_coef", float, 1.0, "value loss coefficient", check=non_negative),
+    TrainOption("max_grad_norm", float, 10.0, "gradient norm clip", check=positive),
+    TrainOption("hidden", int, 64, "units of each hidden layer and of the attention (the paper's 64)",
+                check=_at_least_one, identity=True),  # fmt: skip
+    TrainOption("max_steps", int, 200, "episode step limit", check=_at_least_one),
+    TrainOption("step_bonus", bool, False, "Appendix D.1.1's step bonus in the rewards (with a global variant: the"
+                " paper's 'global reward' read as step bonus plus completion bonus)", identity=True),  # fmt: skip
+    TrainOption("eval_every", int, 100_000, "env steps between evaluations", check=_at_least_one),
+    TrainOption("eval_episodes", int, 100, "episodes per evaluation", check=_at_least_one),
+    TrainOption("threads", int, 0, "torch threads (0: torch's default)", check=non_negative),
+    TrainOption("world", str, "continuous", "continuous: the clamped arena; mpe: MPE's simple_spread (open arena,"
+                " colliding agents)", choices=WORLDS, identity=True),  # fmt: skip
+    TrainOption("critic_features", bool, True, "ablation: the entity critic without its derived target features"
+                " (nearest other able robot, fraction able)", cli="--no-critic-features", identity=True),  # fmt: skip
+    TrainOption("compile", bool, False, "torch.compile the PPO update's networks and losses as one graph (the same"
+                " maths, faster)"),  # fmt: skip
+    TrainOption("eval_argmax", bool, True, "evaluate argmax actions too, not only sampled ones (off halves the"
+                " evaluation time)", cli="--no-argmax-eval"),  # fmt: skip
+    TrainOption("rho", float, RHO, "Algorithm 1 neighbour radius of the affordance observation", check=positive,
+                identity=True),  # fmt: skip
+    TrainOption("delta", float, DELTA, "Algorithm 1 distance floor and the visit radius of the rewards", check=positive,
+                identity=True),  # fmt: skip
+)
+TRAIN_OPTION = {o.name: o for o in TRAIN_OPTIONS}
+
+
+def _fields_from_options(cls):
+    """cls as a dataclass whose fields are TRAIN_OPTIONS, in order, with their defaults."""
+    cls.__annotations__ = {o.name: o.type.__name__ for o in TRAIN_OPTIONS}
+    for o in TRAIN_OPTIONS:
+        setattr(cls, o.name, o.default)
+    return dataclass(cls)
+
+
+@_fields_from_options
 class TrainConfig:
-    variant: str = "affordance"
-    robots: int = 5
-    targets: int = 5
-    max_steps: int = 200
-    envs: int = 128
-    rollout: int = 15
-    epochs: int = 10
-    minibatches: int = 1
-    lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    entropy: float = 0.01
-    value_coef: float = 1.0
-    max_grad_norm: float = 10.0
-    hidden: int = 64
-    total_steps: int = 300_000  # environment steps (one step of one environment); see docs/mappo.md
-    eval_every: int = 100_000
-    eval_episodes: int = 100
-    seed: int = 0
-    step_bonus: bool = False
-    rho: float = RHO
-    delta: float = DELTA
-    threads: int = 0  # torch threads; 0 leaves torch's default
-    world: str = "continuous"
-    critic_features: bool = True
-    compile: bool = False  # torch.compile the PPO update's networks and losses as one graph (same maths, faster)
-    eval_argmax: bool = True  # evaluate argmax actions too, not only sampled ones
-
     @property
     def layout(self) -> str:
         return VARIANTS[self.variant][0]
@@ -86,33 +142,17 @@ class TrainConfig:
         return RewardConfig(step_bonus=self.step_bonus, global_bonus=VARIANTS[self.variant][1], delta=self.delta)
 
     def validate(self) -> TrainConfig:
-        from sim_node.scenario import TARGET_SPREAD
-
-        if self.world not in TARGET_SPREAD:
-            raise ConfigError(f"world: MAPPO trains on {' or '.join(TARGET_SPREAD)} worlds, got {self.world!r}")
-        if self.variant not in VARIANTS:
-            raise ConfigError(f"unknown variant {self.variant!r}; known variants: {', '.join(VARIANTS)}")
-        for name in ("robots", "targets", "max_steps", "envs", "rollout", "epochs", "minibatches", "hidden"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.total_steps < 1:
-            raise ConfigError(f"total steps must be positive, got {self.total_steps}")
-        if self.eval_every < 1 or self.eval_episodes < 1:
-            raise ConfigError("eval_every and eval_episodes must be positive")
-        for name in ("lr", "clip", "rho", "delta"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ConfigError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        if self.entropy < 0 or self.threads < 0:
-            raise ConfigError("entropy and threads must not be negative")
+        for o in TRAIN_OPTIONS:
+            setattr(self, o.name, o.validate(getattr(self, o.name), o.name))
         if (self.envs * self.rollout * self.robots) < self.minibatches:
-            raise ConfigError("fewer samples per update than minibatches")
-        from .observations import LAYOUTS  # here: the CLI reads TrainConfig's defaults without torch
-
-        assert self.layout in LAYOUTS
+            raise ConfigError("minibatches: fewer samples per update than minibatches")
+        if self.net == "paper" and not self.critic_features:
+            raise ConfigError("critic_features: the paper network's critic has no derived features to leave out")
         return self
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.envs * self.rollout
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -1,11 +1,14 @@
-"""Actor and critic networks: entity attention over targets and teammates, then the
-paper's two-layer MLP of 64 hidden units (Section 5).
+"""Actor and critic networks, two of them (docs/mappo.md says what each sees):
 
-The ego's embedding queries the target entities and the teammate entities (scaled
-dot-product attention, one head each, after Pu et al.'s attention-based MAPPO), and the
-MLP sees [ego, target context, teammate context]. Nothing in the shapes depends on the
-number of robots or targets, so one network serves any team; with no teammates the
-teammate context is zero.
+- EntityNet (`entity`): the ego's embedding queries the target entities and the teammate
+  entities (scaled dot-product attention, one head each, after Pu et al.'s attention-based
+  MAPPO), and the paper's two-layer MLP of 64 hidden units (Section 5) sees [ego, target
+  context, teammate context]. Nothing in the shapes depends on the number of robots or
+  targets, so one network serves any team; with no teammates the teammate context is zero.
+- PaperNet (`paper`): the paper's flat observation at a fixed team size; the ego's
+  attributes query its teammates' features (offset and capability, read from the same
+  vector) with one attention head after Pu et al., and the two 64-unit layers see [the
+  whole vector, teammate context].
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import math
 import torch
 from torch import nn
 
-from .observations import Observation
+from .observations import FlatObservation, Observation, PaperLayout
 
 HIDDEN = 64
 
@@ -87,6 +90,34 @@ class EntityNet(nn.Module):
     def forward(self, obs: Observation) -> torch.Tensor:
         e = self.ego(obs.ego)
         return self.mlp(torch.cat([e, self.targets(e, obs.targets), self.mates(e, obs.mates)], dim=-1))
+
+
+class PaperNet(nn.Module):
+    """x [R, F] (observe_paper's vector, or paper_state's: extras after the actor's part)
+    -> [R, out], for the team size of `layout`."""
+
+    def __init__(self, layout: PaperLayout, inputs: int, out: int, hidden: int = HIDDEN):
+        super().__init__()
+        self.layout = layout
+        self.query = nn.Linear(layout.ego.stop - layout.ego.start, hidden)
+        self.key = nn.Linear(3, hidden)
+        self.value = nn.Sequential(nn.Linear(3, hidden), nn.ReLU())
+        self.scale = 1.0 / math.sqrt(hidden)
+        self.mlp = nn.Sequential(
+            nn.Linear(inputs + hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
+        )
+
+    def forward(self, obs: FlatObservation) -> torch.Tensor:
+        x, lay = obs.x, self.layout
+        if lay.mates:
+            mates = torch.cat([x[:, lay.mate_positions].reshape(-1, lay.mates, 2),
+                               x[:, lay.mate_capabilities].unsqueeze(-1)], dim=-1)  # [R, N-1, 3]  # fmt: skip
+            q = self.query(x[:, lay.ego])  # [R, H]
+            scores = (self.key(mates) * q.unsqueeze(1)).sum(-1) * self.scale  # [R, N-1]
+            context = (scores.softmax(-1).unsqueeze(-1) * self.value(mates)).sum(1)
+        else:
+            context = x.new_zeros(x.shape[0], self.query.out_features)
+        return self.mlp(torch.cat([x, context], dim=-1))
 
 
 def init_output(layer: nn.Linear, gain: float) -> None:

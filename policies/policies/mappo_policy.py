@@ -3,17 +3,21 @@
 Actions are the actor's most likely ones by default ("argmax"): deterministic, so a
 lockstep ROS team equals the in-process rollout. `sample=True` draws from the actor's
 distribution with a seeded generator instead (evaluation only).
+
+An actor of the `paper` network reads a vector laid out for the team size it was trained
+for; it refuses another team (check_team, and act) instead of guessing.
 """
 
 from __future__ import annotations
 
 import torch
 
+from sim_node.errors import ConfigError
 from sim_node.world import TeamView
 
 from .base import Policy
 from .mappo_checkpoint import CheckpointError, load_actor
-from .observations import observe
+from .observations import observe_as
 from .options import MAPPO_OPTIONS
 
 
@@ -35,10 +39,23 @@ class MappoPolicy(Policy):
     def reset(self) -> None:
         self._generator.manual_seed(self._seed)  # sampled episodes replay from their start
 
+    def check_team(self, robots: int, targets: int) -> None:
+        """A ConfigError when this actor cannot play a team of `robots` x `targets`."""
+        c = self.config
+        if c.net == "paper" and (robots, targets) != (c.robots, c.targets):
+            raise ConfigError(
+                f"{self.checkpoint}: a paper-network actor, trained for {c.robots} robots x {c.targets} targets (its"
+                f" observation has that size), cannot play {robots} robots x {targets} targets; train one for this"
+                " team (--net paper --robots N --targets M) or use an entity-network actor (any team size)"
+            )
+
+    def _observe(self, view: TeamView, egos: torch.Tensor | None):
+        self.check_team(view.capabilities.shape[1], view.requirements.shape[1])
+        return observe_as(self.config.net, view, self.config.layout, self.config.rho, self.config.delta, egos)
+
     @torch.no_grad()
     def act(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
-        obs = observe(view, self.config.layout, self.config.rho, self.config.delta, egos)
-        return self._choose(obs).view(view.capabilities.shape if egos is None else (-1,))
+        return self._choose(self._observe(view, egos)).view(view.capabilities.shape if egos is None else (-1,))
 
     def _choose(self, obs) -> torch.Tensor:
         logits = self.actor(obs.flat())

@@ -31,9 +31,9 @@ from sim_node.world_kinds import KINDS
 
 from . import mappo_checkpoint as ckpt
 from .mappo_config import TrainConfig
-from .mappo_net import EntityNet, init_output
+from .mappo_net import init_output
 from .mappo_policy import MappoPolicy
-from .observations import CRITIC_EGO_EXTRA, Observation, critic_state, critic_target_extra, observe
+from .observations import FlatObservation, Observation, critic_state, observe_as, paper_state
 
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
 # A minibatch's gradient is summed over pieces of at most this many rows: the attention's
@@ -75,12 +75,6 @@ class ValueNorm(nn.Module):
         return x * std + mean
 
 
-def make_critic(config: TrainConfig) -> EntityNet:
-    f = ckpt.features(config.layout)
-    extra = critic_target_extra(config.critic_features)
-    return EntityNet(f["ego"] + CRITIC_EGO_EXTRA, f["target"] + extra, f["mate"], 1, config.hidden)
-
-
 class TrainingWorlds:
     """A batch of continuous (or mpe) worlds that refills finished environments in place."""
 
@@ -109,8 +103,8 @@ class TrainingWorlds:
 
 @dataclass
 class Rollout:
-    obs: Observation  # flattened [T*E*N, ...] after finish()
-    state: Observation
+    obs: Observation | FlatObservation  # [T*E*N, ...]
+    state: Observation | FlatObservation
     actions: torch.Tensor
     logp: torch.Tensor
     values: torch.Tensor  # normalised-space predictions
@@ -125,8 +119,8 @@ class Trainer:
             torch.set_num_threads(config.threads)
         torch.manual_seed(config.seed)
         self.gen = torch.Generator().manual_seed(config.seed)
-        self.actor = ckpt.make_actor(config.layout, config.hidden)
-        self.critic = make_critic(config)
+        self.actor = ckpt.make_actor(config)
+        self.critic = ckpt.make_critic(config)
         init_output(self.actor.mlp[-1], 0.01)
         init_output(self.critic.mlp[-1], 1.0)
         self.value_norm = ValueNorm()
@@ -170,9 +164,10 @@ class Trainer:
     # ------------------------------------------------------------------ rollout
 
     def _observe(self, world: World):
-        view = world.view()
-        obs = observe(view, self.config.layout, self.config.rho, self.config.delta)
-        state = critic_state(view, obs, world.t.float() / self.config.max_steps, self.config.critic_features)
+        c, view = self.config, world.view()
+        obs = observe_as(c.net, view, c.layout, c.rho, c.delta)
+        elapsed = world.t.float() / c.max_steps
+        state = paper_state(view, obs, elapsed) if c.net == "paper" else critic_state(view, obs, elapsed, c.critic_features)
         return obs.flat(), state.flat()
 
     @torch.no_grad()
@@ -213,10 +208,9 @@ class Trainer:
             adv[t] = last
         returns = adv + v[:-1]
         self.value_norm.update(returns)
-        cat = lambda items: Observation(*(torch.cat([getattr(o, f) for o in items]) for f in ("ego", "targets", "mates")))  # noqa: E731
         return Rollout(
-            obs=cat(obs_list),
-            state=cat(state_list),
+            obs=type(obs_list[0]).cat(obs_list),
+            state=type(state_list[0]).cat(state_list),
             actions=actions.reshape(-1),
             logp=logp.reshape(-1),
             values=values[:-1].reshape(-1),
@@ -295,7 +289,7 @@ class Trainer:
             "config": c.to_dict(),
             "variant": c.variant,
             "layout": c.layout,
-            "features": ckpt.features(c.layout),
+            "features": ckpt.features(c),
             "trained_for": {"robots": c.robots, "targets": c.targets},
             "revision": ckpt.revision(),
             "env_steps": self.env_steps,
@@ -319,27 +313,62 @@ class _LivePolicy(MappoPolicy):
         self._generator = torch.Generator().manual_seed(0)
 
 
+def resumed_config(path: str, given: dict) -> tuple[TrainConfig, list[str]]:
+    """The config a run resumed from checkpoint `path` trains with: the checkpoint's own
+    settings, with those in `given` (TrainConfig fields a user set) applied on top; and a
+    note for each setting `given` changes. A change to what makes the run what it is (an
+    identity option: variant, network, team, world, ...) is a ConfigError."""
+    from .mappo_config import TRAIN_OPTION
+
+    saved = ckpt.load(path)["config"]
+    old = TrainConfig.from_dict(saved).validate()
+    changed = {k: v for k, v in given.items() if getattr(old, k) != v}
+    refused = [k for k in changed if TRAIN_OPTION[k].identity]
+    if refused:
+        said = ", ".join(f"{TRAIN_OPTION[k].flag} {getattr(old, k)} (given {changed[k]})" for k in refused)
+        raise ConfigError(f"{path}: the run was trained with {said}; a resumed run keeps them (train a new one instead)")
+    notes = [
+        f"{TRAIN_OPTION[k].flag} {v} replaces the checkpoint's {getattr(old, k)}" for k, v in changed.items() if k != "total_steps"
+    ]
+    merged = TrainConfig.from_dict({**old.to_dict(), **given}).validate()
+    return merged, notes
+
+
+def planned_steps(config: TrainConfig, done: int = 0) -> int:
+    """The env steps a run of `config` ends at, from `done`: whole updates (an update
+    collects envs x rollout env steps), so config.total_steps rounded up."""
+    if done >= config.total_steps:
+        return done
+    per = config.steps_per_update
+    return done + -(-(config.total_steps - done) // per) * per
+
+
 def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, resume: str | None = None, progress=True):
-    """Train until config.total_steps env steps in all (a resumed run counts the steps it
-    was trained before); saves `out` after each evaluation.
+    """Train until config.total_steps env steps in all, rounded up to whole updates
+    (planned_steps; a resumed run counts the steps it was trained before); saves `out`
+    after each evaluation.
 
     Returns the evaluation history (a list of dicts, also in the CSV/JSON log)."""
+    from .mappo_config import TRAIN_OPTIONS
+
     resume_data = None
     if resume:
         resume_data = ckpt.load(resume)
         old = TrainConfig.from_dict(resume_data["config"])
-        keys = ("variant", "robots", "targets", "hidden", "world", "critic_features", "step_bonus")
+        keys = [o.name for o in TRAIN_OPTIONS if o.identity and o.name != "seed"]
         if any(getattr(old, k) != getattr(config, k) for k in keys):
-            said = lambda c: ", ".join(f"{k} {getattr(c, k)}" for k in keys)  # noqa: E731
+            differ = [k for k in keys if getattr(old, k) != getattr(config, k)]
+            said = lambda c: ", ".join(f"{k} {getattr(c, k)}" for k in differ)  # noqa: E731
             raise ConfigError(f"{resume}: trained as {said(old)}; cannot resume it as {said(config)}")
     trainer = Trainer(config, resume_data)
     out = Path(out)
     log = Path(log) if log else out.with_suffix(".csv")
+    end = planned_steps(config, trainer.env_steps)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=config.total_steps, initial=min(trainer.env_steps, config.total_steps), unit="step", dynamic_ncols=True)
+        bar = tqdm(total=end, initial=trainer.env_steps, unit="step", dynamic_ncols=True)
     next_eval = (trainer.env_steps // config.eval_every + 1) * config.eval_every
     if not trainer.history:
         trainer.history.append(trainer.evaluate())
@@ -349,14 +378,14 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
         batch = trainer.collect()
         losses = trainer.update(batch)
         trainer.wall_s += time.perf_counter() - start
-        if bar is not None:  # the last update may overshoot the total; the bar stops at it
-            bar.update(min(trainer.env_steps, config.total_steps) - min(before, config.total_steps))
+        if bar is not None:
+            bar.update(trainer.env_steps - before)
         if trainer.env_steps >= next_eval or trainer.env_steps >= config.total_steps:
             row = {**trainer.evaluate(), **{k: round(v, 5) for k, v in losses.items()}}
             trainer.history.append(row)
-            next_eval += config.eval_every
+            next_eval = (trainer.env_steps // config.eval_every + 1) * config.eval_every
             if bar is not None:
-                bar.set_postfix(targets=row["sample_targets"], steps=row["sample_steps"], argmax=row["argmax_steps"])
+                bar.set_postfix(targets=row["sample_targets"], steps=row["sample_steps"], argmax=row.get("argmax_steps"))
             ckpt.save(out, trainer.payload())
             _write_log(log, trainer.history)
     if bar is not None:

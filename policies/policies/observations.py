@@ -16,6 +16,15 @@ on each target so the entity encoder can compare b_i with a_j; nothing else is d
 The critic (training only) sees the global state: the same entities plus the episode's
 elapsed fraction (ego) and, per target, the distance of the nearest *other* robot able to
 complete it and the fraction of robots able to.
+
+The paper's own observation (`observe_paper`, for the `paper` network) is one flat vector
+per robot at a fixed team size, in the paper's list order: agent positions (the
+teammates', relative to the ego, as MPE's simple_spread gives them), target positions
+(relative to the ego), agent capabilities (the teammates'), target requirements, the
+ego's attributes (x, y, vx, vy, b_i), target visited status (+ the ego's affordance
+vector). No distance and no per-target pairing of b_i with a_j: the network must learn
+which requirement goes with which offset. Its critic adds the teammates' velocities and
+the elapsed fraction.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from .affordance import DELTA, RHO
 from .base import take_rows, team_affordance
 
 LAYOUTS = ("baseline", "affordance")
+NETS = ("entity", "paper")  # the network (and with it the observation) of docs/mappo.md
 EGO_FEATURES = 5
 MATE_FEATURES = 4
 CRITIC_EGO_EXTRA = 1
@@ -59,11 +69,78 @@ class Observation:
     def index(self, rows) -> Observation:
         return Observation(self.ego[rows], self.targets[rows], self.mates[rows])
 
+    @staticmethod
+    def cat(items: list[Observation]) -> Observation:
+        return Observation(*(torch.cat([getattr(o, f) for o in items]) for f in ("ego", "targets", "mates")))
+
+
+@dataclass
+class FlatObservation:
+    """The paper network's input: one vector per robot, [B, N, F] (observe_paper)."""
+
+    x: torch.Tensor
+
+    def flat(self) -> FlatObservation:
+        return FlatObservation(self.x.reshape(-1, self.x.shape[-1]))
+
+    def index(self, rows) -> FlatObservation:
+        return FlatObservation(self.x[rows])
+
+    @staticmethod
+    def cat(items: list[FlatObservation]) -> FlatObservation:
+        return FlatObservation(torch.cat([o.x for o in items]))
+
+
+@dataclass(frozen=True)
+class PaperLayout:
+    """Where each part sits in observe_paper's vector for a team of `robots` x `targets`."""
+
+    robots: int
+    targets: int
+    affordance: bool
+
+    @property
+    def mates(self) -> int:
+        return self.robots - 1
+
+    @property
+    def mate_positions(self) -> slice:
+        return slice(0, 2 * self.mates)
+
+    @property
+    def mate_capabilities(self) -> slice:
+        start = 2 * self.mates + 2 * self.targets
+        return slice(start, start + self.mates)
+
+    @property
+    def ego(self) -> slice:
+        start = 3 * self.mates + 3 * self.targets
+        return slice(start, start + EGO_FEATURES)
+
+    @property
+    def features(self) -> int:
+        return 3 * self.mates + (5 if self.affordance else 4) * self.targets + EGO_FEATURES
+
+    @property
+    def critic_features(self) -> int:
+        return self.features + 2 * self.mates + CRITIC_EGO_EXTRA
+
+
 
 def _others(n: int) -> torch.Tensor:
     """[N, N-1]: for each ego, its teammates' indices in team order."""
     k = torch.arange(n - 1).unsqueeze(0)
     return k + (k >= torch.arange(n).unsqueeze(1)).long()  # skip the ego (no masking: compiles)
+
+
+def _pickers(view: TeamView, egos: torch.Tensor | None):
+    """(pick, pick_mates): [B, N, ...] -> the egos' rows [B, K, ...] and their teammates'
+    rows in team order [B, K, N-1, ...] (K: N, or 1 with egos [B]: one ego per environment)."""
+    others = _others(view.positions.shape[1])  # [N, N-1]
+    if egos is None:
+        return (lambda t: t), (lambda t: t[:, others])
+    rows, mate_rows = egos.view(-1, 1), others[egos]  # [B, 1], [B, N-1]
+    return (lambda t: take_rows(t, rows)), (lambda t: take_rows(t, mate_rows).unsqueeze(1))
 
 
 def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, egos: torch.Tensor | None = None) -> Observation:
@@ -72,23 +149,7 @@ def observe(view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA,
     a robot node needs, and a container for its robots' views stacked)."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
-    n_all = view.positions.shape[1]
-    if egos is not None:
-        rows, mate_rows = egos.view(-1, 1), _others(n_all)[egos]  # [B, 1], [B, N-1]
-
-        def pick(t):  # [B, N, ...] -> [B, 1, ...]
-            return take_rows(t, rows)
-
-        def pick_mates(t):  # [B, N, ...] -> [B, 1, N-1, ...]
-            return take_rows(t, mate_rows).unsqueeze(1)
-    else:
-        others = _others(n_all)  # [N, N-1]
-
-        def pick(t):
-            return t
-
-        def pick_mates(t):
-            return t[:, others]
+    pick, pick_mates = _pickers(view, egos)
     pos, cap = pick(view.positions), pick(view.capabilities)
     b, n, _ = pos.shape
     m = view.target_positions.shape[1]
@@ -133,3 +194,46 @@ def critic_state(view: TeamView, obs: Observation, elapsed: torch.Tensor, derive
     frac_able = able.float().mean(1, keepdim=True).expand_as(dist)
     targets = torch.cat([obs.targets, nearest_other.unsqueeze(-1), frac_able.unsqueeze(-1)], dim=-1)
     return Observation(ego, targets, obs.mates)
+
+
+def observe_paper(
+    view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, egos: torch.Tensor | None = None
+) -> FlatObservation:
+    """The paper's flat observation (module docstring; PaperLayout says where each part
+    sits) of every robot [B, N, F], or with `egos` as in observe()."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown observation layout {layout!r}; known: {', '.join(LAYOUTS)}")
+    pick, pick_mates = _pickers(view, egos)
+    pos, cap = pick(view.positions), pick(view.capabilities)
+    b, n, _ = pos.shape
+    m = view.target_positions.shape[1]
+    vel = (pos - pick(view.prev_positions)) / DT
+    parts = [
+        (pick_mates(view.positions) - pos.unsqueeze(2)).flatten(2),  # agent positions [B, n, 2(N-1)]
+        (view.target_positions.unsqueeze(1) - pos.unsqueeze(2)).flatten(2),  # target positions [B, n, 2M]
+        pick_mates(view.capabilities),  # agent capabilities [B, n, N-1]
+        view.requirements.unsqueeze(1).expand(b, n, m),  # target requirements
+        torch.cat([pos, vel, cap.unsqueeze(-1)], dim=-1),  # ego attributes
+        view.visited.unsqueeze(1).expand(b, n, m).to(pos.dtype),  # visited status
+    ]
+    if layout == "affordance":
+        aff = team_affordance(view, rho, delta, egos=egos)
+        parts.append(aff if egos is None else aff.unsqueeze(1))
+    return FlatObservation(torch.cat(parts, dim=-1))
+
+
+def paper_state(view: TeamView, obs: FlatObservation, elapsed: torch.Tensor) -> FlatObservation:
+    """The paper network's critic input: the actor's vector plus what the actor does not
+    see, the teammates' velocities, and the elapsed fraction of the episode."""
+    b, n = view.capabilities.shape
+    others = _others(n)
+    mate_vel = ((view.positions - view.prev_positions)[:, others] / DT).flatten(2)  # [B, N, 2(N-1)]
+    time = elapsed.view(b, 1, 1).expand(b, n, 1).to(obs.x.dtype)
+    return FlatObservation(torch.cat([obs.x, mate_vel, time], dim=-1))
+
+
+def observe_as(
+    net: str, view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, egos: torch.Tensor | None = None
+) -> Observation | FlatObservation:
+    """The actor's observation for network `net` (NETS)."""
+    return (observe_paper if net == "paper" else observe)(view, layout, rho, delta, egos)

@@ -127,11 +127,18 @@ def make_policy(name: str, values: dict | None = None) -> Policy:
         raise ConfigError(f"policy {name!r}: building it failed ({type(exc).__name__}: {exc})") from None
 
 
-def check_plays(policy: Policy, world: str, where: str = "") -> None:
-    """A ConfigError when `policy` (or a member of a team of policies) cannot play `world`."""
+def check_plays(policy: Policy, world: str, where: str = "", team: tuple[int, int] | None = None) -> None:
+    """A ConfigError when `policy` (or a member of a team of policies) cannot play `world`,
+    or (a policy with a `check_team(robots, targets)` method, such as a paper-network MAPPO
+    actor) a team of `team` = (robots, targets)."""
     from .team import TeamPolicy
 
+    at = f"{where}: " if where else ""
     for p in policy.policies if isinstance(policy, TeamPolicy) else [policy]:
         if p.worlds is not None and world not in p.worlds:
-            at = f"{where}: " if where else ""
             raise ConfigError(f"{at}policy {p.name} plays {' or '.join(p.worlds)} worlds only, not {world}")
+        if team is not None and hasattr(p, "check_team"):
+            try:
+                p.check_team(*team)
+            except ConfigError as exc:
+                raise ConfigError(f"{at}{exc}") from None

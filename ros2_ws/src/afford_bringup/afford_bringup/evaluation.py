@@ -8,32 +8,48 @@ import time
 EVAL_SEED_BASE = 1_000_000  # `afford eval` scenarios: seeds from here, never drawn in training
 
 
-def evaluate(policy, scenarios, rewards, timing_episodes: int = 50) -> dict:
+def evaluate(policy, scenarios, rewards, timing_episodes: int = 50, progress: bool = False) -> dict:
     """Target rate, steps and reward on `scenarios` (batched by team size), and the wall
     time of playing an episode alone (mean over the first `timing_episodes`). The policy
-    is reset before each batch and each episode."""
-    from sim_node.episode import rollout, rollout_batch
+    is reset before each batch and each episode. `progress`: a bar on stderr, of the
+    batched episodes as they finish, then of the timed ones."""
+    from tqdm import tqdm
+
+    from sim_node.episode import play, rollout
+    from sim_node.world import make_world
 
     groups: dict[tuple, list] = {}
     for s in scenarios:
         groups.setdefault((len(s.robots), len(s.targets)), []).append(s)
+    timed = scenarios[:timing_episodes]
+    bar = tqdm(total=len(scenarios) + len(timed), unit="episode", desc="evaluating", disable=not progress, dynamic_ncols=True)
     done = steps = reward = visited = total = 0.0
     for group in groups.values():
         policy.reset()
-        stats = rollout_batch(group, policy.act, rewards, compact=policy.stateless)
-        visited += float(stats["completed"].sum())
+        world = make_world(group, rewards)
+        finished = [0]
+
+        def count(world, view, finished=finished):
+            now = int(world.done.sum())
+            bar.update(now - finished[0])
+            finished[0] = now
+
+        reward += float(play(world, policy.act, on_tick=count, compact=policy.stateless).sum())
+        visited += float(world.visited.sum())
         total += sum(len(s.targets) for s in group)
-        steps += float(stats["steps"].float().sum())
-        reward += stats["avg_reward"] * len(group)
+        steps += float(world.t.float().sum())
         done += len(group)
     times = []
     policy.reset()
     rollout(scenarios[0], policy.act, rewards)  # first-call costs (allocator, lazy init) are not an episode's
-    for s in scenarios[:timing_episodes]:
+    bar.set_description("timing one episode at a time")
+    for s in timed:
         policy.reset()
         start = time.perf_counter()
         rollout(s, policy.act, rewards)
         times.append(time.perf_counter() - start)
+        bar.update()
+    bar.close()
     mean_t = sum(times) / len(times)
     std_t = (sum((t - mean_t) ** 2 for t in times) / len(times)) ** 0.5
     return {

@@ -3,7 +3,8 @@ evaluation on unseen scenarios, training curves, the paper's results section."""
 
 from __future__ import annotations
 
-from dataclasses import fields
+import argparse
+import sys
 from pathlib import Path
 
 from afford_bringup.argtypes import count
@@ -15,25 +16,68 @@ from .policy_flags import add_policy_flags, policy_values
 
 
 def _train(args) -> int:
-    from policies.mappo_config import TrainConfig
-    from policies.mappo_train import train
+    from policies.mappo_config import TRAIN_OPTIONS, TrainConfig
+    from policies.mappo_train import planned_steps, resumed_config, train
 
-    values = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if getattr(args, f.name, None) is not None}
-    config = TrainConfig(**values).validate()
-    out = Path(args.out or f"runs/{config.variant}_seed{config.seed}.pt")
+    given = {o.name: getattr(args, o.name) for o in TRAIN_OPTIONS if getattr(args, o.name, None) is not None}
+    done = 0
+    if args.resume:
+        from policies import mappo_checkpoint as ckpt
+
+        config, notes = resumed_config(args.resume, given)
+        for note in notes:
+            print(f"note: {note}", file=sys.stderr)
+        done = ckpt.load(args.resume)["env_steps"]
+    else:
+        config = TrainConfig(**given).validate()
+    out = Path(args.out or args.resume or f"runs/{config.variant}_seed{config.seed}.pt")
     for path, flag in ((out, "--out"), (Path(args.log) if args.log else None, "--log")):
         if path is not None and path.parent != Path("") and not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)  # runs/ by default
         check_out(path, flag)
+    end = planned_steps(config, done)
+    if end != max(config.total_steps, done):
+        print(
+            f"note: --steps {config.total_steps:,} is not a whole number of updates ({config.steps_per_update:,} env steps"
+            f" each: --envs x --rollout); training to {end:,}",
+            file=sys.stderr,
+        )
     history = train(config, out, log=args.log, resume=args.resume, progress=not args.no_progress)
     last = history[-1]
+    argmax = f", argmax {last['argmax_targets']:.2f} in {last['argmax_steps']:.1f}" if "argmax_targets" in last else ""
     print(
-        f"{config.variant}: {last['env_steps']} env steps, {last['wall_s']:.0f} s; sampled actions"
-        f" {last['sample_targets']:.2f}/{config.targets} targets in {last['sample_steps']:.1f} steps,"
-        f" argmax {last['argmax_targets']:.2f} in {last['argmax_steps']:.1f}"
+        f"{config.variant} ({config.net} network): {last['env_steps']} env steps, {last['wall_s']:.0f} s; sampled actions"
+        f" {last['sample_targets']:.2f}/{config.targets} targets in {last['sample_steps']:.1f} steps{argmax}"
     )
     print(f"checkpoint {out}, log {Path(args.log) if args.log else out.with_suffix('.csv')}")
     return 0
+
+
+def add_option_flags(parser, options) -> None:
+    """One flag per Option: a switch for a bool (--no-NAME when it defaults on), else a
+    value checked by the Option itself; each help says the default once. Every flag's
+    value is None when not given, so a caller can tell what the user set."""
+    for opt in options:
+        flag = opt.flag
+        if opt.type is bool:
+            action = "store_false" if opt.default else "store_true"
+            parser.add_argument(flag, dest=opt.name, action=action, default=None, help=opt.help)
+            continue
+        metavar = "{" + ",".join(opt.choices) + "}" if opt.choices else flag.removeprefix("--").replace("-", "_").upper()
+        shown = f"{opt.default:g}" if opt.type is float else opt.default
+        parser.add_argument(flag, dest=opt.name, type=_parsed_by(opt), metavar=metavar, default=None,
+                            help=f"{opt.help} (default {shown})")  # fmt: skip
+
+
+def _parsed_by(opt):
+    def parse(text: str):
+        try:
+            return opt.parse(text, opt.flag)
+        except ConfigError as exc:  # argparse says which flag; the Option what is wrong
+            raise argparse.ArgumentTypeError(str(exc).removeprefix(f"{opt.flag}: ")) from None
+
+    parse.__name__ = opt.type.__name__
+    return parse
 
 
 def scenarios_for_eval(args, robots: int, targets: int, world: str = "continuous"):
@@ -71,7 +115,7 @@ def _eval(args) -> int:
     scenarios = scenarios_for_eval(args, robots, targets, world or "continuous")
     for world in sorted({s.world for s in scenarios}):
         check_plays(policy, world, args.scenarios or "the evaluation scenarios")
-    result = evaluate(policy, scenarios, rewards)
+    result = evaluate(policy, scenarios, rewards, progress=not args.no_progress)
     result["policy"] = label
     result["actions"] = "sampled" if getattr(policy, "sample", False) else "argmax"
     result["seed"] = None if args.scenarios else args.seed
@@ -138,58 +182,21 @@ def _study(args) -> int:
 
 
 def add_verbs(verbs) -> None:
-    from policies.mappo_config import VARIANTS, TrainConfig
+    from policies.mappo_config import TRAIN_OPTIONS
 
-    d = TrainConfig()
     p = verbs.add_parser(
         "train", help="train MAPPO on the batched continuous world",
         description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters"
         " (docs/mappo.md says how each is read).",
     )  # fmt: skip
-    p.add_argument("--variant", choices=sorted(VARIANTS), default=d.variant, help="observation layout x reward structure")
-    p.add_argument("--seed", type=int, default=d.seed, help="seed of the networks, the scenarios and the sampling")
-    p.add_argument("--robots", type=int, default=d.robots, help="robots per training scenario")
-    p.add_argument("--targets", type=int, default=d.targets, help="targets per training scenario")
-    p.add_argument(
-        "--steps", dest="total_steps", type=int, default=d.total_steps,
-        help="environment steps to train in all; with --resume, the total including the steps already trained",
-    )  # fmt: skip
-    p.add_argument("--envs", type=int, default=d.envs, help="environments stepped together (the paper's batch 128)")
-    p.add_argument("--rollout", type=int, default=d.rollout,
-                   help="steps per environment per update (the paper does not say; 3 reaches the thresholds"
-                        " soonest, 15 ends better: docs/mappo.md)")  # fmt: skip
-    p.add_argument("--epochs", type=int, default=d.epochs, help="PPO epochs per update")
-    p.add_argument("--minibatches", type=int, default=d.minibatches, help="minibatches per epoch")
-    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate (actor and critic)")
-    p.add_argument("--entropy", type=float, default=d.entropy, help="entropy bonus coefficient")
-    p.add_argument("--gamma", type=float, default=d.gamma, help="discount factor")
-    p.add_argument("--gae-lambda", dest="gae_lambda", type=float, default=d.gae_lambda, help="GAE lambda")
-    p.add_argument("--clip", type=float, default=d.clip, help="PPO clip range")
-    p.add_argument("--max-steps", dest="max_steps", type=int, default=d.max_steps, help="episode step limit")
-    p.add_argument(
-        "--step-bonus", dest="step_bonus", action="store_true", default=None,
-        help="Appendix D.1.1's step bonus in the rewards (with a global variant: the paper's 'global reward' read as"
-        " step bonus plus completion bonus)",
-    )  # fmt: skip
-    p.add_argument("--eval-every", dest="eval_every", type=int, default=d.eval_every, help="env steps between evaluations")
-    p.add_argument("--eval-episodes", dest="eval_episodes", type=int, default=d.eval_episodes, help="episodes per evaluation")
-    p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
-    p.add_argument(
-        "--world", choices=["continuous", "mpe"], default=d.world,
-        help="continuous: the clamped arena; mpe: MPE's simple_spread (open arena, colliding agents)",
-    )  # fmt: skip
-    p.add_argument(
-        "--no-critic-features", dest="critic_features", action="store_false", default=None,
-        help="ablation: the critic without its derived target features (nearest other able robot, fraction able)",
-    )  # fmt: skip
-    p.add_argument("--compile", action="store_true", default=None, help="torch.compile the PPO update (the same maths, faster)")
-    p.add_argument(
-        "--no-argmax-eval", dest="eval_argmax", action="store_false", default=None,
-        help="evaluate sampled actions only (halves the evaluation time)",
-    )  # fmt: skip
-    p.add_argument("--out", metavar="PATH", help="checkpoint file (default runs/VARIANT_seedS.pt)")
+    add_option_flags(p, TRAIN_OPTIONS)
+    p.add_argument("--out", metavar="PATH", help="checkpoint file (default runs/VARIANT_seedS.pt; with --resume, that file)")
     p.add_argument("--log", metavar="PATH", help="evaluation log CSV, a JSON copy beside it (default: beside --out)")
-    p.add_argument("--resume", metavar="PATH", help="continue training from this checkpoint (--steps is the new total)")
+    p.add_argument(
+        "--resume", metavar="PATH",
+        help="continue training from this checkpoint, with its settings (--steps is the new total; another value of a"
+        " hyperparameter is applied with a note; of the variant, network, team or world, refused)",
+    )  # fmt: skip
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
@@ -198,8 +205,8 @@ def add_verbs(verbs) -> None:
         description="Evaluate on scenarios never used in training (seeds from 1000000, or a folder of files).",
     )  # fmt: skip
     p.add_argument("--policy", help="a policy instead of a checkpoint: greedy, affordance, ..., or module:Class")
-    p.add_argument("--episodes", type=count, default=500, help="scenarios to evaluate on")
-    p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help="first scenario seed")
+    p.add_argument("--episodes", type=count, default=500, help="scenarios to evaluate on (default 500)")
+    p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help=f"first scenario seed (default {EVAL_SEED_BASE})")
     p.add_argument("--scenarios", metavar="DIR", help="evaluate on these scenario JSON files instead")
     p.add_argument("--robots", type=count, help="team size (default: the checkpoint's, else 5)")
     p.add_argument("--targets", type=count, help="targets (default: the checkpoint's, else 5)")
@@ -207,6 +214,7 @@ def add_verbs(verbs) -> None:
         "--world", choices=["continuous", "mpe"], help="world of the generated scenarios (default: the checkpoint's, else continuous)"
     )
     p.add_argument("--json", metavar="PATH", help="write the figures here")
+    p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     add_policy_flags(p, "the policy (--checkpoint alone: a MAPPO actor)")
     p.set_defaults(func=_eval)
 

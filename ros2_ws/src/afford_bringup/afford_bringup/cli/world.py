@@ -74,7 +74,8 @@ def solve_policy(args, scenario, source: str):
         policy = in_process_policy(scenario, team=args.team)
     else:
         policy = in_process_policy(scenario, args.planner, values=policy_values(args, args.planner))
-    check_plays(policy, scenario.world, f"{source}: {args.team or '--planner ' + args.planner}")
+    team = (len(scenario.robots), len(scenario.targets))
+    check_plays(policy, scenario.world, f"{source}: {args.team or '--planner ' + args.planner}", team)
     return policy
 
 

@@ -292,7 +292,9 @@ def _check_policies_build(config: TeamConfig) -> None:
             continue
         seen.add(rc.key())
         try:
-            check_plays(make_policy(rc.policy, rc.options()), config.scenario.world)
+            policy = make_policy(rc.policy, rc.options())
+            for team in sorted({(len(s.robots), len(s.targets)) for s in config.scenarios}):
+                check_plays(policy, config.scenario.world, team=team)
         except AffordError as exc:
             raise ConfigError(f"{config.source}: robots.{name}: {exc}") from None
 
