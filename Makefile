@@ -55,8 +55,10 @@ faults: $(STAMP)
 study: $(STAMP)
 	$(BIN)/afford study paper --out study
 
+# BenchMARL, the peer of `afford bench train --peer benchmarl`, is benchmark-only too.
 bench-train: $(STAMP)
-	$(BIN)/afford bench train --json bench_train.json
+	$(BIN)/python -m pip install --quiet --no-deps -r requirements-bench.txt
+	$(BIN)/afford bench train --peer benchmarl --json bench_train.json
 
 bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
@@ -67,7 +69,7 @@ bench-scale: $(STAMP)
 
 # The peers of `afford bench env` (VMAS, mpe2) are benchmark-only: requirements-bench.txt.
 bench-env: $(STAMP)
-	$(BIN)/python -m pip install --quiet -r requirements-bench.txt
+	$(BIN)/python -m pip install --quiet --no-deps -r requirements-bench.txt
 	$(BIN)/afford bench env
 
 bench: bench-ros bench-env bench-train

@@ -156,6 +156,9 @@ def test_quick_study_writes_every_table_and_figure(quick_study):
     report = (quick_study / "report.md").read_text()
     for text in ("Table 1", "Table 2", "Table 3", "Figure 5", "98.2", "71.7", "mpe", "Ablation"):
         assert text in report
+    # quick episodes are capped at 40 steps: the 100-step threshold is met before training, said plainly
+    assert "met before training (episodes are capped at 40 steps)" in report and "reaches it at 0 env steps" not in report
+    assert "100 steps: 0 against" not in report
 
 
 def test_a_study_stopped_by_sigterm_stops_at_once_and_resumes(tmp_path):
@@ -318,3 +321,62 @@ def test_a_ros_team_plays_the_mpe_world_as_in_process(tmp_path, ros_env):
     assert [e["visits"] for e in ros] == [e["visits"] for e in expected]
     assert [e["steps"] for e in ros] == [e["steps"] for e in expected]
     assert [e["visits"] for e in expected] != [e["visits"] for e in in_process(team("continuous"))]
+
+
+def test_a_threshold_counts_first_and_held():
+    from afford_bringup.study.claim_report import crossing
+
+    rows = [{"env_steps": 100 * i, "sample_targets": t} for i, t in enumerate([3, 4.8, 4.7, 4.8, 4.9, 4.8, 4.8, 4.9, 4.0])]
+    assert crossing(rows, "sample_targets", 4.75, "above", 1)["env_steps"] == 100
+    assert crossing(rows, "sample_targets", 4.75, "above", 5)["env_steps"] == 300  # 300..700 all above
+    assert crossing(rows, "sample_targets", 4.75, "above", 7) is None
+    assert crossing(rows, "sample_targets", 3.5, "below", 1)["env_steps"] == 0
+
+
+def test_bootstrap_ratio_of_means_and_its_interval():
+    from afford_bringup.study.claim_report import bootstrap_ratio
+
+    mean, lo, hi = bootstrap_ratio([200, 200, 200], [100, 100, 100])
+    assert (mean, lo, hi) == (2.0, 2.0, 2.0)  # no spread, no interval
+    mean, lo, hi = bootstrap_ratio([150, 250, 200], [100, 90, 110])
+    assert mean == pytest.approx(2.0) and lo < 2.0 < hi and lo > 1.2 and hi < 3.0
+
+
+def test_the_claim_cells_read_the_paper_one_factor_at_a_time():
+    from afford_bringup.study.claim import CELL, FULL, ClaimRun
+
+    def config(cell, obs="baseline"):
+        return ClaimRun(CELL[cell], obs, 0, FULL.steps).train_config(FULL)
+
+    base = config("paper")
+    assert base["net"] == "paper" and base["rollout"] == 15 and base.get("minibatches", 1) == 1
+    assert config("entity")["net"] == "entity"
+    assert config("paper_bonus")["variant"] == "global" and config("paper_bonus", "affordance")["variant"] == "global_affordance"
+    assert config("paper_mb128")["minibatches"] == 128 * 15 * 5 // 128  # 9,600 samples in minibatches of 128
+    assert config("paper_rollout3")["rollout"] == 3 and config("paper_rollout_full")["rollout"] == FULL.max_steps
+    assert config("paper_mpe")["world"] == "mpe"
+    for cell in CELL:  # the one factor is all that differs from the paper network's base
+        changed = {k for k in base if config(cell).get(k) != base[k]} | (set(config(cell)) - set(base))
+        assert len(changed) <= 1 or cell == "paper_rollout_full", (cell, changed)
+
+
+def test_quick_claim_study_reports_every_cell_threshold_and_rule(tmp_path):
+    out = tmp_path / "claim"
+    ran = afford_here("study", "claim", "--quick", "--out", str(out), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["cells"]) == {"entity", "paper", "paper_bonus", "paper_mb128", "paper_rollout3", "paper_rollout_full", "paper_mpe"}
+    for cell in res["cells"].values():
+        assert set(cell["thresholds"]) == {"targets", "steps", "reward", "targets_scaled", "steps_scaled", "reward_scaled"}
+        for rules in cell["thresholds"].values():
+            assert set(rules) == {"first", "held"}
+            for entry in rules.values():
+                for obs in ("baseline", "affordance"):
+                    assert len(entry[obs]["env_steps"]) == cell["seeds"][obs] and set(entry[obs]) >= {"updates", "wall_s"}
+    # quick episodes are capped at 40 steps: 100 steps is met before any training, and said so
+    steps = res["cells"]["paper"]["thresholds"]["steps"]["first"]
+    assert steps["ratio"]["env_steps"] == {"before_training": True}
+    report = (out / "report.md").read_text()
+    assert "## Verdict" in report and "met before training" in report and "at 0 env steps" not in report
+    for name in res["figures"].values():
+        assert (out / name).stat().st_size > 10_000

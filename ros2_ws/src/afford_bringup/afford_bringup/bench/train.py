@@ -16,6 +16,11 @@ Measured in one run, so the ratios mean something on a noisy machine:
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
   flattened observation (the network of BenchMARL's and MAPPO's MPE baselines), eager;
+- `paper`: the paper network (`--net paper`: the flat observation, attention over the
+  teammates, two 64-unit layers), eager and compiled;
+- `benchmarl` (with `--peer benchmarl`): BenchMARL's MAPPO on VMAS simple_spread, 5 agents,
+  2 x 64 MLPs, the same iteration shape (bench/benchmarl_peer.py), and the ratio of our
+  paper network's env steps per second to it;
 - `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
   study's recipe (two threads, evaluated on 100 sampled episodes every 1,920 env steps)
   up to STEPS env steps each, and ours again with 3-step rollouts (SHORT_ROLLOUT, the
@@ -31,6 +36,9 @@ Measured in one run, so the ratios mean something on a noisy machine:
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 
 
@@ -41,6 +49,8 @@ def add_options(parser) -> None:
     parser.add_argument("--variant", default="affordance", help="the variant trained (default affordance)")
     parser.add_argument("--learning", type=count, metavar="STEPS", default=None,
                         help="also train ours and the MLP peer up to STEPS env steps each: when each passes the thresholds")  # fmt: skip
+    parser.add_argument("--peer", choices=["benchmarl"], help="also run BenchMARL's MAPPO on VMAS simple_spread in the"
+                        " same iteration shape (pip install -r requirements-bench.txt)")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="a tiny batch, no compile and no side-by-side runs (for tests)")
 
 
@@ -262,12 +272,30 @@ def _profile(args) -> dict:
         fwd_bwd(a, batch.obs)
         fwd_bwd(c, batch.state)
     flops_per_sample = counter.get_total_flops() / rows
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        trainer.update(batch)
+    prof = profile(activities=[ProfilerActivity.CPU])
+    with _no_stderr():  # kineto prints a `USDT: ... profiler_start` line at start and stop
+        prof.start()
+    trainer.update(batch)
+    with _no_stderr():
+        prof.stop()
     ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:8]
     top = [{"op": e.key, "self_s": round(e.self_cpu_time_total / 1e6, 3), "calls": e.count} for e in ops]
     return {"per_minibatch_s": {k: round(v, 4) for k, v in parts.items()}, "rows_per_minibatch": rows,
             "flops_per_sample_pass": flops_per_sample, "top_update_ops": top}  # fmt: skip
+
+
+@contextlib.contextmanager
+def _no_stderr():
+    """File descriptor 2 to /dev/null for the block (C++ code writes there, not to sys.stderr)."""
+    sys.stderr.flush()
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def _matmul_gflops(rows: int) -> float:
@@ -283,8 +311,6 @@ def _matmul_gflops(rows: int) -> float:
 
 
 def run(args) -> dict:
-    import os
-
     import torch
 
     from policies.mappo_train import Trainer
@@ -324,6 +350,27 @@ def run(args) -> dict:
         print(f"side by side {out['side_by_side']['env_steps_per_s']:>7.0f} env steps/s ({workers} one-thread compiled runs)")
     out["mlp_peer"] = _mlp_peer(args)
     print(f"MLP peer    {out['mlp_peer']['env_steps_per_s']:>8.0f} env steps/s  (2 x 64 MLPs, same PPO iteration, eager)")
+    paper = {"eager": Trainer(_config(args, net="paper"))}
+    if not args.quick:
+        paper["compiled"] = Trainer(_config(args, net="paper", compile=True))
+    out["paper"] = _interleaved(paper, args.iterations)
+    print("paper net   " + ", ".join(f"{r['env_steps_per_s']:.0f} env steps/s {k}" for k, r in out["paper"].items())
+          + "  (--net paper: the flat observation, attention over teammates, two 64-unit layers)")  # fmt: skip
+    if args.peer == "benchmarl":
+        from . import benchmarl_peer
+
+        missing = benchmarl_peer.available()
+        if missing:
+            out["benchmarl"] = {"skipped": missing}
+            print(f"BenchMARL   skipped: {missing}")
+        else:
+            out["benchmarl"] = benchmarl_peer.run(config.envs, config.rollout, config.epochs, config.minibatches, config.lr,
+                                                  args.iterations)  # fmt: skip
+            best = max(r["env_steps_per_s"] for r in out["paper"].values())
+            out["benchmarl"]["paper_over_benchmarl"] = best / out["benchmarl"]["env_steps_per_s"]
+            print(f"BenchMARL   {out['benchmarl']['env_steps_per_s']:>8.0f} env steps/s  (MAPPO, VMAS simple_spread, 5 agents,"
+                  f" 2 x 64 MLPs, {config.envs} envs x {config.rollout} steps, {config.epochs} epochs, {config.minibatches}"
+                  f" minibatch(es)); the paper net is {out['benchmarl']['paper_over_benchmarl']:.2f}x it (goal 2x)")  # fmt: skip
     if args.learning:
         out["learning"] = _learning(args, args.learning)
         for name, r in out["learning"].items():
@@ -345,4 +392,7 @@ def run(args) -> dict:
     print(f"bound: {per_env_step / 1e6:.1f} MFLOP of update per env step ({config.epochs} epochs x {config.robots} robots);"
           f" at this machine's {gflops:.0f} GFLOP/s matrix-multiply rate no implementation of this network passes"
           f" {out['bound']['env_steps_per_s_at_matmul_peak']:.0f} env steps/s")  # fmt: skip
+    fastest = max((out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out)
+    out["bound"]["entity_share"] = fastest[0] / out["bound"]["env_steps_per_s_at_matmul_peak"]
+    print(f"the entity network's {fastest[1]} iteration is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%)")
     return out

@@ -156,10 +156,18 @@ def _study(args) -> int:
     from afford_bringup.study.plan import FULL, QUICK
     from afford_bringup.study.runner import run_study
 
-    settings = QUICK if args.quick else FULL
-    given = {k: getattr(args, k) for k in ("seeds", "steps", "side_steps", "workers") if getattr(args, k) is not None}
+    if args.which == "claim":
+        from afford_bringup.study import claim
+
+        settings = claim.QUICK if args.quick else claim.FULL
+        if args.side_steps is not None or args.seeds is not None:
+            raise ConfigError(f"{'--seeds' if args.seeds is not None else '--side-steps'}: a flag of `study paper`")
+        given = {k: getattr(args, k) for k in ("steps", "workers") if getattr(args, k) is not None}
+    else:
+        settings = QUICK if args.quick else FULL
+        given = {k: getattr(args, k) for k in ("seeds", "steps", "side_steps", "workers") if getattr(args, k) is not None}
     settings = replace(settings, **given)
-    if settings.seeds < 1 or settings.workers < 1:
+    if getattr(settings, "seeds", 1) < 1 or settings.workers < 1:
         raise ConfigError("--seeds and --workers must be at least 1")
     out = Path(args.out)
     saved = out / "settings.json"
@@ -176,6 +184,13 @@ def _study(args) -> int:
                 f"{out}: a study with other settings is there ({', '.join(refused)} differ); resume it with the"
                 " same flags (or more --steps / --side-steps to train its runs further) or choose another --out"
             )
+    if args.which == "claim":
+        from afford_bringup.study.runner import run_claim
+
+        results = run_claim(out, settings, progress=not args.no_progress)
+        print(results["verdict"])
+        print(f"wrote {out / 'report.md'} and {out / 'results.json'} ({len(results['runs'])} runs)")
+        return 0
     results = run_study(out, settings, progress=not args.no_progress)
     print(f"wrote {out / 'report.md'} and {out / 'results.json'} ({len(results['runs'])} runs)")
     return 0
@@ -232,12 +247,14 @@ def add_verbs(verbs) -> None:
     p.set_defaults(func=_curves)
 
     p = verbs.add_parser(
-        "study", help="the paper's results section in one command (train, test, report)",
+        "study", help="the paper's results section, or its central claim, in one command (train, test, report)",
         description="Train and evaluate every model of the paper's results section (Tables 1-3, Figures 2, 4, 5, the"
         " mpe world, the critic ablation) and write OUT/report.md and OUT/results.json. Resumes what a previous call"
         " left unfinished.",
     )  # fmt: skip
-    p.add_argument("which", choices=["paper"], help="which study (the paper's)")
+    p.add_argument("which", choices=["paper", "claim"],
+                   help="paper: the paper's results section; claim: does the affordance observation halve the samples"
+                        " (network x observation, then one factor at a time; docs/mappo.md)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="the study's folder (runs, tests, report)")
     p.add_argument("--quick", action="store_true", help="a tiny version end to end (minutes; for tests)")
     p.add_argument("--seeds", type=int, help="training seeds per model (default 3)")

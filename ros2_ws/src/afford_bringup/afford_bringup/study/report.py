@@ -51,6 +51,19 @@ def _fmt(s: dict, digits: int = 0, scale: float = 1.0) -> str:
     return text + (f" ({s['reached']}/{s['seeds']} seeds)" if s["reached"] < s["seeds"] else "")
 
 
+def _before_training(s: dict) -> bool:
+    """Every seed met the threshold at the evaluation before any training (env steps 0)."""
+    return bool(s["per_seed"]) and all(v == 0 for v in s["per_seed"])
+
+
+def _said(s: dict, max_steps: int, metric: str) -> str:
+    """A crossing's env steps in words: met before training is not a crossing."""
+    if _before_training(s):
+        capped = metric == "steps" and max_steps <= THRESHOLDS["steps"][0]
+        return f"met before training (episodes are capped at {max_steps} steps)" if capped else "met before training"
+    return _fmt(s)
+
+
 def _logs(folder: Path, plan: list[Run]) -> dict[str, list[list[dict]]]:
     logs: dict[str, list[list[dict]]] = {}
     for r in plan:
@@ -145,7 +158,8 @@ def _markdown(settings: Settings, res: dict) -> str:
             paper = "never" if paper is None else (f"{paper:,}" if paper != "" else "")
             hours = PAPER_HOURS.get(key, {}).get(metric, "")
             lines.append(
-                f"| {BY_KEY[key].label} | {METRIC_NAMES[metric]} | {_fmt(row['env_steps'])} | {_fmt(row['updates'])}"
+                f"| {BY_KEY[key].label} | {METRIC_NAMES[metric]} | {_said(row['env_steps'], settings.max_steps, metric)}"
+                f" | {_fmt(row['updates'])}"
                 f" | {_fmt(row['wall_s'], 1)} | {paper} | {hours} |"
             )
     lines += ["", "Speed-up of the affordance observation (baseline / affordance, means):", ""]
@@ -153,6 +167,11 @@ def _markdown(settings: Settings, res: dict) -> str:
     paper_hours = {m: PAPER_HOURS["baseline"][m] / PAPER_HOURS["affordance"][m] for m in THRESHOLDS}
     for metric in THRESHOLDS:
         s = t1.get("speedup", {}).get(metric)
+        pair = [t1.get(k, {}).get(metric, {}).get("env_steps") for k in ("affordance", "baseline")]
+        if any(p and _before_training(p) for p in pair):
+            cap = f" (episodes are capped at {settings.max_steps} steps)" if metric == "steps" else ""
+            lines.append(f"- {METRIC_NAMES[metric]}: met before any training{cap}, so there is no speed-up to measure.")
+            continue
         if not s:
             lines.append(f"- {METRIC_NAMES[metric]}: not computable (a model never reached it).")
             continue
@@ -173,7 +192,7 @@ def _markdown(settings: Settings, res: dict) -> str:
         "",
         "![Figure 4](fig4.png)",
         "",
-        _figure4_sentence(t1),
+        _figure4_sentence(t1, settings.max_steps),
         "",
         "## Table 2: the two main models on unseen scenarios",
         "",
@@ -287,7 +306,7 @@ def _reading_sentence(t3: dict) -> str:
     return "Which reading reproduces the paper's global variants: " + "; ".join(parts) + "." if parts else ""
 
 
-def _figure4_sentence(t1: dict) -> str:
+def _figure4_sentence(t1: dict, max_steps: int) -> str:
     """The paper's Figure 4 claims: Aff+GlobalBonus never holds 4.75 targets or 100 steps;
     GlobalBonus is slower than the baseline to both."""
     def at(key, metric):
@@ -296,6 +315,12 @@ def _figure4_sentence(t1: dict) -> str:
 
     parts = []
     for metric in ("targets", "steps"):
+        rows = [t1.get(k, {}).get(metric, {}).get("env_steps") for k in ("global_affordance", "global", "baseline")]
+        if any(r and _before_training(r) for r in rows):
+            parts.append(f"{METRIC_NAMES[metric]}: met before any training (episodes are capped at {max_steps} steps)"
+                         if metric == "steps" and max_steps <= THRESHOLDS["steps"][0]
+                         else f"{METRIC_NAMES[metric]}: met before any training")  # fmt: skip
+            continue
         ga, g, b = at("global_affordance", metric), at("global", metric), at("baseline", metric)
         never = "never reaches it, as in the paper" if ga is None else f"reaches it at {ga:,.0f} env steps (the paper: never)"
         slower = (
@@ -361,6 +386,9 @@ def _pair_sentence(res: dict, aff: str, base: str) -> str:
         return ""
     parts = []
     for metric in THRESHOLDS:
+        if _before_training(t1[aff][metric]["env_steps"]) or _before_training(t1[base][metric]["env_steps"]):
+            parts.append(f"{METRIC_NAMES[metric]}: {_said(t1[aff][metric]['env_steps'], res['settings']['max_steps'], metric)}")
+            continue
         a, b = t1[aff][metric]["env_steps"]["mean"], t1[base][metric]["env_steps"]["mean"]
         parts.append(
             f"{METRIC_NAMES[metric]}: {'not reached' if a is None else f'{a:,.0f}'} against"

@@ -92,7 +92,10 @@ def run_study(folder: str | Path, settings: Settings, progress: bool = True) -> 
     return results
 
 
-def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run], to_test: list[Run], progress: bool):
+def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run], to_test: list[Run], progress: bool,
+          test: bool = True):  # fmt: skip
+    """Train `to_train` and test `to_test` (and, with `test`, each run once trained) in
+    settings.workers processes; a run is anything with a name, steps and train_config()."""
     bar = None
     total = sum(r.steps for r in plan)
     if progress:
@@ -112,7 +115,7 @@ def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run]
                 for future in done:
                     run = pending.pop(future)
                     future.result()  # a failed run stops the study with its error
-                    if future in training:  # trained (further): its test is due (again)
+                    if future in training and test:  # trained (further): its test is due (again)
                         pending[pool.submit(_test, run, settings, str(folder))] = run
                 if bar is not None:
                     for r in plan:
@@ -139,3 +142,22 @@ def _stop_now(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         process.terminate()
+
+
+def run_claim(folder: str | Path, settings, progress: bool = True) -> dict:
+    """`afford study claim`: train every run of the claim's plan that is missing in
+    `folder` (resuming the unfinished ones), then write its report."""
+    from .claim import runs as claim_runs
+    from .claim_report import write_report
+
+    folder = Path(folder)
+    (folder / "runs").mkdir(parents=True, exist_ok=True)
+    (folder / "settings.json").write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
+    plan = claim_runs(settings)
+    to_train = [r for r in plan if not _trained_in_full(r, folder)]
+    started = time.perf_counter()
+    if to_train:
+        _work(folder, settings, plan, to_train, [], progress, test=False)
+    results = write_report(folder, settings, plan)
+    results["study_wall_s_this_call"] = round(time.perf_counter() - started, 1)
+    return results
