@@ -507,3 +507,15 @@ def test_eval_on_a_folder_of_scenarios(tmp_path):
     empty.mkdir()
     proc = _afford("eval", "--policy", "greedy", "--scenarios", str(empty))
     assert proc.returncode == 2 and "no scenario JSON files" in proc.stderr
+
+
+def test_the_paper_networks_attention_is_softmax_of_query_dot_key_over_values():
+    from policies.mappo_net import PaperNet
+    from policies.observations import PaperLayout
+
+    torch.manual_seed(0)
+    net = PaperNet(PaperLayout(5, 5, affordance=True), 42, 5)
+    ego, mates = torch.randn(7, 5), torch.randn(7, 4, 3)
+    q, k, v = net.query(ego), net.key(mates), net.value(mates)  # [7, 64], [7, 4, 64], [7, 4, 64]
+    weights = (torch.einsum("rh,rkh->rk", q, k) / 8.0).softmax(-1)
+    assert torch.allclose(net.attend(ego, mates), torch.einsum("rk,rkh->rh", weights, v), atol=1e-5)

@@ -248,9 +248,10 @@ def test_eval_plays_an_mpe_checkpoint_in_its_world(quick_study, tmp_path):
     assert json.loads((tmp_path / "e.json").read_text())["world"] == "mpe"
 
 
-def test_bench_train_reports_figures_and_the_bound(tmp_path):
+def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
     ran = afford_here("bench", "train", "--quick", "--iterations", "1", "--learning", "240", "--json", str(tmp_path / "b.json"))
     assert ran.returncode == 0, ran.stderr
+    assert "USDT" not in capfd.readouterr().err  # the profiler's own start and stop lines stay out
     res = json.loads((tmp_path / "b.json").read_text())
     # two updates of 120 env steps each (8 environments x 15 steps), or ten of 24 with
     # 3-step rollouts: all evaluated at 120 and 240 env steps, the grid of the 15-step updates
@@ -268,6 +269,11 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path):
     # FLOPs of one sample's actor and critic passes: far more than the MLPs' alone.
     assert 1e5 < res["profile"]["flops_per_sample_pass"] < 1e7
     assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout
+    # the actor's parts, timed in turn with it, and what is left of it: the parts of one whole
+    per = res["profile"]["per_minibatch_s"]
+    parts = [k for k in per if k.startswith("actor ") and "forward" not in k]
+    assert len(parts) == 4 and sum(per[k] for k in parts) == pytest.approx(per["actor forward+backward"], abs=1e-3)
+    assert res["paper"]["eager"]["env_steps_per_s"] > 0
 
 
 def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():

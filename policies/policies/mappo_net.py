@@ -7,8 +7,8 @@
   targets, so one network serves any team; with no teammates the teammate context is zero.
 - PaperNet (`paper`): the paper's flat observation at a fixed team size; the ego's
   attributes query its teammates' features (offset and capability, read from the same
-  vector) with one attention head after Pu et al., and the two 64-unit layers see [the
-  whole vector, teammate context].
+  vector) with one scaled dot-product attention head after Pu et al. (linear query, key
+  and value), and the two 64-unit layers see [the whole vector, teammate context].
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ class PaperNet(nn.Module):
         self.layout = layout
         self.query = nn.Linear(layout.ego.stop - layout.ego.start, hidden)
         self.key = nn.Linear(3, hidden)
-        self.value = nn.Sequential(nn.Linear(3, hidden), nn.ReLU())
+        self.value = nn.Linear(3, hidden)
         self.scale = 1.0 / math.sqrt(hidden)
         self.mlp = nn.Sequential(
             nn.Linear(inputs + hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
@@ -112,12 +112,22 @@ class PaperNet(nn.Module):
         if lay.mates:
             mates = torch.cat([x[:, lay.mate_positions].reshape(-1, lay.mates, 2),
                                x[:, lay.mate_capabilities].unsqueeze(-1)], dim=-1)  # [R, N-1, 3]  # fmt: skip
-            q = self.query(x[:, lay.ego])  # [R, H]
-            scores = (self.key(mates) * q.unsqueeze(1)).sum(-1) * self.scale  # [R, N-1]
-            context = (scores.softmax(-1).unsqueeze(-1) * self.value(mates)).sum(1)
+            context = self.attend(x[:, lay.ego], mates)
         else:
             context = x.new_zeros(x.shape[0], self.query.out_features)
         return self.mlp(torch.cat([x, context], dim=-1))
+
+    def attend(self, ego: torch.Tensor, mates: torch.Tensor) -> torch.Tensor:
+        """Scaled dot-product attention: sum_k softmax_k(q . key_k / sqrt(H)) value_k with
+        q = query(ego), key_k = key(m_k), value_k = value(m_k), all linear. Formed on the
+        teammates' 3 features instead of [R, K, H] products (the same numbers, a fraction of
+        the work): q . (W_k m + b_k) = m . (W_k^T q) + b_k . q, and the weights sum to 1, so
+        sum_k w_k value(m_k) = value(sum_k w_k m_k)."""
+        wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
+        u = ego @ (wk.t() @ wq).t() + wk.t() @ bq  # [R, 3]
+        c = ego @ (wq.t() @ bk) + bq @ bk  # [R]
+        scores = ((mates * u.unsqueeze(1)).sum(-1) + c.unsqueeze(-1)) * self.scale  # [R, K]
+        return self.value((scores.softmax(-1).unsqueeze(-1) * mates).sum(1))
 
 
 def init_output(layer: nn.Linear, gain: float) -> None:

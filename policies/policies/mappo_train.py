@@ -351,6 +351,7 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
     Returns the evaluation history (a list of dicts, also in the CSV/JSON log)."""
     from .mappo_config import TRAIN_OPTIONS
 
+    called = time.perf_counter()  # a row's elapsed_s: since this call, evaluations and compiling included
     resume_data = None
     if resume:
         resume_data = ckpt.load(resume)
@@ -371,7 +372,7 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
         bar = tqdm(total=end, initial=trainer.env_steps, unit="step", dynamic_ncols=True)
     next_eval = (trainer.env_steps // config.eval_every + 1) * config.eval_every
     if not trainer.history:
-        trainer.history.append(trainer.evaluate())
+        trainer.history.append({**trainer.evaluate(), "elapsed_s": round(time.perf_counter() - called, 2)})
     while trainer.env_steps < config.total_steps:
         start = time.perf_counter()
         before = trainer.env_steps
@@ -382,6 +383,7 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
             bar.update(trainer.env_steps - before)
         if trainer.env_steps >= next_eval or trainer.env_steps >= config.total_steps:
             row = {**trainer.evaluate(), **{k: round(v, 5) for k, v in losses.items()}}
+            row["elapsed_s"] = round(time.perf_counter() - called, 2)
             trainer.history.append(row)
             next_eval = (trainer.env_steps // config.eval_every + 1) * config.eval_every
             if bar is not None:
@@ -397,8 +399,8 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
 
 def _write_log(path: Path, history: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    first = ("env_steps", "updates", "wall_s")
-    keys = sorted({k for row in history for k in row}, key=lambda k: (first.index(k) if k in first else 3, k))
+    first = ("env_steps", "updates", "wall_s", "elapsed_s")
+    keys = sorted({k for row in history for k in row}, key=lambda k: (first.index(k) if k in first else 4, k))
     table = io.StringIO(newline="")
     w = csv.DictWriter(table, fieldnames=keys)
     w.writeheader()

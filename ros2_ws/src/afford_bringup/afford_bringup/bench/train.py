@@ -246,27 +246,22 @@ def _profile(args) -> dict:
     batch = trainer.collect()
     a, c = trainer.actor, trainer.critic
 
-    def timed(fn, repeat=5):
-        fn()
-        times = []
-        for _ in range(repeat):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return sorted(times)[repeat // 2]
-
     def fwd_bwd(net, obs):
         net(obs).sum().backward()
 
     ego = a.ego(batch.obs.ego).detach().requires_grad_()
     mlp_in = torch.randn(batch.actions.numel(), 3 * trainer.config.hidden, requires_grad=True)
-    parts = {
-        "actor forward+backward": timed(lambda: fwd_bwd(a, batch.obs)),
-        "critic forward+backward": timed(lambda: fwd_bwd(c, batch.state)),
-        "  actor target attention": timed(lambda: a.targets(ego, batch.obs.targets).sum().backward()),
-        "  actor teammate attention": timed(lambda: a.mates(ego, batch.obs.mates).sum().backward()),
-        "  actor MLP (two 64-unit layers)": timed(lambda: a.mlp(mlp_in).sum().backward()),
-    }
+    # Each whole and its parts timed in turn, repeat after repeat (the machine's speed drifts:
+    # parts timed minutes apart from their whole could add up to more than it).
+    parts = _timed_in_turn({
+        "actor forward+backward": lambda: fwd_bwd(a, batch.obs),
+        "critic forward+backward": lambda: fwd_bwd(c, batch.state),
+        "actor target attention": lambda: a.targets(ego, batch.obs.targets).sum().backward(),
+        "actor teammate attention": lambda: a.mates(ego, batch.obs.mates).sum().backward(),
+        "actor MLP (two 64-unit layers)": lambda: a.mlp(mlp_in).sum().backward(),
+    })  # fmt: skip
+    inner = sum(v for k, v in parts.items() if k.startswith("actor ") and "forward" not in k)
+    parts["actor rest (ego encoder, concatenation, heads)"] = parts["actor forward+backward"] - inner
     rows = batch.actions.numel()
     with FlopCounterMode(display=False) as counter:
         fwd_bwd(a, batch.obs)
@@ -296,6 +291,19 @@ def _no_stderr():
         os.dup2(saved, 2)
         os.close(saved)
         os.close(null)
+
+
+def _timed_in_turn(fns: dict, repeat: int = 7) -> dict:
+    """Median seconds of each function, one call of each in turn per repeat, after a warm-up."""
+    times = {k: [] for k in fns}
+    for fn in fns.values():
+        fn()
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - start)
+    return {k: sorted(v)[repeat // 2] for k, v in times.items()}
 
 
 def _matmul_gflops(rows: int) -> float:
@@ -378,8 +386,16 @@ def run(args) -> dict:
             print(f"learning {name:<19} ({r['rollout']}-step rollouts) 4.75 targets and < 100 steps {at},"
                   f" {r['train_s']} s of training, {r['first_update_s']} s of it the first update (last: {r['last']})")  # fmt: skip
     out["profile"] = _profile(args)
-    for part, seconds in out["profile"]["per_minibatch_s"].items():
-        print(f"  {part:<34} {seconds * 1000:>7.1f} ms per minibatch of {out['profile']['rows_per_minibatch']} samples")
+    per = out["profile"]["per_minibatch_s"]
+    print(f"where an eager update's time goes, per minibatch of {out['profile']['rows_per_minibatch']} samples:")
+    for part in ("actor forward+backward", "critic forward+backward"):
+        print(f"  {part:<48} {per[part] * 1000:>7.1f} ms")
+    print("  the actor's forward+backward in parts:")
+    for part, seconds in per.items():
+        if part.startswith("actor ") and "forward" not in part:
+            print(f"    {part.removeprefix('actor '):<46} {seconds * 1000:>7.1f} ms")
+    if per["actor rest (ego encoder, concatenation, heads)"] < 0:
+        print("  (the parts add up to more than the whole: the machine's speed changed while they were timed; run again)")
     for op in out["profile"]["top_update_ops"]:
         print(f"  {op['op']:<34} {op['self_s']:>7.3f} s self in one update ({op['calls']} calls)")
     gflops = _matmul_gflops(out["profile"]["rows_per_minibatch"])

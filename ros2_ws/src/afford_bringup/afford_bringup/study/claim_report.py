@@ -149,7 +149,7 @@ def markdown_tables(res: dict, heading: str = "##") -> list[str]:
             "| cell | threshold | rule | baseline | affordance | ratio (env steps) | ratio (updates) | ratio (seconds) | verdict |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
-        for key, cell in res["cells"].items():
+        for cell in res["cells"].values():
             for metric in THRESHOLDS:
                 name = metric + kind
                 for rule in RULES:
@@ -168,7 +168,7 @@ def markdown_tables(res: dict, heading: str = "##") -> list[str]:
 def verdict(res: dict) -> str:
     """Where the paper's 1.6-1.9x holds and where not, in words."""
     groups: dict[str, list[str]] = {}
-    for key, cell in res["cells"].items():
+    for cell in res["cells"].values():
         for kind, said in (("", "paper's"), ("_scaled", "scaled")):
             for rule in RULES:
                 votes = [verdict_of(cell["thresholds"][m + kind][rule]["ratio"]["env_steps"]) for m in THRESHOLDS]

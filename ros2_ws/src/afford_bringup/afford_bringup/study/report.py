@@ -127,8 +127,24 @@ def write_report(folder: Path, settings: Settings, plan: list[Run]) -> dict:
         "paper": {"crossings": PAPER_CROSSINGS, "hours": PAPER_HOURS, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3},
     }
     (folder / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    (folder / "report.md").write_text(_markdown(settings, results))
+    (folder / "report.md").write_text(_markdown(settings, results) + _claim_section(folder))
     return results
+
+
+def _claim_section(folder: Path) -> str:
+    """The claim study's verdict and tables, when `afford study claim --out FOLDER/claim` ran."""
+    from .claim_report import markdown_tables
+
+    try:
+        claim = json.loads((folder / "claim" / "results.json").read_text())
+    except (OSError, ValueError):
+        return (
+            "\n## The claim on the paper's own terms\n\n`afford study claim --out "
+            f"{folder.name}/claim` tests the speed-up on the paper's network and readings; its tables appear here"
+            " once it has run.\n"
+        )
+    lines = ["", "## The claim on the paper's own terms (`afford study claim`, claim/report.md)", "", claim["verdict"], ""]
+    return "\n".join(lines + markdown_tables(claim, heading="###"))
 
 
 def _markdown(settings: Settings, res: dict) -> str:
