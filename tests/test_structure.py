@@ -236,7 +236,8 @@ def test_verbs_register_themselves_without_back_imports():
 
 
 # How an imported module is named as a dependency in package.xml (rosdep keys; "-pip" for
-# those rosdep installs with pip). The peers of `afford bench env` (vmas, mpe2) are
+# those rosdep installs with pip). The peers of `afford bench env` (vmas, mpe2) and of
+# `afford bench train --peer benchmarl` (benchmarl) are
 # benchmark-only (requirements-bench.txt) and not dependencies of the package.
 ROSDEP = {
     "numpy": "python3-numpy", "scipy": "python3-scipy", "torch": "python3-torch", "yaml": "python3-yaml",
@@ -245,7 +246,7 @@ ROSDEP = {
     "mcap": "python3-mcap-pip", "rosbags": "python3-rosbags-pip", "foxglove": "python3-foxglove-sdk-pip",
     "setproctitle": "python3-setproctitle",
 }  # fmt: skip
-BENCH_ONLY = {"vmas", "mpe2"}
+BENCH_ONLY = {"vmas", "mpe2", "benchmarl"}
 
 
 @pytest.mark.parametrize(
