@@ -24,19 +24,33 @@ def available() -> str | None:
     return None
 
 
+def _clock():
+    """A BenchMARL callback noting when each batch arrives (a module-level class: BenchMARL
+    pickles its callbacks)."""
+    from benchmarl.experiment.callback import Callback
+
+    global _Clock
+    if "_Clock" not in globals():
+
+        class _Clock(Callback):
+            def __init__(self):
+                super().__init__()
+                self.arrivals: list[float] = []
+
+            def on_batch_collected(self, batch):
+                self.arrivals.append(time.perf_counter())
+
+        _Clock.__qualname__ = "_Clock"
+    return _Clock()
+
+
 def run(envs: int, rollout: int, epochs: int, minibatches: int, lr: float, iterations: int, agents: int = 5) -> dict:
     from benchmarl.algorithms import MappoConfig
     from benchmarl.environments import VmasTask
     from benchmarl.experiment import Experiment, ExperimentConfig
-    from benchmarl.experiment.callback import Callback
     from benchmarl.models.mlp import MlpConfig
 
-    arrivals: list[float] = []
-
-    class Clock(Callback):
-        def on_batch_collected(self, batch):
-            arrivals.append(time.perf_counter())
-
+    clock = _clock()
     frames = envs * rollout
     with tempfile.TemporaryDirectory(prefix="afford-benchmarl-") as folder:
         config = ExperimentConfig.get_from_yaml()
@@ -55,9 +69,10 @@ def run(envs: int, rollout: int, epochs: int, minibatches: int, lr: float, itera
         model.num_cells = [64, 64]
         experiment = Experiment(
             task=task, algorithm_config=MappoConfig.get_from_yaml(), model_config=model, critic_model_config=model,
-            seed=0, config=config, callbacks=[Clock()],
+            seed=0, config=config, callbacks=[clock],
         )  # fmt: skip
         experiment.run()
+    arrivals = clock.arrivals
     gaps = sorted(b - a for a, b in zip(arrivals[1:], arrivals[2:]))  # the first iteration warms up
     seconds = gaps[len(gaps) // 2]
     return {"env_steps_per_s": frames / seconds, "iteration_s": seconds, "env_steps_per_iteration": frames,
