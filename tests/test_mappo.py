@@ -173,7 +173,7 @@ def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     gradient, the step taken and the logged losses are those of the whole minibatch at
     once, within float rounding, whether the pieces are views (one minibatch) or gathered
     rows (several)."""
-    config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=minibatches, eval_episodes=1, seed=3)
+    config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=minibatches, eval_episodes=1, seed=3, compile=False)
     whole, pieces = [_one_update(Trainer(config), piece_rows) for piece_rows in (10_000, 37)]  # one piece a minibatch; 3 to 6
     _assert_same_update(whole, pieces, loss_rel=1e-5, atol=1e-6)
     start = Trainer(config)  # the step moved the parameters: the comparison is not of untouched ones
@@ -184,7 +184,7 @@ def test_the_compiled_update_takes_the_eager_step():
     """--compile puts both networks and the losses in one compiled graph: its losses,
     gradients and step are the eager update's, within float rounding, over a batch of two
     pieces (the compiled function sees each piece's tensors, not its bounds)."""
-    config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5)
+    config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5, compile=False)
     eager, compiled = [_one_update(Trainer(replace(config, compile=c)), 30) for c in (False, True)]  # 60 rows: two pieces
     _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
@@ -255,7 +255,7 @@ def test_training_improves_a_tiny_team(tmp_path):
     steps = 64 * 25 * 24
     config = TrainConfig(
         variant="affordance", robots=2, targets=2, envs=64, rollout=25, epochs=4, minibatches=4, lr=1e-3,
-        total_steps=steps, eval_every=steps, eval_episodes=50, max_steps=60, seed=1,
+        total_steps=steps, eval_every=steps, eval_episodes=50, max_steps=60, seed=1, compile=False,
     )
     from policies.mappo_train import train
 
@@ -284,10 +284,12 @@ def test_resume_takes_the_checkpoints_settings(tmp_path):
     first = afford_here(
         "train", "--robots", "2", "--targets", "2", "--envs", "8", "--rollout", "5", "--epochs", "1", "--steps", "40",
         "--eval-every", "40", "--eval-episodes", "2", "--max-steps", "30", "--no-argmax-eval", "--out", str(tmp_path / "r.pt"),
-        "--no-progress",
+        "--no-progress", "--no-compile",
     )  # fmt: skip
     assert first.returncode == 0, first.stderr
-    again = afford_here("train", "--resume", str(tmp_path / "r.pt"), "--steps", "80", "--lr", "1e-3", "--no-progress")
+    again = afford_here(
+        "train", "--resume", str(tmp_path / "r.pt"), "--steps", "80", "--lr", "1e-3", "--no-progress", "--no-compile"
+    )
     assert again.returncode == 0, again.stderr
     assert "note: --lr 0.001 replaces the checkpoint's 0.0003" in again.stderr and again.stderr.count("note:") == 1
     data = ckpt.load(tmp_path / "r.pt")  # written in place: --out defaults to the resumed file
@@ -302,7 +304,8 @@ def test_resume_takes_the_checkpoints_settings(tmp_path):
 def test_resume_continues_the_step_count(tmp_path):
     from policies.mappo_train import train
 
-    config = TrainConfig(robots=2, targets=2, envs=8, rollout=5, epochs=1, total_steps=80, eval_every=80, eval_episodes=2)
+    config = TrainConfig(robots=2, targets=2, envs=8, rollout=5, epochs=1, total_steps=80, eval_every=80, eval_episodes=2,
+                         compile=False)  # fmt: skip
     train(config, tmp_path / "r.pt", progress=False)
     more = TrainConfig(**{**config.to_dict(), "total_steps": 160})
     history = train(more, tmp_path / "r.pt", resume=str(tmp_path / "r.pt"), progress=False)

@@ -103,7 +103,8 @@ def test_critic_ablation_drops_exactly_the_derived_features():
 
 
 def test_resume_refuses_another_world_or_critic(tmp_path):
-    config = TrainConfig(robots=2, targets=2, envs=4, rollout=3, epochs=1, total_steps=12, eval_every=12, eval_episodes=1)
+    config = TrainConfig(robots=2, targets=2, envs=4, rollout=3, epochs=1, total_steps=12, eval_every=12, eval_episodes=1,
+                         compile=False)  # fmt: skip
     train(config, tmp_path / "r.pt", progress=False)
     for change in ({"world": "mpe"}, {"critic_features": False}):
         other = TrainConfig(**{**config.to_dict(), **change, "total_steps": 24})
@@ -112,7 +113,7 @@ def test_resume_refuses_another_world_or_critic(tmp_path):
 
 
 def test_training_in_the_mpe_world_counts_updates(tmp_path):
-    config = TrainConfig(world="mpe", robots=3, targets=3, envs=4, rollout=5, epochs=1, total_steps=40,
+    config = TrainConfig(world="mpe", robots=3, targets=3, envs=4, rollout=5, epochs=1, total_steps=40, compile=False,
                          eval_every=20, eval_episodes=2, eval_argmax=False)  # fmt: skip
     history = train(config, tmp_path / "m.pt", progress=False)
     assert [r["updates"] for r in history] == [0, 1, 2]
@@ -282,7 +283,7 @@ def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():
     from policies.mappo_config import TrainConfig
     from policies.mappo_train import Trainer
 
-    config = TrainConfig(variant="affordance", envs=4, rollout=3, epochs=1).validate()
+    config = TrainConfig(variant="affordance", envs=4, rollout=3, epochs=1, compile=False).validate()
     peer = _with_autograd_linear(lambda: Trainer(config))
     assert type(peer.actor.targets.encode[0]) is torch.nn.Linear and type(peer.critic.ego[0]) is torch.nn.Linear
     assert mappo_net.NarrowInputLinear is not torch.nn.Linear  # restored

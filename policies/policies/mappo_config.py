@@ -110,8 +110,9 @@ TRAIN_OPTIONS = (
                 " colliding agents)", choices=WORLDS, identity=True),  # fmt: skip
     TrainOption("critic_features", bool, True, "ablation: the entity critic without its derived target features"
                 " (nearest other able robot, fraction able)", cli="--no-critic-features", identity=True),  # fmt: skip
-    TrainOption("compile", bool, False, "torch.compile the PPO update's networks and losses as one graph (the same"
-                " maths, faster)"),  # fmt: skip
+    TrainOption("compile", bool, True, "torch.compile the entity network's PPO update, networks and losses as one graph"
+                " (the same maths, faster; a first compile on a machine takes about 30 s, then it comes from disk); the"
+                " paper network's update runs eager, where it is faster", cli="--no-compile"),  # fmt: skip
     TrainOption("eval_argmax", bool, True, "evaluate argmax actions too, not only sampled ones (off halves the"
                 " evaluation time)", cli="--no-argmax-eval"),  # fmt: skip
     TrainOption("rho", float, RHO, "Algorithm 1 neighbour radius of the affordance observation", check=positive,

@@ -14,8 +14,12 @@ generator (seeded by the run's seed); evaluation uses separate seeded scenarios
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
+import os
+import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +39,7 @@ from .mappo_net import init_output
 from .mappo_policy import MappoPolicy
 from .observations import FlatObservation, Observation, critic_state, observe_as, paper_state
 
+PROCESS_OPTIONS = ("compile", "threads")  # how a process trains, not what: a resumed run takes them anew
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
 # A minibatch's gradient is summed over pieces of at most this many rows: the attention's
 # [rows, entities, 64] tensors of a piece stay in cache, where the whole minibatch's are
@@ -112,6 +117,23 @@ class Rollout:
     advantages: torch.Tensor
 
 
+def compiles(config: TrainConfig) -> bool:
+    """Whether the update of `config` is compiled: asked for, on the entity network (the
+    paper network's few small products run faster eager), and a C++ compiler at hand
+    (inductor builds its kernels with one; without it the update runs eager, said once)."""
+    if not (config.compile and config.net == "entity"):
+        return False
+    if not any(shutil.which(c) for c in (os.environ.get("CXX", "c++"), "g++", "clang++")):
+        _say_once("note: no C++ compiler found (torch.compile needs one): the PPO update runs eager")
+        return False
+    return True
+
+
+@functools.cache
+def _say_once(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
 class Trainer:
     def __init__(self, config: TrainConfig, resume: dict | None = None):
         self.config = config.validate()
@@ -153,7 +175,8 @@ class Trainer:
         # and evaluation, whose batch shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._piece_losses = self._losses_of
-        if config.compile:
+        self.compiled = compiles(config)
+        if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
             # forward and backward: each process's first update then took 8 s, 2.4 s with it
             # (3-step rollouts). Its key hashes the Function's traced backward, so editing it
@@ -328,9 +351,12 @@ def resumed_config(path: str, given: dict) -> tuple[TrainConfig, list[str]]:
         said = ", ".join(f"{TRAIN_OPTION[k].flag} {getattr(old, k)} (given {changed[k]})" for k in refused)
         raise ConfigError(f"{path}: the run was trained with {said}; a resumed run keeps them (train a new one instead)")
     notes = [
-        f"{TRAIN_OPTION[k].flag} {v} replaces the checkpoint's {getattr(old, k)}" for k, v in changed.items() if k != "total_steps"
-    ]
-    merged = TrainConfig.from_dict({**old.to_dict(), **given}).validate()
+        f"{TRAIN_OPTION[k].flag} {v} replaces the checkpoint's {getattr(old, k)}"
+        for k, v in changed.items() if k != "total_steps" and k not in PROCESS_OPTIONS
+    ]  # fmt: skip
+    # how this process runs (compiling, threads) is not a setting of the run: the flags' or the defaults
+    local = {o.name: given.get(o.name, o.default) for o in TRAIN_OPTION.values() if o.name in PROCESS_OPTIONS}
+    merged = TrainConfig.from_dict({**old.to_dict(), **given, **local}).validate()
     return merged, notes
 
 

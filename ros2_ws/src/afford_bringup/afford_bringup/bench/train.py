@@ -58,7 +58,7 @@ def _config(args, **extra):
     from policies.mappo_config import TrainConfig
 
     small = {"envs": 8} if args.quick else {}
-    return TrainConfig(variant=args.variant, seed=0, **small, **extra).validate()
+    return TrainConfig(variant=args.variant, seed=0, **small, **{"compile": False, **extra}).validate()
 
 
 def _iterations(trainer, iterations: int) -> dict:

@@ -53,7 +53,7 @@ class ClaimSettings:
     eval_episodes: int = 100
     max_steps: int = 200
     workers: int = 2
-    compile: bool = False
+    compile: bool = True  # (the entity network's update; the paper network's runs eager)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -61,7 +61,7 @@ class ClaimSettings:
 
 FULL = ClaimSettings()
 QUICK = ClaimSettings(core_seeds=2, factor_seeds=1, steps=480, envs=16, rollout=15, eval_every=240, eval_episodes=4,
-                      max_steps=40, workers=2)  # fmt: skip
+                      max_steps=40, workers=2, compile=False)  # fmt: skip
 
 
 @dataclass(frozen=True)
