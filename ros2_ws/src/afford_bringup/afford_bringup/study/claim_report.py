@@ -63,7 +63,8 @@ def analyse(folder: Path, settings: ClaimSettings, plan: list[ClaimRun]) -> dict
         rows = json.loads((folder / "runs" / f"{r.name}.json").read_text())
         logs.setdefault(r.cell.key, {}).setdefault(r.observation, []).append(rows)
     cells = {}
-    for key, by_obs in logs.items():
+    for key in [c.key for c in CELLS if c.key in logs]:
+        by_obs = logs[key]
         both = [rows for obs in OBSERVATIONS for rows in by_obs.get(obs, [])]
         final = {m: final_level(both, m) for m in THRESHOLDS}
         thresholds = {}
@@ -165,25 +166,34 @@ def markdown_tables(res: dict, heading: str = "##") -> list[str]:
     return lines
 
 
+def _majority(cell: dict, kind: str, rule: str) -> str:
+    votes = [verdict_of(cell["thresholds"][m + kind][rule]["ratio"]["env_steps"]) for m in THRESHOLDS]
+    return max(votes, key=votes.count)
+
+
 def verdict(res: dict) -> str:
-    """Where the paper's 1.6-1.9x holds and where not, in words."""
-    groups: dict[str, list[str]] = {}
+    """Where the paper's 1.6-1.9x holds and where not, in words: per cell, the verdict most
+    of its three thresholds get, for the paper's and the scaled thresholds, first and held."""
+    speedup = ("the paper's speed-up", "a speed-up, above the paper's")
+    holds, lines = [], []
     for cell in res["cells"].values():
-        for kind, said in (("", "paper's"), ("_scaled", "scaled")):
-            for rule in RULES:
-                votes = [verdict_of(cell["thresholds"][m + kind][rule]["ratio"]["env_steps"]) for m in THRESHOLDS]
-                groups.setdefault(max(set(votes), key=votes.count), []).append(f"{cell['label']} ({said}, {rule})")
-    order = ("the paper's speed-up", "a speed-up, above the paper's", "a speed-up, below the paper's",
-             "no clear speed-up", "slower with affordances", "censored (a run never met it)", "met before training",
-             "not measurable")  # fmt: skip
-    parts = [f"{v}: {'; '.join(groups[v])}" for v in order if v in groups]
-    holds = bool(groups.get("the paper's speed-up") or groups.get("a speed-up, above the paper's"))
+        said = {(kind, rule): _majority(cell, kind, rule) for kind in ("", "_scaled") for rule in RULES}
+        if any(v in speedup for v in said.values()):
+            holds.append(cell["label"])
+        ratios = ", ".join(
+            f"{NAMES[m]} {_fmt_ratio(cell['thresholds'][m]['first']['ratio']['env_steps'])}" for m in THRESHOLDS
+        )
+        lines.append(
+            f"- {cell['label']}: at the paper's thresholds {said[('', 'first')]} (first crossing),"
+            f" {said[('', 'held')]} (held); at the scaled ones {said[('_scaled', 'first')]} and"
+            f" {said[('_scaled', 'held')]}. Baseline / affordance env steps at first crossing: {ratios}."
+        )
     head = (
-        "The paper's 1.6-1.9x fewer env steps holds (in most of the three thresholds) only under these conditions: "
-        + "; ".join(groups.get("the paper's speed-up", []) + groups.get("a speed-up, above the paper's", []))
-        if holds else "The paper's 1.6-1.9x fewer env steps holds under none of these conditions"
+        "The paper's 1.6-1.9x fewer env steps (or more) holds, for most of the three thresholds under at least one"
+        f" counting, in: {'; '.join(holds)}; it does not in the other cells."
+        if holds else "The paper's 1.6-1.9x fewer env steps holds in none of the cells, under either counting."
     )  # fmt: skip
-    return head + ". Each cell and counting rule, by the verdict most of its three thresholds get: " + ". ".join(parts) + "."
+    return head + " Per cell (the verdict most of its three thresholds get; ratios with their 95% interval):\n\n" + "\n".join(lines)
 
 
 def plots(folder: Path, res: dict) -> dict:
