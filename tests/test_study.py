@@ -124,7 +124,7 @@ def test_training_in_the_mpe_world_counts_updates(tmp_path):
 
 
 def test_train_config_refuses_a_world_it_cannot_train_on():
-    with pytest.raises(ConfigError, match="MAPPO trains on continuous or mpe"):
+    with pytest.raises(ConfigError, match="world: expected one of continuous, mpe, got .grid."):
         TrainConfig(world="grid").validate()
 
 
