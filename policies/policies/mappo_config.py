@@ -110,9 +110,10 @@ TRAIN_OPTIONS = (
                 " colliding agents)", choices=WORLDS, identity=True),  # fmt: skip
     TrainOption("critic_features", bool, True, "ablation: the entity critic without its derived target features"
                 " (nearest other able robot, fraction able)", cli="--no-critic-features", identity=True),  # fmt: skip
-    TrainOption("compile", bool, True, "torch.compile the entity network's PPO update, networks and losses as one graph"
-                " (the same maths, faster; a first compile on a machine takes about 30 s, then it comes from disk); the"
-                " paper network's update runs eager, where it is faster", cli="--no-compile"),  # fmt: skip
+    TrainOption("compile", bool, True, "torch.compile the PPO update, networks and losses as one graph (the same maths)"
+                " where it pays: the entity network's runs of 100,000 env steps or more (a first compile on a machine"
+                " takes 13-30 s, then it comes from disk); shorter runs and the paper network run eager, faster there",
+                cli="--no-compile"),  # fmt: skip
     TrainOption("eval_argmax", bool, True, "evaluate argmax actions too, not only sampled ones (off halves the"
                 " evaluation time)", cli="--no-argmax-eval"),  # fmt: skip
     TrainOption("rho", float, RHO, "Algorithm 1 neighbour radius of the affordance observation", check=positive,

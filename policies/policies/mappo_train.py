@@ -39,6 +39,7 @@ from .mappo_net import init_output
 from .mappo_policy import MappoPolicy
 from .observations import FlatObservation, Observation, critic_state, observe_as, paper_state
 
+COMPILE_FROM_STEPS = 100_000
 PROCESS_OPTIONS = ("compile", "threads")  # how a process trains, not what: a resumed run takes them anew
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
 # A minibatch's gradient is summed over pieces of at most this many rows: the attention's
@@ -118,10 +119,12 @@ class Rollout:
 
 
 def compiles(config: TrainConfig) -> bool:
-    """Whether the update of `config` is compiled: asked for, on the entity network (the
-    paper network's few small products run faster eager), and a C++ compiler at hand
-    (inductor builds its kernels with one; without it the update runs eager, said once)."""
-    if not (config.compile and config.net == "entity"):
+    """Whether the update of `config` is compiled: where it pays, and a C++ compiler at hand
+    (inductor builds its kernels with one; without it the update runs eager, said once).
+    It pays for the entity network's runs of COMPILE_FROM_STEPS env steps or more: a first
+    compile on a machine takes 13-30 s, which a shorter run does not win back (the paper
+    network's few small products run faster eager at any length; docs/mappo.md)."""
+    if not (config.compile and config.net == "entity" and config.total_steps >= COMPILE_FROM_STEPS):
         return False
     if not any(shutil.which(c) for c in (os.environ.get("CXX", "c++"), "g++", "clang++")):
         _say_once("note: no C++ compiler found (torch.compile needs one): the PPO update runs eager")
@@ -135,7 +138,8 @@ def _say_once(text: str) -> None:
 
 
 class Trainer:
-    def __init__(self, config: TrainConfig, resume: dict | None = None):
+    def __init__(self, config: TrainConfig, resume: dict | None = None, compile: bool | None = None):
+        """compile: None, where it pays (compiles()); True or False: so (a benchmark's peers)."""
         self.config = config.validate()
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -175,7 +179,7 @@ class Trainer:
         # and evaluation, whose batch shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._piece_losses = self._losses_of
-        self.compiled = compiles(config)
+        self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
             # forward and backward: each process's first update then took 8 s, 2.4 s with it
