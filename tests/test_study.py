@@ -124,6 +124,10 @@ def test_training_in_the_mpe_world_counts_updates(tmp_path):
 
 
 def test_train_config_refuses_a_world_it_cannot_train_on():
+    from policies.mappo_config import WORLDS
+    from sim_node.scenario import TARGET_SPREAD
+
+    assert set(WORLDS) == set(TARGET_SPREAD)
     with pytest.raises(ConfigError, match="world: expected one of continuous, mpe, got .grid."):
         TrainConfig(world="grid").validate()
 

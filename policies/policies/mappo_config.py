@@ -50,8 +50,8 @@ VARIANTS = {
     "global": ("baseline", True),
     "global_affordance": ("affordance", True),
 }
-NETS = ("entity", "paper")  # (observations.NETS, without importing torch)
-WORLDS = ("continuous", "mpe")
+NETS = ("entity", "paper")  # the network, and with it the observation (docs/mappo.md)
+WORLDS = ("continuous", "mpe")  # sim_node.scenario.TARGET_SPREAD's worlds (a test holds it), without importing torch
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,6 @@ from .affordance import DELTA, RHO
 from .base import take_rows, team_affordance
 
 LAYOUTS = ("baseline", "affordance")
-NETS = ("entity", "paper")  # the network (and with it the observation) of docs/mappo.md
 EGO_FEATURES = 5
 MATE_FEATURES = 4
 CRITIC_EGO_EXTRA = 1
@@ -235,5 +234,5 @@ def paper_state(view: TeamView, obs: FlatObservation, elapsed: torch.Tensor) -> 
 def observe_as(
     net: str, view: TeamView, layout: str, rho: float = RHO, delta: float = DELTA, egos: torch.Tensor | None = None
 ) -> Observation | FlatObservation:
-    """The actor's observation for network `net` (NETS)."""
+    """The actor's observation for network `net` (mappo_config.NETS)."""
     return (observe_paper if net == "paper" else observe)(view, layout, rho, delta, egos)
