@@ -105,7 +105,7 @@ TRAIN_OPTIONS = (
                 " paper's 'global reward' read as step bonus plus completion bonus)", identity=True),  # fmt: skip
     TrainOption("eval_every", int, 100_000, "env steps between evaluations", check=_at_least_one),
     TrainOption("eval_episodes", int, 100, "episodes per evaluation", check=_at_least_one),
-    TrainOption("threads", int, 0, "torch threads (0: torch's default)", check=non_negative),
+    TrainOption("threads", int, 0, "torch threads (0: as many as torch chooses)", check=non_negative),
     TrainOption("world", str, "continuous", "continuous: the clamped arena; mpe: MPE's simple_spread (open arena,"
                 " colliding agents)", choices=WORLDS, identity=True),  # fmt: skip
     TrainOption("critic_features", bool, True, "ablation: the entity critic without its derived target features"
