@@ -205,7 +205,7 @@ def test_map_file_is_relative_to_the_scenario_file(tmp_path):
         (lambda d: d["targets"][0].update(x=5), r"targets\[0\]: cell \(5, 0\) is outside the 5 x 4 grid"),
         (lambda d: d["targets"][0].update(requirement=0.95), r"targets\[0\]\.requirement: 0\.95 exceeds every robot"),
         (lambda d: d["grid"]["obstacles"].append([1, 3]), r"targets\[0\]: cell \(4, 0\) cannot be reached by any robot that can afford it"),
-        (lambda d: d["targets"].append({"x": 4, "y": 0, "requirement": 0.3}), r"targets\[1\]: cell \(4, 0\) already holds targets\[0\]"),
+        (lambda d: d["targets"].append({"x": 4, "y": 0, "requirement": 0.85}), r"targets\[1\]: can never be visited: .* targets\[0\] at the same"),
         (lambda d: d["grid"].update(depth=3), r"grid: unknown key 'depth'"),
         (lambda d: d["grid"].update(map_file="x.map"), r"grid: give either map_file or width/height/obstacles"),
         (lambda d: d["grid"].pop("width"), r"grid: missing key 'width'"),
@@ -218,6 +218,45 @@ def test_bad_grid_scenarios_fail_with_one_clear_error(change, message):
     change(data)
     with pytest.raises(ScenarioError, match=message):
         validate(data, source="s.json")
+
+
+@pytest.mark.parametrize("world", ["grid", "continuous"])
+def test_two_targets_at_one_place_are_each_done_by_a_robot_that_can_complete_it(world):
+    """Two tasks at one place needing different capabilities: the visit rule (closest
+    affordable target, lower index on ties) has the strong robot take the demanding one
+    (listed first) and leaves the other to the weak robot; every planner plans so, and
+    the strong robot goes on to its next target instead of waiting on the shared cell."""
+    from policies.registry import POLICY_NAMES, make_policy
+    from sim_node.episode import rollout
+
+    data = grid_scenario([(0, 0, 0.9), (0, 2, 0.5)], [(4, 1, 0.8), (4, 1, 0.4), (4, 3, 0.85)], max_steps=40)
+    if world == "continuous":
+        data.pop("grid")
+        data["world"] = "continuous"
+        for e in data["robots"] + data["targets"]:  # cells as arena points, 0.4 apart
+            e["x"], e["y"] = -0.8 + 0.4 * e["x"], -0.6 + 0.4 * e["y"]
+    s = validate(data)
+    for name in (p for p in POLICY_NAMES if p != "mappo"):
+        result, _ = rollout(s, make_policy(name).act)
+        assert result.targets_completed == 3, name
+        assert {j: r for _, j, r in result.visits} == {0: 0, 1: 1, 2: 0}, name
+    reordered = dict(data, targets=[data["targets"][1], data["targets"][0], data["targets"][2]])
+    with pytest.raises(ScenarioError, match=r"targets\[1\]: can never be visited: .* targets\[0\] at the same position"):
+        validate(reordered, source="s.json")
+
+
+def test_completable_under_the_visit_rule():
+    from sim_node.rewards import completable, shares_positions
+
+    caps = torch.tensor([[0.9, 0.5, 0.3]])
+    reqs = torch.tensor([[0.8, 0.4, 0.2, 0.3]])
+    xy = torch.tensor([[[1.0, 1.0], [1.0, 1.0], [2.0, 0.0], [1.0, 1.0]]])  # 0, 1 and 3 share a cell
+    assert shares_positions(xy) and not shares_positions(xy[:, 1:3])
+    assert completable(caps, reqs, xy)[0].tolist() == [
+        [True, False, True, False],  # affords 0 first there
+        [False, True, True, False],  # affords 1 first there
+        [False, False, True, True],  # affords only 3 there
+    ]
 
 
 def test_unreachable_for_the_capable_robot_only():

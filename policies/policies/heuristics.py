@@ -2,6 +2,8 @@
 
 - greedy: the closest affordable (b_i >= a_j) unvisited target;
 - affordance: the target of highest affordance (Algorithm 1), the paper's heuristic.
+Where targets share a position, a robot never chooses one it cannot complete there (the
+visit rule would look at a lower-index one: rewards.completable).
 Both re-decide every tick, so they follow the world as targets get visited.
 """
 
@@ -11,11 +13,28 @@ from abc import abstractmethod
 
 import torch
 
+from sim_node.rewards import completable, shares_positions
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
 from .base import Policy, adapt_rows, take_rows, team_affordance
 from .options import AFFORDANCE_OPTIONS
+
+
+def view_shares_positions(view: TeamView) -> bool:
+    """Whether two targets of the view share a position (once per view)."""
+    cached = view.__dict__.get("_shares_positions")
+    if cached is None:
+        cached = view.__dict__["_shares_positions"] = shares_positions(view.target_positions)
+    return cached
+
+
+def can_complete(view: TeamView, caps: torch.Tensor) -> torch.Tensor:
+    """[B, K, M]: which targets robots of capabilities caps [B, K] can complete (the visit
+    rule's rewards.completable; b_i >= a_j where no two targets share a position)."""
+    if not view_shares_positions(view):
+        return caps.unsqueeze(-1) >= view.requirements.unsqueeze(1)
+    return completable(caps, view.requirements, view.target_positions)
 
 
 class GoalPolicy(Policy):
@@ -53,7 +72,7 @@ class Greedy(GoalPolicy):
         if egos is not None:
             rows = egos.view(-1, 1)
             caps, dist = take_rows(caps, rows), take_rows(dist, rows)
-        valid = (caps.unsqueeze(-1) >= view.requirements.unsqueeze(1)) & ~view.visited.unsqueeze(1)
+        valid = can_complete(view, caps) & ~view.visited.unsqueeze(1)
         dist = torch.where(valid, dist, torch.inf)
         best = dist.argmin(dim=-1)
         goal = torch.where(valid.any(-1), best, -1)
@@ -70,6 +89,9 @@ class AffordanceHeuristic(GoalPolicy):
 
     def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
         aff = team_affordance(view, self.rho, self.delta, self.euclidean, egos)
+        if view_shares_positions(view):  # a target it would never complete is no goal
+            caps = view.capabilities if egos is None else take_rows(view.capabilities, egos.view(-1, 1))
+            aff = torch.where(can_complete(view, caps), aff, 0.0)
         best = aff.argmax(dim=-1)  # first index on ties
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return torch.where(best_value > 0, best, -1)

@@ -5,8 +5,9 @@ scores of CBBA/SGA, and the policy that executes plans and re-plans.
 
 Instance: the planning robots (all robots, or the rows a TeamPolicy gives this policy),
 the unvisited targets, robot-to-target and target-to-target distances of the world (path
-lengths in moves on a grid, Euclidean in the continuous world) and eligibility
-(b_i >= a_j and reachable).
+lengths in moves on a grid, Euclidean in the continuous world) and eligibility (robot
+i can complete j, rewards.completable: b_i >= a_j and no lower-index target of j's
+position that i affords; and j reachable).
 
 Re-deciding: a plan is made on the first tick, and again whenever the world departs from
 it: a target is visited by a robot other than the one the plan gave it to (a teammate
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from sim_node.rewards import completable
 from sim_node.world import TeamView
 
 from .base import take_rows
@@ -60,9 +62,8 @@ def instance_of(view: TeamView, env: int, rows: list[int] | None = None) -> Inst
     tpos = view.target_positions[env : env + 1, tasks]
     d_rt = view.dynamics.distances(pos, tpos)[0].double().numpy()
     d_tt = view.dynamics.distances(tpos, tpos)[0].double().numpy()
-    cap = view.capabilities[env, robots].numpy()
-    req = view.requirements[env, tasks].numpy()
-    eligible = (cap[:, None] >= req[None, :]) & np.isfinite(d_rt)
+    able = completable(view.capabilities[env : env + 1], view.requirements[env : env + 1], view.target_positions[env : env + 1])
+    eligible = able[0][np.ix_(robots, tasks)].numpy() & np.isfinite(d_rt)
     return Instance(robots, tasks, d_rt, d_tt, eligible, pos[0].double().numpy())
 
 

@@ -3,8 +3,9 @@
 The grid object is either {"width": W, "height": H, "obstacles": [[x, y], ...]} or
 {"map_file": "x.map"} (a MovingAI map, relative to the scenario file), each optionally
 with "exclusive_cells": true (robots may not share a cell). Positions are integer cells
-inside the grid, on free cells; targets sit on distinct cells; every target must be
-reachable by a robot that can afford it. One ScenarioError (or MapError) per problem.
+inside the grid, on free cells; several targets may share a cell (scenario.visitors
+says who can complete each); every target must be reachable by a robot that can
+complete it. One ScenarioError (or MapError) per problem.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from .errors import MapError, ScenarioError
 from .grid import GridMap, from_obstacles, load_movingai
+from .scenario import visitors
 
 
 def _int(value: Any, where: str) -> int:
@@ -92,11 +94,6 @@ def check_grid(data, robots, targets, source: str, base_dir) -> tuple[dict, Grid
         raise MapError(f"{source}: grid.map_file: {exc}") from None
     r_cells = [_cell(r, grid, f"{source}: robots[{i}]", "robot") for i, r in enumerate(robots)]
     t_cells = [_cell(t, grid, f"{source}: targets[{j}]", "target") for j, t in enumerate(targets)]
-    seen: dict[tuple[int, int], int] = {}
-    for j, c in enumerate(t_cells):
-        if c in seen:
-            raise ScenarioError(f"{source}: targets[{j}]: cell {c} already holds targets[{seen[c]}] (one target per cell)")
-        seen[c] = j
     if grid_obj.get("exclusive_cells"):
         taken: dict[tuple[int, int], int] = {}
         for i, c in enumerate(r_cells):
@@ -108,9 +105,9 @@ def check_grid(data, robots, targets, source: str, base_dir) -> tuple[dict, Grid
     label = grid.components()
     w = grid.width
     r_label = np.array([label[y * w + x] for x, y in r_cells])
-    caps = np.array([r.capability for r in robots], dtype=np.float32)
+    can = visitors(robots, targets).numpy()  # [N, M]: affords it, and no lower-index target of its cell
     for j, ((x, y), t) in enumerate(zip(t_cells, targets)):
-        able = caps >= np.float32(t.requirement)
+        able = can[:, j]
         if not (able & (r_label == label[y * w + x])).any():
             raise ScenarioError(
                 f"{source}: targets[{j}]: cell ({x}, {y}) cannot be reached by any robot that can afford it"

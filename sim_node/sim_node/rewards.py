@@ -12,6 +12,11 @@ Read exactly as written:
   "terminated" is the episode's termination (all targets visited) after this step's visits;
 - global bonus (lines 29-35): on the step the last target is visited, each robot gets
   c_bonus * C[i] / |T| where C[i] counts the targets it completed.
+
+Two targets may share a position (two tasks at one place). The rule then makes robot i
+look at the lower index of the ones it affords there, visited or not, so it can complete
+a target only if it affords no lower-index target at the same position (completable):
+what scenarios are checked against and what planners plan with.
 """
 
 from __future__ import annotations
@@ -38,6 +43,31 @@ class RewardConfig:
     def global_rewards(cls) -> RewardConfig:
         """The paper's 'global team rewards' variant: step bonus plus global bonus."""
         return cls(step_bonus=True, global_bonus=True)
+
+
+def completable(capabilities: torch.Tensor, requirements: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
+    """[B, N, M] bool: robot i can ever complete target j under the visit rule: it affords
+    j (b_i >= a_j) and no lower-index target at j's position (one it would look at first).
+    capabilities [B, N], requirements [B, M], target_positions [B, M, 2]."""
+    affordable = capabilities.unsqueeze(-1) >= requirements.unsqueeze(1)
+    if not shares_positions(target_positions):
+        return affordable
+    m = target_positions.shape[1]
+    same = (target_positions.unsqueeze(2) == target_positions.unsqueeze(1)).all(-1)  # [B, k, j]
+    before = same & torch.ones(m, m, dtype=torch.bool, device=same.device).triu(1)  # k < j at one position
+    shadowed = (affordable.to(torch.float32) @ before.to(torch.float32)) > 0  # [B, N, j]: affords some such k
+    return affordable & ~shadowed
+
+
+def shares_positions(target_positions: torch.Tensor) -> bool:
+    """Whether two targets of some environment share a position ([B, M, 2]); sorted, so
+    a scale run's 200 targets cost a sort, not 40,000 comparisons."""
+    if target_positions.shape[1] < 2:
+        return False
+    y = target_positions[..., 1].sort(dim=-1, stable=True)
+    x = target_positions[..., 0].gather(-1, y.indices).sort(dim=-1, stable=True)
+    ys = y.values.gather(-1, x.indices)
+    return bool(((x.values[:, 1:] == x.values[:, :-1]) & (ys[:, 1:] == ys[:, :-1])).any())
 
 
 def visit_and_reward(

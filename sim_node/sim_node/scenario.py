@@ -231,6 +231,8 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
             )
         targets.append(TargetSpec(x, y, req))
 
+    _check_visitable(robots, targets, source)
+
     max_steps = obj.get("max_steps", DEFAULT_MAX_STEPS)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ScenarioError(f"{source}: max_steps: expected a positive integer, got {max_steps!r}")
@@ -239,6 +241,32 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
         raise ScenarioError(f"{source}: seed: expected an integer or null, got {seed!r}")
     extra, parsed = kind.check(obj.get(kind.data_key), robots, targets, source, base_dir)
     return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed, grid=extra, grid_map=parsed)
+
+
+def visitors(robots, targets) -> torch.Tensor:
+    """[N, M] bool: robot i can ever complete target j (rewards.completable: it affords j
+    and no lower-index target at the same position), compared in float32 as the world."""
+    from .rewards import completable
+
+    caps = torch.tensor([[r.capability for r in robots]], dtype=torch.float32)
+    reqs = torch.tensor([[t.requirement for t in targets]], dtype=torch.float32)
+    xy = torch.tensor([[[t.x, t.y] for t in targets]], dtype=torch.float32)
+    return completable(caps, reqs, xy)[0]
+
+
+def _check_visitable(robots, targets, source: str) -> None:
+    """Targets at one position are visited lowest index first by a robot that affords
+    several: one that every robot affording it would leave to a lower-index one can never
+    be visited (list the more demanding target first)."""
+    able = visitors(robots, targets).any(0)
+    for j in (~able).nonzero().flatten().tolist():
+        t = targets[j]
+        lower = [k for k, o in enumerate(targets[:j]) if (o.x, o.y) == (t.x, t.y)]
+        raise ScenarioError(
+            f"{source}: targets[{j}]: can never be visited: every robot that affords it also affords"
+            f" {' or '.join(f'targets[{k}]' for k in lower)} at the same position, and the visit rule looks at the lower"
+            f" index first (list the more demanding target first)"
+        )
 
 
 def load(path: str | Path) -> Scenario:
