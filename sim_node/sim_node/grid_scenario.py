@@ -3,7 +3,7 @@
 The grid object is either {"width": W, "height": H, "obstacles": [[x, y], ...]} or
 {"map_file": "x.map"} (a MovingAI map, relative to the scenario file), each optionally
 with "exclusive_cells": true (robots may not share a cell). Positions are integer cells
-inside the grid, on free cells; several targets may share a cell (scenario.visitors
+inside the grid, on free cells; several targets may share a cell (rewards.visitors
 says who can complete each); every target must be reachable by a robot that can
 complete it. One ScenarioError (or MapError) per problem.
 """
@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import MapError, ScenarioError
 from .grid import GridMap, from_obstacles, load_movingai
-from .scenario import visitors
+from .rewards import visitors
 
 
 def _int(value: Any, where: str) -> int:

@@ -59,6 +59,15 @@ def completable(capabilities: torch.Tensor, requirements: torch.Tensor, target_p
     return affordable & ~shadowed
 
 
+def visitors(robots, targets) -> torch.Tensor:
+    """[N, M] bool: scenario robot i (a RobotSpec) can ever complete target j (a
+    TargetSpec): completable, compared in float32 as the world compares."""
+    caps = torch.tensor([[r.capability for r in robots]], dtype=torch.float32)
+    reqs = torch.tensor([[t.requirement for t in targets]], dtype=torch.float32)
+    xy = torch.tensor([[[t.x, t.y] for t in targets]], dtype=torch.float32)
+    return completable(caps, reqs, xy)[0]
+
+
 def shares_positions(target_positions: torch.Tensor) -> bool:
     """Whether two targets of some environment share a position ([B, M, 2]); sorted, so
     a scale run's 200 targets cost a sort, not 40,000 comparisons."""

@@ -243,21 +243,12 @@ def validate(data: Any, source: str = "scenario", base_dir: str | Path | None = 
     return Scenario(world, tuple(robots), tuple(targets), max_steps=max_steps, seed=seed, grid=extra, grid_map=parsed)
 
 
-def visitors(robots, targets) -> torch.Tensor:
-    """[N, M] bool: robot i can ever complete target j (rewards.completable: it affords j
-    and no lower-index target at the same position), compared in float32 as the world."""
-    from .rewards import completable
-
-    caps = torch.tensor([[r.capability for r in robots]], dtype=torch.float32)
-    reqs = torch.tensor([[t.requirement for t in targets]], dtype=torch.float32)
-    xy = torch.tensor([[[t.x, t.y] for t in targets]], dtype=torch.float32)
-    return completable(caps, reqs, xy)[0]
-
-
 def _check_visitable(robots, targets, source: str) -> None:
     """Targets at one position are visited lowest index first by a robot that affords
     several: one that every robot affording it would leave to a lower-index one can never
     be visited (list the more demanding target first)."""
+    from .rewards import visitors
+
     able = visitors(robots, targets).any(0)
     for j in (~able).nonzero().flatten().tolist():
         t = targets[j]
