@@ -12,7 +12,7 @@ SETUPS := $(addsuffix /setup.py,$(PACKAGES))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: venv demo test lint colcon faults study bench bench-ros bench-env bench-scale bench-train clean
+.PHONY: venv demo test lint colcon faults study bench bench-ros bench-env bench-scale bench-train bench-planners clean
 
 venv: $(STAMP)
 
@@ -64,6 +64,10 @@ bench-ros: $(STAMP)
 	$(BIN)/afford bench ros
 
 # Team sizes against real time, every mode (hosts need root); figures in docs/scale.md.
+# The paper's Table 4 suite (docs/planners.md): about 10 minutes on 2 cores; resumable.
+bench-planners: $(STAMP)
+	$(BIN)/afford bench planners --suite paper --out bench_planners
+
 bench-scale: $(STAMP)
 	$(BIN)/afford bench scale --modes single-process processes hosts --json bench_scale.json --png bench_scale.png
 

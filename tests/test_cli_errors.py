@@ -229,15 +229,15 @@ def test_exact_on_a_continuous_scenario_says_which_units(inputs):
     assert "makespan           " in ran.stdout  # the run's makespan stays in ticks
 
 
-def test_bench_planners_writes_a_chart_only_when_asked(inputs):
-    tracked = (REPO / "docs" / "bench_planners.png").read_bytes()
+def test_bench_planners_writes_files_only_when_asked(inputs):
+    docs = {p: p.read_bytes() for p in (REPO / "docs").rglob("*.png")}
     ran = afford_here(
-        "bench", "planners", "--experiments", "equal", "--patterns", "uniform", "--seeds", "1", "--steps", "5",
-        "--grid", "12", "12", "--json", str(inputs / "b.json"),
+        "bench", "planners", "--experiments", "equal", "--patterns", "uniform", "--planners", "greedy", "--seeds", "1",
+        "--no-optimality", "--no-progress", "--json", str(inputs / "b.json"),
     )  # fmt: skip
     assert ran.returncode == 0, ran.stderr
-    assert (REPO / "docs" / "bench_planners.png").read_bytes() == tracked and not list(inputs.rglob("*.png"))
-    assert "--png FILE" in ran.stdout and json.loads((inputs / "b.json").read_text())["rows"]
+    assert {p: p.read_bytes() for p in (REPO / "docs").rglob("*.png")} == docs and not list(inputs.rglob("*.png"))
+    assert "--out DIR" in ran.stdout and json.loads((inputs / "b.json").read_text())["completion"]
 
 
 def test_every_verb_documents_its_options():

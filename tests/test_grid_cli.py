@@ -98,16 +98,36 @@ def test_scenario_on_a_map_is_relative_and_loads_elsewhere(tmp_path):
     assert proc.returncode == 0 and "targets completed  3/3" in proc.stdout
 
 
-def test_bench_planners_small_run_writes_table_json_and_chart(tmp_path):
-    out, png = tmp_path / "b.json", tmp_path / "b.png"
-    proc = afford(
-        "bench", "planners", "--experiments", "target_scale", "--patterns", "uniform", "corridor", "--seeds", "1",
-        "--grid", "12", "12", "--steps", "15", "--json", str(out), "--png", str(png), env=ENV,
-    )  # fmt: skip
+def test_bench_planners_quick_suite_writes_results_summary_figures_and_resumes(tmp_path):
+    """`--suite quick` end to end: a row per world, experiment, size, pattern, seed and
+    planner with its figures; means with confidence intervals; Figure 7's panels; the
+    gap to the proven optimum on the small instances (lns at it); a second call resumes
+    (nothing left to do) and a call with other settings in the same folder is refused."""
+    import csv
+
+    out = tmp_path / "bench"
+    proc = afford("bench", "planners", "--suite", "quick", "--out", str(out), "--no-progress", env=ENV)
     assert proc.returncode == 0, proc.stderr
-    data = json.loads(out.read_text())
-    assert len(data["rows"]) == 5 * 2 * 3  # configurations x patterns x planners
-    assert {r["planner"] for r in data["rows"]} == {"greedy", "affordance", "cbba"}
-    assert all(0.0 <= r["completion"] <= 1.0 for r in data["rows"])
-    assert "target_scale" in proc.stdout and "overall" in proc.stdout and "corridor" in proc.stdout
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    planners = {"greedy", "affordance", "cbba", "sga", "lns"}
+    table4 = [r for r in rows if r["experiment"] == "equal"]
+    assert len(table4) == 5 * 2 * 5  # sizes x patterns x planners, one seed
+    assert {r["planner"] for r in rows} == planners
+    for r in rows:
+        assert 0.0 <= float(r["completion"]) <= 1.0 and int(r["completed"]) <= int(r["total"])
+        assert float(r["throughput"]) == pytest.approx(int(r["completed"]) / int(r["steps"]))
+        assert (r["makespan"] != "") == (r["finished"] == "1")
+    assert all(int(r["messages"]) > 0 for r in rows if r["planner"] == "cbba")
+    small = [r for r in rows if r["experiment"] == "optimality"]
+    assert small and all(r["finished"] == "1" and r["gap_to"] == "optimum" and float(r["gap"]) >= -1e-9 for r in small)
+    assert all(float(r["gap"]) == 0.0 for r in small if r["planner"] == "lns")
+    summary = json.loads((out / "summary.json").read_text())
+    overall = summary["completion"]["small_scale"]["overall"]
+    assert set(overall) == planners and all(v["n"] == 10 and v["ci95"] is not None for v in overall.values())
+    assert summary["optimality"]["lns"]["mean"] == 0.0
+    assert (out / "fig7_small_scale.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "small instances" in proc.stdout and "overall" in proc.stdout
+    again = afford("bench", "planners", "--suite", "quick", "--out", str(out), "--no-progress", env=ENV)
+    assert again.returncode == 0 and list(csv.DictReader((out / "results.csv").open())) == rows
+    other = afford("bench", "planners", "--suite", "quick", "--seeds", "2", "--out", str(out), env=ENV)
+    assert other.returncode == 2 and "holds a run with other settings" in other.stderr

@@ -242,3 +242,65 @@ def test_mixed_team_planners_plan_only_for_their_robots():
     assert result.targets_completed == result.targets_total
     assert len(cb.last.paths) == 2  # two CBBA agents
     assert set(cb.routes(0)) == {0, 2}
+
+
+# --------------------------------------------------------------------------- lns
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_subset_dp_equals_brute_force(seed):
+    from policies.subset_dp import solve as dp_solve
+
+    inst = inst_of(small(seed, n=2 + seed % 3, m=4 + seed % 3))
+    value, routes = dp_solve(inst.d_rt, inst.d_tt, inst.eligible)
+    assert value == brute_force_makespan(inst) == makespan_of(inst, routes)
+    assert sorted(j for r in routes for j in r) == list(range(inst.m))
+    assert all(inst.eligible[i, j] for i, r in enumerate(routes) for j in r)
+
+
+@pytest.mark.parametrize("n, m, seed", [(5, 14, 0), (6, 15, 1), (10, 15, 2)])
+def test_lns_search_reaches_the_milp_optimum_and_is_deterministic(n, m, seed):
+    """Instances past the exact dynamic programme (the search proper): within the default
+    effort it finds the MILP's proven optimum, and the same inputs give the same routes."""
+    from policies.lns_search import search
+
+    inst = inst_of(generate_grid(("uniform", "clustered", "quadrant")[seed], n, m, 24, 24, obstacles=0.1, seed=seed))
+    optimum = solve_exact(inst, time_limit=60)
+    first = search(inst, 20000)
+    assert not first.exact and first.rounds > 0
+    assert optimum.optimal and first.makespan == optimum.makespan
+    assert makespan_of(inst, first.routes) == first.makespan
+    assert sorted(j for r in first.routes for j in r) == list(range(inst.m))
+    assert search(inst, 20000).routes == first.routes
+    assert search(inst, 2000).work < first.work  # the budget is work: less of it, less done
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_lns_runs_the_optimum_on_small_instances(seed):
+    """3-6 robots, 4-8 targets: the executed makespan is the exact optimum (each robot
+    walks its part of the team's plan; every robot plans the same)."""
+    scenario = small(seed, n=3 + seed % 4, m=4 + 2 * (seed % 3), pattern=("uniform", "clustered", "corridor")[seed % 3], size=(14, 12))
+    best = solve_exact(inst_of(scenario), time_limit=30)
+    assert best.optimal
+    lns = make_policy("lns")
+    lns.reset()
+    result, _ = rollout(scenario, lns.act)
+    assert result.targets_completed == result.targets_total
+    assert result.makespan == best.makespan
+
+
+def test_lns_predicts_teammates_of_other_policies():
+    """In a team with a greedy and an affordance robot, the lns robots tell from the moves
+    which policy each runs: a robot whose moves miss the plan six times in a row and fit
+    the affordance heuristic is predicted by it; a robot whose moves the plan takes in
+    (its heading counts each time the plan is made again) stays in the plan; the lns robots
+    are planners throughout, and every target is done."""
+    scenario = generate_grid("uniform", 5, 9, 20, 20, obstacles=0.1, seed=5, max_steps=200)
+    lns = make_policy("lns")
+    team = TeamPolicy([lns, make_policy("greedy"), lns, make_policy("affordance"), lns])
+    team.reset()
+    result, _ = rollout(scenario, team.act)
+    assert result.targets_completed == result.targets_total
+    beliefs = lns._envs[0].beliefs
+    assert beliefs[3][0] == "affordance" and beliefs[1][0] in ("plan", "greedy")
+    assert all(beliefs[r][0] == "plan" for r in (0, 2, 4))

@@ -41,10 +41,15 @@ def solve_team(tmp_path: Path, scenario: Path, team: Path, env) -> dict:
 def test_lockstep_grid_team_with_mixed_planners_equals_in_process(mode, tmp_path, ros_env):
     scenario = generate_grid("clustered", 5, 8, 14, 12, obstacles=0.12, seed=11, max_steps=60)
     save_grid(scenario, tmp_path / "grid.json")
-    robots = {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "affordance"}}
-    # single-process: CBBA over a range-limited graph with another discount (parameters
-    # from the team YAML reach the robot nodes)
+    # lns robots plan the whole team from their own views and predict the greedy and
+    # affordance robots; single-process: two of them (they agree without a word), and
+    # CBBA over a range-limited graph with another discount (parameters from the team
+    # YAML reach the robot nodes)
+    robots = {"robot_1": {"policy": "greedy"}, "robot_3": {"policy": "affordance"}, "robot_4": {"policy": "lns"}}
     default = {"policy": "cbba"} if mode == "processes" else {"policy": "cbba", "comm_range": 6.0, "lam": 0.9}
+    if mode == "single-process":
+        robots["robot_0"] = {"policy": "lns", "effort": 5000}
+        robots["robot_4"] = {"policy": "lns", "effort": 5000}
     team = write_team(tmp_path, "grid.json", robots, default=default)
     run_dir = tmp_path / "run"
     extra = ["--single-process"] if mode == "single-process" else []
@@ -52,7 +57,7 @@ def test_lockstep_grid_team_with_mixed_planners_equals_in_process(mode, tmp_path
     assert proc.returncode == 0, proc.stderr
     ros = json.loads((tmp_path / "team.json").read_text())
     ref = solve_team(tmp_path, tmp_path / "grid.json", team, ros_env)
-    assert ref["targets_completed"] == 8 and ref["messages"] > 0  # three CBBA robots did talk
+    assert ref["targets_completed"] == 8 and ref["messages"] > 0  # the CBBA robots did talk
     for key in ("visits", "steps", "makespan", "credit", "travel"):
         assert ros[key] == ref[key], key
     assert sum(ros["missed_deadlines"].values()) == 0

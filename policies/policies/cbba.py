@@ -250,8 +250,7 @@ class CBBAPolicy(PlanPolicy):
 
     def plan(self, inst: Instance) -> list[list[int]]:
         result = cbba(inst, self.score, self.bundle_limit, self.comm_range, self.warp)
-        self.stats.rounds += result.rounds
-        self.stats.messages += result.messages
+        self.stats.talk(getattr(self, "planning_env", 0), result.messages, result.rounds)
         self.stats.extra["converged"] = self.stats.extra.get("converged", True) and result.converged
         self.converged = result.converged
         self.last = result
@@ -407,5 +406,4 @@ class CBBAExchange(Exchange):
         owner = {int(tasks[j]): self.rows[int(w)] for j, w in enumerate(s.winners()) if w != NONE}
         every_visit = policy.replan_every_visit or not s.converged
         policy.adopt(self.view, 0, {ego_row: [int(tasks[j]) for j in s.agent.path]}, owner, every_visit)
-        policy.stats.rounds += s.rounds
-        policy.stats.messages += s.rounds * len(self.participants)
+        policy.stats.talk(0, s.rounds * len(self.participants), s.rounds)

@@ -90,8 +90,10 @@ class AffordanceHeuristic(GoalPolicy):
     def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:
         aff = team_affordance(view, self.rho, self.delta, self.euclidean, egos)
         if view_shares_positions(view):  # a target it would never complete is no goal
-            caps = view.capabilities if egos is None else take_rows(view.capabilities, egos.view(-1, 1))
-            aff = torch.where(can_complete(view, caps), aff, 0.0)
+            if egos is None:
+                aff = torch.where(can_complete(view, view.capabilities), aff, 0.0)
+            else:
+                aff = torch.where(can_complete(view, take_rows(view.capabilities, egos.view(-1, 1)))[:, 0], aff, 0.0)
         best = aff.argmax(dim=-1)  # first index on ties
         best_value = aff.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return torch.where(best_value > 0, best, -1)

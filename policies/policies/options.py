@@ -124,6 +124,9 @@ BUNDLE_LIMIT_OPTION = Option("bundle_limit", int, 0, "cbba/sga: most targets per
 COMM_RANGE_OPTION = Option("comm_range", float, 0.0, "cbba: neighbour range of the bids graph (0: complete)", check=non_negative)
 WARP_OPTION = Option("warp", bool, False, "cbba/sga: bid warping (bids never rise along a bundle)")
 TIME_LIMIT_OPTION = Option("time_limit", float, 10.0, "exact: seconds per MILP solve", check=positive)
+EFFORT_OPTION = Option(
+    "effort", int, 20000, "lns: search work per plan (route evaluations; counted, not timed, so teammates agree)", check=positive
+)
 
 # Each built-in policy's options, here rather than only on its class so that the registry
 # (and with it every CLI flag) knows them without importing the policy (torch, scipy).
@@ -131,4 +134,8 @@ AFFORDANCE_OPTIONS = (RHO_OPTION, DELTA_OPTION, EUCLIDEAN_OPTION)
 SGA_OPTIONS = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, WARP_OPTION)
 CBBA_OPTIONS = (SCORE_OPTION, LAM_OPTION, BUNDLE_LIMIT_OPTION, COMM_RANGE_OPTION, WARP_OPTION)
 EXACT_OPTIONS = (TIME_LIMIT_OPTION,)
+LATENCY_OPTION = Option(
+    "latency_weight", float, 0.5, "lns: weight of the mean arrival time beside the makespan (0: only on ties)", check=non_negative
+)
+LNS_OPTIONS = (EFFORT_OPTION, LATENCY_OPTION)
 MAPPO_OPTIONS = (CHECKPOINT_OPTION, SAMPLE_OPTION)

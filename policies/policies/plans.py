@@ -151,6 +151,14 @@ class PlanStats:
     messages: int = 0
     rounds: int = 0
     extra: dict = field(default_factory=dict)
+    per_env: dict = field(default_factory=dict)  # environment -> {"messages", "rounds"} (a batch's own)
+
+    def talk(self, env: int, messages: int, rounds: int) -> None:
+        self.messages += messages
+        self.rounds += rounds
+        mine = self.per_env.setdefault(env, {"messages": 0, "rounds": 0})
+        mine["messages"] += messages
+        mine["rounds"] += rounds
 
 
 class PlanPolicy(GoalPolicy):
@@ -222,6 +230,7 @@ class PlanPolicy(GoalPolicy):
         for env in range(b):
             if self._needs_plan(env, view, n_all):
                 inst = instance_of(view, env, self.members)
+                self.planning_env = env
                 start = time.perf_counter()
                 lists = self.plan(inst) if inst.m else [[] for _ in range(inst.n)]
                 self.stats.plan_time_s += time.perf_counter() - start

@@ -2,7 +2,7 @@
 --policy`, the robot node's `policy` parameter, `afford policy ROBOT NAME`), and how each
 is built.
 
-A name is a built-in policy (greedy, affordance, sga, cbba, exact, mappo) or a user's
+A name is a built-in policy (greedy, affordance, sga, cbba, exact, lns, mappo) or a user's
 class as `module:Class` (`my_pkg.my_module:MyPolicy`): the module is imported from the
 Python path (the current directory is on it), and the class must be a policies.Policy
 that lists its options (policies.options) and takes them as keyword arguments. Every
@@ -36,6 +36,7 @@ BUILTIN = {
     "sga": ("policies.sga", "SGAPolicy", opts.SGA_OPTIONS),
     "cbba": ("policies.cbba", "CBBAPolicy", opts.CBBA_OPTIONS),
     "exact": ("policies.exact", "ExactPolicy", opts.EXACT_OPTIONS),
+    "lns": ("policies.lns", "LNSPolicy", opts.LNS_OPTIONS),
     "mappo": ("policies.mappo_policy", "MappoPolicy", opts.MAPPO_OPTIONS),
 }
 POLICY_NAMES = tuple(BUILTIN)

@@ -202,6 +202,8 @@ class GridDynamics:
     def fields(self, cells) -> np.ndarray:
         """Distance fields [K, H * W] for cell indices [K] (cached)."""
         cells = np.asarray(cells, dtype=np.int64).ravel()
+        if len(cells) == 0:
+            return np.zeros((0, self.grid.height * self.grid.width), dtype=np.float32)
         missing = np.setdiff1d(np.unique(cells), np.fromiter(self._rows, dtype=np.int64, count=len(self._rows)))
         if len(missing):
             new = distance_fields(self.graph, missing)
@@ -213,8 +215,10 @@ class GridDynamics:
 
     def _lookup(self, goal_cells: torch.Tensor, at_cells: torch.Tensor) -> torch.Tensor:
         """d(goal_cells[b, m], at_cells[b, n]) as [B, N, M] float32."""
+        if goal_cells.numel() == 0:
+            return torch.zeros((*at_cells.shape, 0))
         self.fields(goal_cells.reshape(-1).numpy())
-        rows = torch.tensor([self._rows[int(c)] for c in goal_cells.reshape(-1).tolist()]).view(goal_cells.shape)
+        rows = torch.tensor([self._rows[int(c)] for c in goal_cells.reshape(-1).tolist()], dtype=torch.long).view(goal_cells.shape)
         table = torch.from_numpy(self._fields)
         return table[rows.unsqueeze(1), at_cells.unsqueeze(2)]  # [B, N, M]
 

@@ -151,8 +151,10 @@ def generate_grid(
     max_steps: int = DEFAULT_MAX_STEPS,
     bundle: bool = True,
     exclusive_cells: bool = False,
+    grid: GridMap | None = None,
 ) -> Scenario:
-    """One seeded grid scenario. With map_file the map's size replaces width/height."""
+    """One seeded grid scenario. With map_file the map's size replaces width/height; a
+    given `grid` (a benchmark's one map for many scenarios) replaces both."""
     if pattern not in PATTERNS:
         raise ScenarioError(f"unknown pattern {pattern!r}; patterns: {', '.join(PATTERNS)}")
     if n_robots < 1 or n_targets < 1:
@@ -160,7 +162,9 @@ def generate_grid(
     if max_steps < 1:
         raise ScenarioError(f"max_steps must be at least 1, got {max_steps}")
     rng = np.random.default_rng(int(seed))
-    if map_file is not None:
+    if grid is not None:
+        grid_obj: dict = {"width": grid.width, "height": grid.height, "obstacles": grid.obstacles()}
+    elif map_file is not None:
         grid = load_movingai(map_file)
         grid_obj: dict = {"map_file": str(Path(map_file).resolve())}
     else:

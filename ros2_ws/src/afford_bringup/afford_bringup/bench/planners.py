@@ -1,226 +1,234 @@
-"""`afford bench planners`: the paper's Table 4 experiments on the grid world.
+"""`afford bench planners`: the paper's Table 4 experiments on the grid world, as a suite.
 
-Four experiments (robots x targets):
-  agent_scale     15 x {5, 10, 15}
-  equal           N x N, N in {3, 5, 6, 10, 12}
-  generalization  10 x {5, 7, 10, 12, 15}   (the paper's text also calls it Proportional-Scale)
-  target_scale    5 x {5, 7, 10, 12, 15}
-x the five target patterns, each planner on the same seeded scenarios, batched per
-configuration. As in the paper the grids are large for the step budget, so the measure is
-throughput: the fraction of targets completed within max_steps (and the makespan of the
-episodes that finish). The default run is short (32 x 32, 10% obstacles, 2 seeds, 40 steps);
---full uses 64 x 64, 10 seeds and 100 steps.
-Prints a table, writes --json and, when asked (--png), a Figure-7-like bar chart.
+    afford bench planners --suite quick|paper|maps [--seeds K] [--out DIR]
+
+quick: one level, one experiment, two patterns, one seed, and the optimality experiment
+on two sizes (seconds; a test runs it). paper: Table 4's four experiments x five patterns
+x three congestion levels, the optimality experiment (3-6 robots x 4-8 targets against
+the MILP's proven optimum), for greedy, the affordance heuristic (path and straight-line
+distances), CBBA, SGA and lns. maps: Table 4 x five patterns on the standard maps
+(ros2_ws/maps). Every part can be narrowed or changed with its flag (--worlds,
+--experiments, --patterns, --planners).
+
+DIR gets results.csv (one row per world, experiment, size, pattern, seed and planner),
+summary.json (means with 95% confidence intervals) and fig7_WORLD.png, Figure 7's panels
+with the gap to the optimum. Tasks run on every core (--workers), each a configuration's
+seeds as one batch; rows are kept in DIR as tasks finish, so a run that stops resumes
+where it was (the same settings, the same DIR).
 """
 
 from __future__ import annotations
 
+import csv
+import json
+import os
 import tempfile
 import time
 from pathlib import Path
 
-EXPERIMENTS = {
-    "agent_scale": [(15, m) for m in (5, 10, 15)],
-    "equal": [(n, n) for n in (3, 5, 6, 10, 12)],
-    "generalization": [(10, m) for m in (5, 7, 10, 12, 15)],
-    "target_scale": [(5, m) for m in (5, 7, 10, 12, 15)],
-}
-DEFAULT_PLANNERS = ("greedy", "affordance", "cbba")
+from .planner_suite import EXPERIMENTS, LEVELS, MAPS, Task, parse_planner, reference, run_task, suite, tasks, world_of
+
+ROW_FIELDS = (
+    "world", "experiment", "robots", "targets", "pattern", "seed", "planner", "completed", "total", "completion",
+    "steps", "throughput", "finished", "makespan", "travel", "plan_ms_per_decision", "messages", "rounds",
+)  # fmt: skip
+RESULT_FIELDS = (*ROW_FIELDS, "gap", "gap_to")
+REF_FIELDS = ("world", "experiment", "robots", "targets", "pattern", "seed", "reference", "kind")
+_SCENARIO = ("world", "experiment", "robots", "targets", "pattern", "seed")
 
 
 def add_options(parser) -> None:
-    from afford_bringup.argtypes import count, fraction
+    from afford_bringup.argtypes import count
     from sim_node.choices import GRID_PATTERNS as PATTERNS
 
     g = parser
-    g.add_argument("--experiments", nargs="+", choices=sorted(EXPERIMENTS), help="default: all four")
+    g.add_argument("--suite", choices=["quick", "paper", "maps"], default="quick", help="what to run (default quick)")
+    g.add_argument("--seeds", type=count, help="scenarios per configuration (default: the suite's, 1 or 3)")
+    g.add_argument("--out", metavar="DIR", help="write results.csv, summary.json and the figures here (and resume from it)")
+    g.add_argument("--worlds", nargs="+", metavar="WORLD", help=f"levels ({', '.join(LEVELS)}) or maps ({', '.join(MAPS)})")
+    g.add_argument("--experiments", nargs="+", choices=sorted(EXPERIMENTS), help="default: the suite's")
     g.add_argument("--patterns", nargs="+", choices=PATTERNS, help="default: all five")
-    g.add_argument("--planners", nargs="+", help=f"default: {' '.join(DEFAULT_PLANNERS)} (also sga, exact, module:Class)")
-    g.add_argument("--seeds", type=count, help="scenarios per configuration (default 2; --full 10)")
-    g.add_argument("--grid", type=count, nargs=2, metavar=("W", "H"), help="grid size (default 32 32; --full 64 64)")
-    g.add_argument("--obstacle-fraction", type=fraction, default=0.1, help="random obstacles (default 0.1)")
-    g.add_argument("--steps", type=count, help="max_steps per episode (default 40; --full 100)")
-    g.add_argument("--full", action="store_true", help="the larger sizes: 64 x 64, 10 seeds, 100 steps")
-    g.add_argument("--png", metavar="PATH", help="also draw the Figure-7-like bar chart here")
+    g.add_argument(
+        "--planners", nargs="+", metavar="PLANNER",
+        help="default: the suite's; a name, module:Class, or name/option=value,... (affordance/euclidean=true)",
+    )  # fmt: skip
+    g.add_argument("--no-optimality", dest="optimality", action="store_false", default=None, help="skip the small instances")
+    g.add_argument("--workers", type=count, help="processes (default: every core)")
+    g.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
 
 
-def _settings(args) -> dict:
+def settings_of(args) -> dict:
     from sim_node.choices import GRID_PATTERNS as PATTERNS
-
-    full = bool(getattr(args, "full", False))
-    return {
-        "experiments": args.experiments or list(EXPERIMENTS),
-        "patterns": args.patterns or list(PATTERNS),
-        "planners": args.planners or list(DEFAULT_PLANNERS),
-        "seeds": args.seeds or (10 if full else 2),
-        "grid": list(args.grid or ((64, 64) if full else (32, 32))),
-        "obstacles": args.obstacle_fraction,
-        "steps": args.steps or (100 if full else 40),
-    }
-
-
-def measure(settings: dict, progress=print) -> dict:
-    """Every (experiment, configuration, pattern, planner): target rate over the seeds."""
-    import numpy as np
-
-    from policies.registry import check_policy_name, make_policy
-    from sim_node.episode import EpisodeResult, play
     from sim_node.errors import ConfigError
-    from sim_node.grid import to_movingai
-    from sim_node.grid_patterns import PATTERNS, generate_grid, random_obstacles
-    from sim_node.world import make_world
 
-    for name in settings["planners"]:
-        check_policy_name(name)
-    for p in settings["patterns"]:
-        if p not in PATTERNS:
-            raise ConfigError(f"--patterns: unknown pattern {p!r}; patterns: {', '.join(PATTERNS)}")
-    w, h = settings["grid"]
-    # One map for the whole run, so every configuration's seeds run as one batch.
-    grid = random_obstacles(w, h, settings["obstacles"], np.random.default_rng(12345))
-    with tempfile.TemporaryDirectory(prefix="afford_bench_") as folder:
-        tmp = Path(folder) / "bench.map"
-        tmp.write_text(to_movingai(grid))
-        scenarios = {
-            (n, m, pattern): [
-                generate_grid(pattern, n, m, map_file=tmp, seed=1000 * s + 7, max_steps=settings["steps"])
-                for s in range(settings["seeds"])
-            ]
-            for exp in settings["experiments"]
-            for n, m in EXPERIMENTS[exp]
-            for pattern in settings["patterns"]
-        }
-    rows = []
-    start = time.perf_counter()
-    total = sum(len(EXPERIMENTS[e]) for e in settings["experiments"]) * len(settings["patterns"])
-    done = 0
-    for exp in settings["experiments"]:
-        for n, m in EXPERIMENTS[exp]:
-            for pattern in settings["patterns"]:
-                batch = scenarios[(n, m, pattern)]
-                for name in settings["planners"]:
-                    policy = make_policy(name)
-                    policy.reset()
-                    world = make_world(batch)
-                    t0 = time.perf_counter()
-                    play(world, policy.act)
-                    wall = time.perf_counter() - t0
-                    results = [EpisodeResult.from_world(world, s, env=k) for k, s in enumerate(batch)]
-                    finished = [r.makespan for r in results if r.targets_completed == r.targets_total]
-                    rows.append(
-                        {
-                            "experiment": exp,
-                            "robots": n,
-                            "targets": m,
-                            "pattern": pattern,
-                            "planner": name,
-                            "completion": sum(r.targets_completed for r in results) / sum(r.targets_total for r in results),
-                            "finished_episodes": len(finished),
-                            "mean_makespan_finished": float(np.mean(finished)) if finished else None,
-                            "travel": float(world.travel.sum() / len(batch)),
-                            "wall_s": wall,
-                        }
-                    )
-                done += 1
-                progress(f"[{done}/{total}] {exp} {n}x{m} {pattern}: " + ", ".join(
-                    f"{r['planner']} {100 * r['completion']:.1f}%" for r in rows[-len(settings['planners']):]
-                ))  # fmt: skip
-    return {"settings": settings, "rows": rows, "wall_s": time.perf_counter() - start}
+    s = suite(args.suite)
+    for key in ("worlds", "experiments", "patterns", "planners", "seeds"):
+        value = getattr(args, key, None)
+        if value:
+            s[key] = list(value) if isinstance(value, list) else value
+    if getattr(args, "optimality", None) is False:
+        s["optimality"] = False
+    s["patterns"] = s["patterns"] or list(PATTERNS)
+    s["suite"] = args.suite
+    for p in s["planners"]:
+        parse_planner(p)
+    for w in s["worlds"]:
+        if w not in LEVELS:
+            try:
+                world_of(w)
+            except Exception as exc:
+                raise ConfigError(f"--worlds {w}: not a level ({', '.join(LEVELS)}) nor a map of ros2_ws/maps ({exc})") from None
+    return s
 
 
-def summary(data: dict) -> dict:
-    """Mean completion per (experiment, planner) and overall, plus the affordance gap."""
-    out: dict = {}
-    for r in data["rows"]:
-        for key in ((r["experiment"], r["planner"]), ("overall", r["planner"])):
-            out.setdefault(key, []).append(r["completion"])
-    return {f"{e}/{p}": sum(v) / len(v) for (e, p), v in out.items()}
+def _read(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
 
 
-def table(data: dict) -> str:
-    planners = data["settings"]["planners"]
-    means = summary(data)
-    lines = [f"{'experiment':<16}" + "".join(f"{p:>12}" for p in planners)]
-    for exp in data["settings"]["experiments"] + ["overall"]:
-        lines.append(f"{exp:<16}" + "".join(f"{100 * means[f'{exp}/{p}']:>11.1f}%" for p in planners))
-    by_pattern: dict = {}
-    for r in data["rows"]:
-        by_pattern.setdefault((r["pattern"], r["planner"]), []).append(r["completion"])
-    lines.append("")
-    lines.append(f"{'pattern':<16}" + "".join(f"{p:>12}" for p in planners))
-    for pattern in data["settings"]["patterns"]:
-        vals = [sum(by_pattern[(pattern, p)]) / len(by_pattern[(pattern, p)]) for p in planners]
-        lines.append(f"{pattern:<16}" + "".join(f"{100 * v:>11.1f}%" for v in vals))
-    return "\n".join(lines)
+def _append(path: Path, fields: tuple[str, ...], rows: list[dict]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerows(rows)
 
 
-def chart(data: dict, path: str | Path) -> None:
-    """Figure 7's layout: completion per configuration for each experiment, the overall
-    summary, and the affordance heuristic's gap to the other planners."""
-    import matplotlib
+def _prepare(folder: Path, settings: dict) -> None:
+    """A folder with this run's settings, or the same settings as a run it resumes."""
+    from sim_node.errors import ConfigError
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    folder.mkdir(parents=True, exist_ok=True)
+    if not os.access(folder, os.W_OK):
+        raise ConfigError(f"--out {folder}: not writable")
+    path = folder / "settings.json"
+    mine = {k: v for k, v in settings.items() if k != "workers"}
+    if path.exists():
+        try:
+            theirs = json.loads(path.read_text())
+        except ValueError:
+            theirs = None
+        if theirs != mine:
+            raise ConfigError(
+                f"--out {folder}: holds a run with other settings (its settings.json); resume it with the same"
+                " options, or give another folder"
+            )
+    else:
+        path.write_text(json.dumps(mine, indent=1) + "\n")
 
-    s = data["settings"]
-    planners = s["planners"]
-    exps = s["experiments"]
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8))
-    axes = axes.ravel()
-    colours = plt.cm.tab10(np.arange(len(planners)))
-    width = 0.8 / len(planners)
-    for ax, exp in zip(axes, exps):
-        configs = EXPERIMENTS[exp]
-        for k, p in enumerate(planners):
-            vals = [
-                np.mean([r["completion"] for r in data["rows"] if r["experiment"] == exp and (r["robots"], r["targets"]) == c and r["planner"] == p])
-                for c in configs
-            ]  # fmt: skip
-            ax.bar(np.arange(len(configs)) + k * width, 100 * np.array(vals), width, label=p, color=colours[k])
-        ax.set_xticks(np.arange(len(configs)) + 0.4 - width / 2, [f"{n}x{m}" for n, m in configs])
-        ax.set_title(exp.replace("_", " "))
-        ax.set_ylabel("targets completed (%)")
-        ax.set_ylim(0, 105)
-    means = summary(data)
-    ax = axes[4]
-    for k, p in enumerate(planners):
-        vals = [means[f"{e}/{p}"] for e in exps + ["overall"]]
-        ax.bar(np.arange(len(vals)) + k * width, 100 * np.array(vals), width, label=p, color=colours[k])
-    ax.set_xticks(np.arange(len(exps) + 1) + 0.4 - width / 2, [e.replace("_", "\n") for e in exps] + ["overall"])
-    ax.set_title("completion summary")
-    ax.set_ylim(0, 105)
-    ax = axes[5]
-    others = [p for p in planners if p != "affordance"]
-    if "affordance" in planners and others:
-        for k, p in enumerate(others):
-            vals = [100 * (means[f"{e}/affordance"] - means[f"{e}/{p}"]) for e in exps + ["overall"]]
-            ax.bar(np.arange(len(vals)) + k * 0.8 / len(others), vals, 0.8 / len(others), label=f"affordance - {p}")
-        ax.axhline(0, color="black", lw=0.8)
-        ax.set_xticks(np.arange(len(exps) + 1) + 0.4 - 0.4 / len(others), [e.replace("_", "\n") for e in exps] + ["overall"])
-        ax.set_ylabel("completion gap (points)")
-        ax.legend(fontsize=8)
-    ax.set_title("affordance heuristic vs baselines")
-    axes[4].legend(fontsize=8, loc="lower right")
-    w, h = s["grid"]
-    fig.suptitle(f"afford bench planners: {w}x{h} grid, {s['obstacles']:.0%} obstacles, {s['seeds']} seeds, {s['steps']} steps")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+
+def _work_order(t: Task) -> tuple:
+    big = LEVELS.get(t.world, (40, 0))[0]
+    return (-(t.robots * t.targets * big), t.planner == "lns", t.key)
+
+
+def _pool_run(jobs: list, workers: int, progress: bool, label: str, on_result) -> None:
+    """Run (function, args) jobs on `workers` processes, calling on_result(job, result)
+    as each finishes."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from afford_bringup.study.runner import _stop_now
+    from afford_bringup.worker_threads import one_omp_thread, one_torch_thread
+
+    if not jobs:
+        return
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="task", dynamic_ncols=True, desc=label)
+    context = multiprocessing.get_context("spawn")
+    with one_omp_thread(), ProcessPoolExecutor(workers, mp_context=context, initializer=one_torch_thread) as pool:
+        try:
+            pending = {pool.submit(fn, *a): (fn, a) for fn, a in jobs}
+            while pending:
+                done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+                for future in done:
+                    job = pending.pop(future)
+                    on_result(job, future.result())
+                    if bar is not None:
+                        bar.update(1)
+        except BaseException:
+            _stop_now(pool)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+
+
+def measure(settings: dict, folder: Path, workers: int, progress: bool = True) -> list[dict]:
+    """Every task not yet in folder/rows.csv, then the references the rows need; returns
+    the rows joined with their gap to the optimum (or to the MILP's bound)."""
+    rows_path, refs_path = folder / "rows.csv", folder / "optima.csv"
+    done = {(r["world"], r["experiment"], int(r["robots"]), int(r["targets"]), r["pattern"], r["planner"]) for r in _read(rows_path)}
+    todo = sorted((t for t in tasks(settings) if t.key not in done), key=_work_order)
+    _pool_run(
+        [(run_task, (t, settings["seeds"])) for t in todo], workers, progress, "planner tasks",
+        lambda job, rows: _append(rows_path, ROW_FIELDS, rows),
+    )  # fmt: skip
+    rows = _read(rows_path)
+    have = {tuple(r[k] for k in _SCENARIO) for r in _read(refs_path)}
+    wanted = {}
+    for r in rows:  # the optimality experiment's scenarios, and every finished episode's
+        key = tuple(r[k] for k in _SCENARIO)
+        if key not in have and (r["experiment"] == "optimality" or r["finished"] == "1"):
+            wanted[key] = key
+    jobs = [
+        (reference, (w, e, int(n), int(m), p, int(s)))
+        for w, e, n, m, p, s in sorted(wanted, key=lambda k: (-int(k[3]), k))
+    ]  # fmt: skip
+    _pool_run(jobs, workers, progress, "optima", lambda job, ref: _append(refs_path, REF_FIELDS, [ref]))
+    refs = {tuple(r[k] for k in _SCENARIO): r for r in _read(refs_path)}
+    out = []
+    for r in rows:
+        ref = refs.get(tuple(r[k] for k in _SCENARIO))
+        r = dict(r)
+        r["gap"] = r["gap_to"] = ""
+        if ref is not None and r["finished"] == "1" and float(ref["reference"]) > 0:
+            r["gap"] = float(r["makespan"]) / float(ref["reference"]) - 1.0
+            r["gap_to"] = ref["kind"]
+        elif ref is not None and r["finished"] == "1":
+            r["gap"], r["gap_to"] = 0.0, ref["kind"]
+        out.append(r)
+    return out
 
 
 def run(args) -> dict:
-    from afford_bringup.report import check_out
+    from . import planner_report
 
-    check_out(args.png, "--png")
-    settings = _settings(args)
-    data = measure(settings)
-    print(table(data))
-    if args.png:
-        chart(data, args.png)
-        print(f"chart {args.png}")
+    settings = settings_of(args)
+    workers = args.workers or os.cpu_count() or 1
+    keep = args.out is not None
+    scratch = None
+    if keep:
+        folder = Path(args.out)
     else:
-        print("(--png FILE draws the Figure-7-like chart)")
-    print(f"{data['wall_s']:.0f} s")
-    data["summary"] = summary(data)
+        scratch = tempfile.TemporaryDirectory(prefix="afford_bench_planners_")
+        folder = Path(scratch.name)
+    _prepare(folder, settings)
+    start = time.perf_counter()
+    try:
+        rows = measure(settings, folder, workers, progress=not args.no_progress)
+        data = planner_report.summary(rows, settings)
+        data["wall_s_this_call"] = round(time.perf_counter() - start, 1)
+        data["workers"] = workers
+        print(planner_report.tables(data))
+        if keep:
+            with (folder / "results.csv").open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=RESULT_FIELDS, extrasaction="ignore")
+                w.writeheader()
+                w.writerows(rows)
+            (folder / "summary.json").write_text(json.dumps(data, indent=1) + "\n")
+            pictures = planner_report.charts(data, rows, folder)
+            print(f"{folder}: results.csv, summary.json, " + ", ".join(p.name for p in pictures))
+        else:
+            print("(--out DIR keeps results.csv, summary.json and the figures, and resumes a stopped run)")
+        print(f"{data['wall_s_this_call']:.0f} s on {workers} worker{'s' if workers != 1 else ''}")
+    finally:
+        if scratch is not None:
+            scratch.cleanup()
     return data
