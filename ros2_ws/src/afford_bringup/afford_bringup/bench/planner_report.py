@@ -74,6 +74,11 @@ def summary(rows: list[dict], settings: dict) -> dict:
     return out
 
 
+def short(label: str) -> str:
+    """A planner label for a table's column (affordance/euclidean=true: affordance-eucl)."""
+    return label.replace("/euclidean=true", "-eucl")
+
+
 def _pct(x) -> str:
     return "   -  " if x is None else f"{100 * x:5.1f}%"
 
@@ -81,19 +86,19 @@ def _pct(x) -> str:
 def tables(data: dict) -> str:
     s = data["settings"]
     planners = s["planners"]
-    width = max(12, max(len(p) for p in planners) + 2)
+    width = max(12, max(len(short(p)) for p in planners) + 2)
     lines = []
     for world in s["worlds"]:
         comp = data["completion"].get(world)
         if not comp:
             continue
         lines.append(f"{world}: target completion within the step budget (mean over seeds and sizes)")
-        lines.append(f"{'experiment':<16}" + "".join(f"{p:>{width}}" for p in planners))
+        lines.append(f"{'experiment':<16}" + "".join(f"{short(p):>{width}}" for p in planners))
         for exp in [e for e in s["experiments"] if e in comp] + ["overall"]:
             cells = [comp[exp].get(p, {}).get("mean") for p in planners]
             lines.append(f"{exp:<16}" + "".join(f"{_pct(c):>{width}}" for c in cells))
         by_pattern = data["completion_by_pattern"].get(world, {})
-        lines.append(f"{'pattern':<16}" + "".join(f"{p:>{width}}" for p in planners))
+        lines.append(f"{'pattern':<16}" + "".join(f"{short(p):>{width}}" for p in planners))
         for pattern in s["patterns"]:
             cells = [by_pattern.get(pattern, {}).get(p, {}).get("mean") for p in planners]
             lines.append(f"{pattern:<16}" + "".join(f"{_pct(c):>{width}}" for c in cells))
@@ -107,7 +112,7 @@ def tables(data: dict) -> str:
                 continue
             ci = "" if o["ci95"] is None else f"+-{100 * o['ci95']:.1f}"
             lines.append(
-                f"{p:<{width}}{100 * o['mean']:>9.2f}%{ci:>10}{100 * o['max']:>7.1f}%{100 * o['at_optimum']:>11.0f}%"
+                f"{short(p):<{width}}{100 * o['mean']:>9.2f}%{ci:>10}{100 * o['max']:>7.1f}%{100 * o['at_optimum']:>11.0f}%"
                 f"{o['plan_ms_per_decision']:>13.3f}"
             )
     return "\n".join(lines).rstrip()
@@ -154,7 +159,7 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
                 for n, m in configs:
                     v = [float(r["completion"]) for r in mine if r["experiment"] == exp and r["planner"] == p and _size(r) == (n, m)]
                     vals.append(100 * sum(v) / len(v) if v else np.nan)
-                ax.bar(np.arange(len(configs)) + k * width, vals, width, label=p, color=colours[k])
+                ax.bar(np.arange(len(configs)) + k * width, vals, width, label=short(p), color=colours[k])
             ax.set_xticks(np.arange(len(configs)) + 0.4 - width / 2, [f"{n}x{m}" for n, m in configs])
             ax.set_title(exp.replace("_", " "))
             ax.set_ylabel("targets completed (%)")
@@ -166,7 +171,7 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             means = [comp[g].get(p, {}) for g in groups]
             ax.bar(
                 np.arange(len(groups)) + k * width, [100 * (c.get("mean") or np.nan) for c in means], width,
-                yerr=[100 * (c.get("ci95") or 0.0) for c in means], label=p, color=colours[k], capsize=2,
+                yerr=[100 * (c.get("ci95") or 0.0) for c in means], label=short(p), color=colours[k], capsize=2,
             )  # fmt: skip
         ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, [g.replace("_", "\n") for g in groups])
         ax.set_title("completion summary (95% CI)")
@@ -178,7 +183,8 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             ax = axes[k0 + 1 + slot]
             for k, b in enumerate(others):
                 vals = [100 * ((comp[g].get(a, {}).get("mean") or np.nan) - (comp[g].get(b, {}).get("mean") or np.nan)) for g in groups]
-                ax.bar(np.arange(len(groups)) + k * 0.8 / len(others), vals, 0.8 / len(others), label=f"{a} - {b}", color=colours[planners.index(b)])
+                step = 0.8 / len(others)
+                ax.bar(np.arange(len(groups)) + k * step, vals, step, label=f"{a} - {short(b)}", color=colours[planners.index(b)])
             ax.axhline(0, color="black", lw=0.8)
             ax.set_xticks(np.arange(len(groups)) + 0.4 - 0.4 / len(others), [g.replace("_", "\n") for g in groups])
             ax.set_ylabel("completion gap (points)")
@@ -192,7 +198,7 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
                 np.arange(len(present)), [100 * x["mean"] for x in o], 0.6, yerr=[100 * (x["ci95"] or 0.0) for x in o],
                 color=[colours[planners.index(p)] for p in present], capsize=3,
             )  # fmt: skip
-            ax.set_xticks(np.arange(len(present)), [p.replace("/", "\n") for p in present], fontsize=7)
+            ax.set_xticks(np.arange(len(present)), [short(p) for p in present], fontsize=7, rotation=20)
             ax.set_ylabel("makespan over the optimum (%)")
             sizes = s.get("optimality_sizes") or OPTIMALITY
             ax.set_title(f"gap to the optimum ({len(sizes)} sizes, {min(n for n, _ in sizes)}-{max(n for n, _ in sizes)} robots)")
