@@ -50,12 +50,20 @@ def summary(rows: list[dict], settings: dict) -> dict:
     world; the optimality experiment per planner (gap, share at the optimum)."""
     table4 = [r for r in rows if r["experiment"] != "optimality"]
     out: dict = {"settings": settings}
-    for field in ("completion", "throughput", "makespan", "travel", "plan_ms_per_decision", "gap"):
+    for field in ("completion", "throughput", "makespan", "travel", "plan_ms_per_decision", "plan_ms_peak", "gap"):
         out[field] = _ci_tree(_group(table4, ("world", "experiment", "planner"), field))
         overall = _ci_tree(_group(table4, ("world", "planner"), field))
         for world, by_planner in overall.items():
             out[field].setdefault(world, {})["overall"] = by_planner
     out["completion_by_pattern"] = _ci_tree(_group(table4, ("world", "pattern", "planner"), "completion"))
+    out["timing"] = {
+        p: {
+            "ms_per_decision": sum(float(r["plan_ms_per_decision"]) for r in mine) / len(mine),
+            "peak_ms": max(float(r.get("plan_ms_peak") or 0.0) for r in mine),
+        }
+        for p in settings["planners"]
+        if (mine := [r for r in rows if r["planner"] == p])
+    }
     talk = [r for r in table4 if r.get("messages") not in ("", None)]
     if talk:
         out["messages"] = _ci_tree(_group(talk, ("world", "planner"), "messages"))
@@ -102,6 +110,14 @@ def tables(data: dict) -> str:
         for pattern in s["patterns"]:
             cells = [by_pattern.get(pattern, {}).get(p, {}).get("mean") for p in planners]
             lines.append(f"{pattern:<16}" + "".join(f"{_pct(c):>{width}}" for c in cells))
+        lines.append("")
+    if data.get("timing"):
+        lines.append("planning time: mean per decision (robot-tick), and the longest tick per environment")
+        lines.append(f"{'planner':<{width}}{'ms/decision':>13}{'peak ms':>10}")
+        for p in planners:
+            t = data["timing"].get(p)
+            if t is not None:
+                lines.append(f"{short(p):<{width}}{t['ms_per_decision']:>13.3f}{t['peak_ms']:>10.1f}")
         lines.append("")
     if "optimality" in data:
         lines.append("small instances: executed makespan against the proven optimum")

@@ -184,12 +184,14 @@ def run_task(task: Task, seeds: int) -> list[dict]:
     policy = make_policy(name, values)
     policy.reset()
     world = make_world(batch)
-    spent = [0.0]
+    spent = [0.0, 0.0]  # total, the longest tick's per environment still playing
 
     def act(view):
         start = time.perf_counter()
         out = policy.act(view)
-        spent[0] += time.perf_counter() - start
+        took = time.perf_counter() - start
+        spent[0] += took
+        spent[1] = max(spent[1], took / max(1, int((~world.done).sum())))
         return out
 
     play(world, act)
@@ -207,6 +209,7 @@ def run_task(task: Task, seeds: int) -> list[dict]:
             "steps": r.steps, "throughput": r.targets_completed / max(1, r.steps),
             "finished": int(finished), "makespan": r.makespan if finished else "",
             "travel": r.travel, "plan_ms_per_decision": 1000.0 * spent[0] / decisions,
+            "plan_ms_peak": 1000.0 * spent[1],
         }  # fmt: skip
         per_env = getattr(stats, "per_env", None) if stats is not None else None
         if per_env is not None and name == "cbba":

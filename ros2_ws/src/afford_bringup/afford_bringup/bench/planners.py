@@ -30,7 +30,7 @@ from .planner_suite import EXPERIMENTS, LEVELS, MAPS, Task, parse_planner, refer
 
 ROW_FIELDS = (
     "world", "experiment", "robots", "targets", "pattern", "seed", "planner", "completed", "total", "completion",
-    "steps", "throughput", "finished", "makespan", "travel", "plan_ms_per_decision", "messages", "rounds",
+    "steps", "throughput", "finished", "makespan", "travel", "plan_ms_per_decision", "plan_ms_peak", "messages", "rounds",
 )  # fmt: skip
 RESULT_FIELDS = (*ROW_FIELDS, "gap", "gap_to")
 REF_FIELDS = ("world", "experiment", "robots", "targets", "pattern", "seed", "reference", "kind")
