@@ -39,7 +39,7 @@ from .base import take_rows
 from .heuristics import AffordanceHeuristic, GoalPolicy, Greedy
 from .lns_search import search
 from .options import LNS_OPTIONS
-from .plans import PlanStats, instance_of
+from .plans import Instance, PlanStats, instance_of
 from .travel_time import leg_times, ticks_to_reach_all
 
 PLAN = "plan"
@@ -115,7 +115,6 @@ class LNSPolicy(GoalPolicy):
                         beliefs.append(PLAN)
                         state.misses[r], state.fits[r] = 0, {}
             if replan:
-                self._current = state
                 self._plan(state, one, pinned)
             for r, route in state.routes.items():
                 goal[env, r] = next((j for j in route if not visited[j]), -1)
@@ -247,7 +246,7 @@ class LNSPolicy(GoalPolicy):
         left_to_others: set[int] = set()
         routes: dict[int, list[int]] = {}
         for _ in range(ROUNDS if (others and self.predict) else 1):
-            routes = self._routes(view, planners, left_to_others, penalty)
+            routes = self._routes(state, view, planners, left_to_others, penalty)
             if not (others and self.predict):
                 break
             taken = _simulate(view, state, routes, others)
@@ -258,12 +257,12 @@ class LNSPolicy(GoalPolicy):
         self.stats.plans += 1
         self.stats.plan_time_s += time.perf_counter() - start
 
-    def _routes(self, view: TeamView, planners: list[int], skip: set[int], penalty) -> dict[int, list[int]]:
+    def _routes(self, state: _Env, view: TeamView, planners: list[int], skip: set[int], penalty) -> dict[int, list[int]]:
         if not planners or bool(view.visited.all()):
             return {r: [] for r in planners}
         inst = instance_of(view, 0, planners)
         if view.dynamics.name != "grid":
-            inst = self._timed(inst, view)
+            inst = _timed(state, inst, view)
         keep = np.array([int(t) not in skip for t in inst.tasks], dtype=bool)
         if not keep.all():
             inst = _drop_tasks(inst, keep)
@@ -271,23 +270,6 @@ class LNSPolicy(GoalPolicy):
         result = search(inst, self.effort, self.latency_weight, first_penalty=first)
         self.stats.extra["work"] = self.stats.extra.get("work", 0) + result.work
         return {int(inst.robots[k]): [int(inst.tasks[t]) for t in r] for k, r in enumerate(result.routes)}
-
-    def _timed(self, inst, view: TeamView):
-        """The instance with travel times in ticks (travel_time) for distances: a
-        continuous robot's time depends on its speed and its turns, not on length alone."""
-        from .plans import Instance
-
-        state = self._current
-        rows = torch.as_tensor(inst.robots, dtype=torch.long)
-        pos = view.positions[0, rows]
-        prev = pos if state.view is None else state.view.positions[0, rows]
-        targets = view.target_positions[0]
-        if state.between is None:  # the targets stay where they are for the episode
-            state.between = leg_times(view.dynamics, targets[:0], targets[:0], targets)[1].double().numpy()
-        t_start = ticks_to_reach_all(view.dynamics, pos, (pos - prev) / DT, targets[torch.as_tensor(inst.tasks)])
-        d_rt = t_start.double().numpy()
-        d_tt = state.between[np.ix_(inst.tasks, inst.tasks)]
-        return Instance(inst.robots, inst.tasks, d_rt, d_tt, inst.eligible & np.isfinite(d_rt), inst.positions)
 
     def _heading_penalty(self, state: _Env, view: TeamView, planners: list[int]) -> np.ndarray | None:
         """[N, M]: HEADING_PENALTY for a first target that a robot was not heading for
@@ -309,9 +291,22 @@ class LNSPolicy(GoalPolicy):
         return pen.double().numpy()
 
 
-def _drop_tasks(inst, keep: np.ndarray):
-    from .plans import Instance
+def _timed(state: _Env, inst: Instance, view: TeamView) -> Instance:
+    """The instance with travel times in ticks (travel_time) for distances: a continuous
+    robot's time depends on its speed and its turns, not on length alone."""
+    rows = torch.as_tensor(inst.robots, dtype=torch.long)
+    pos = view.positions[0, rows]
+    prev = pos if state.view is None else state.view.positions[0, rows]
+    targets = view.target_positions[0]
+    if state.between is None:  # the targets stay where they are for the episode
+        state.between = leg_times(view.dynamics, targets[:0], targets[:0], targets)[1].double().numpy()
+    t_start = ticks_to_reach_all(view.dynamics, pos, (pos - prev) / DT, targets[torch.as_tensor(inst.tasks)])
+    d_rt = t_start.double().numpy()
+    d_tt = state.between[np.ix_(inst.tasks, inst.tasks)]
+    return Instance(inst.robots, inst.tasks, d_rt, d_tt, inst.eligible & np.isfinite(d_rt), inst.positions)
 
+
+def _drop_tasks(inst: Instance, keep: np.ndarray) -> Instance:
     return Instance(inst.robots, inst.tasks[keep], inst.d_rt[:, keep], inst.d_tt[np.ix_(keep, keep)], inst.eligible[:, keep], inst.positions)
 
 
@@ -325,42 +320,31 @@ def _simulate(view: TeamView, state: _Env, routes: dict[int, list[int]], others:
         world.velocities = (view.positions - state.view.positions) / DT
         world.prev_positions = state.view.positions.clone()
     models = {name: _model(name) for name in set(others.values())}
-    follow = _Follower(routes)
     n = view.capabilities.shape[1]
-    horizon = 4 * int(view.target_positions.shape[1] + 10) * (10 if view.dynamics.name != "grid" else 1)
-    if view.dynamics.name == "grid":
+    m = view.target_positions.shape[1]
+    if view.dynamics.name == "grid":  # every target reached along a path no longer than the grid's perimeter
         g = view.dynamics.grid
-        horizon = 2 * (g.width + g.height) + 4 * view.target_positions.shape[1]
+        horizon = 2 * (g.width + g.height) + 4 * m
+    else:  # legs of at most the arena's diagonal, 15 ticks at full speed
+        horizon = 30 * (m + 1)
     quiet = 0
     for _ in range(horizon):
         v = world.view()
         actions = torch.zeros((1, n), dtype=torch.long)
-        goals = follow.goals(v, n)
         if routes:
-            act = v.dynamics.steer(v.positions, v.prev_positions, *GoalPolicy._goal_positions(v, goals))
+            visited = v.visited[0].tolist()
+            goals = torch.full((1, n), -1, dtype=torch.long)
+            for r, route in routes.items():
+                goals[0, r] = next((j for j in route if not visited[j]), -1)
             rows = list(routes)
-            actions[0, rows] = act[0, rows]
+            actions[0, rows] = v.dynamics.steer(v.positions, v.prev_positions, *GoalPolicy._goal_positions(v, goals))[0, rows]
         for name, model in models.items():
-            rows = [r for r, m in others.items() if m == name]
+            rows = [r for r, h in others.items() if h == name]
             actions[0, rows] = model.act(v)[0, rows]
         world.step(actions)
-        if bool(world.done.all()):
-            break
         quiet = quiet + 1 if not bool(actions.any()) else 0
-        if quiet >= 2:
+        if bool(world.done.all()) or quiet >= 2:
             break
     by = world.visited_by[0].tolist()
     already = view.visited[0].tolist()
     return {j for j, r in enumerate(by) if r in others and not already[j]}
-
-
-class _Follower:
-    def __init__(self, routes: dict[int, list[int]]):
-        self.routes = routes
-
-    def goals(self, view: TeamView, n: int) -> torch.Tensor:
-        goal = torch.full((1, n), -1, dtype=torch.long)
-        visited = view.visited[0].tolist()
-        for r, route in self.routes.items():
-            goal[0, r] = next((j for j in route if not visited[j]), -1)
-        return goal
