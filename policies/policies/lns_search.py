@@ -1,9 +1,9 @@
 """The anytime search of the lns planner: the whole team's routes from one instance, the
 same on every robot that has the same inputs.
 
-1. Small instances (subset_dp.work within EXACT_WORK) are solved exactly by dynamic
-   programming over task subsets; the local search then orders equal-makespan plans by
-   arrival times.
+1. Instances whose exact solve fits the budget (subset_dp.work / DP_UNITS <= effort) are
+   solved exactly by dynamic programming over task subsets; the local search then orders
+   equal-makespan plans by arrival times.
 2. Otherwise two constructions, regret insertion from empty routes and SGA (marginal path
    time), each improved by the local search of routes.py; the better one starts a large
    neighbourhood search: a few tasks removed (at random, a task and its nearest ones, or
@@ -29,11 +29,11 @@ from .plans import Instance, PathScore
 from .routes import Problem, Solution, Work, less, local_search, repair
 from .sga import sga
 
-EXACT_WORK = 1_500_000  # subset_dp table entries for a whole instance (about 30 ms here)
-DP_UNITS = 50  # subset_dp entries per unit of work (numpy: about 50 times a route evaluation's speed)
+DP_UNITS = 150  # subset_dp table entries per unit of work (numpy: 150 of them take a route evaluation's time)
 SUB_TASKS = 10
 SUB_ROBOTS = 4
 SEED = 20240611
+ACCEPT = 0.01  # record-to-record travel: a candidate within this share of the best is kept
 
 
 @dataclass
@@ -63,7 +63,7 @@ def search(
     useful = [i for i in range(n) if inst.eligible[i].any()]
     if not useful:  # nothing this team can complete
         return SearchResult([[] for _ in range(n)], (0.0, 0.0), 0.0, 0, False, 0)
-    if m <= subset_dp.MAX_TASKS and subset_dp.work(len(useful), m) <= EXACT_WORK:
+    if m <= subset_dp.MAX_TASKS and subset_dp.work(len(useful), m) <= effort * DP_UNITS:
         sub = _sub_instance(inst, useful, list(range(m)))
         value, sub_routes = _exact(problem, sub, None if first_penalty is None else first_penalty[useful])
         work.spend(subset_dp.work(len(useful), m) // DP_UNITS)
@@ -100,7 +100,7 @@ def search(
         if less(cost, best.cost()):
             best = cand.copy()
             current = cand
-        elif less(cost, current.cost()) or cost[0] <= best.cost()[0] * 1.01:
+        elif less(cost, current.cost()) or cost[0] <= best.cost()[0] * (1 + ACCEPT):
             current = cand
     return SearchResult(best.routes, best.cost(), best.makespan, work.used, False, rounds)
 
