@@ -4,6 +4,7 @@ to SGA where diminishing marginal gain holds, CBBA's Table 1 rules, plans execut
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -304,3 +305,19 @@ def test_lns_predicts_teammates_of_other_policies():
     beliefs = lns._envs[0].beliefs
     assert beliefs[3][0] == "affordance" and beliefs[1][0] in ("plan", "greedy")
     assert all(beliefs[r][0] == "plan" for r in (0, 2, 4))
+
+
+def test_lns_robots_that_see_differently_lose_no_target():
+    """Each robot on its own view (as robot nodes): teammates' poses a tick late 30% of the
+    time, or one robot unseen by the others for its first five ticks. Every target is still
+    done, at a few steps' cost at most; with shared views the plans never differ."""
+    from policies.disagreement import play_apart
+
+    scenario = generate_grid("clustered", 5, 8, 16, 16, obstacles=0.1, seed=3, max_steps=200)
+    lns = functools.partial(make_policy, "lns")
+    shared = play_apart(scenario, lns)
+    assert shared.differ == 0 and shared.result.targets_completed == 8
+    for kw in ({"stale": 0.3, "seed": 1}, {"hidden": 2, "hidden_ticks": 5}):
+        apart = play_apart(scenario, lns, **kw)
+        assert apart.result.targets_completed == 8, kw
+        assert apart.result.makespan <= shared.result.makespan + 5, kw
