@@ -169,7 +169,7 @@ def add_verbs(verbs) -> None:
     p.add_argument("scenario", help="scenario JSON file")
     p.add_argument(
         "--planner", default="affordance",
-        help="policy for every robot: greedy, affordance, cbba, sga, exact, mappo, or module:Class (default affordance)",
+        help="policy for every robot: greedy, affordance, cbba, sga, exact, lns, mappo, or module:Class (default affordance)",
     )  # fmt: skip
     p.add_argument("--team", metavar="CONFIG", help="take each robot's policy from a team config instead")
     p.add_argument("--json", metavar="PATH", help="write the result JSON here")
