@@ -102,8 +102,6 @@ def _prepare(folder: Path, settings: dict) -> None:
     from sim_node.errors import ConfigError
 
     folder.mkdir(parents=True, exist_ok=True)
-    if not os.access(folder, os.W_OK):
-        raise ConfigError(f"--out {folder}: not writable")
     path = folder / "settings.json"
     mine = {k: v for k, v in settings.items() if k != "workers"}
     if path.exists():
@@ -198,8 +196,11 @@ def measure(settings: dict, folder: Path, workers: int, progress: bool = True) -
 
 
 def run(args) -> dict:
+    from afford_bringup.report import check_out_dir
+
     from . import planner_report
 
+    check_out_dir(args.out, "--out")
     settings = settings_of(args)
     workers = args.workers or os.cpu_count() or 1
     keep = args.out is not None
