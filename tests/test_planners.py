@@ -321,3 +321,17 @@ def test_lns_robots_that_see_differently_lose_no_target():
         apart = play_apart(scenario, lns, **kw)
         assert apart.result.targets_completed == 8, kw
         assert apart.result.makespan <= shared.result.makespan + 5, kw
+
+
+def test_lns_covers_the_targets_of_a_teammate_lost_on_the_way():
+    """A robot that stops and leaves every view at tick 3 (the strong one here): the others
+    plan again without it (the team changed) and do every target they can complete,
+    though some targets are then nobody's."""
+    from policies.disagreement import play_apart
+
+    scenario = generate_grid("uniform", 4, 8, 16, 16, obstacles=0.1, seed=6, max_steps=200)
+    run = play_apart(scenario, functools.partial(make_policy, "lns"), lost=1, lost_at=3)
+    before = {j for t, j, r in run.result.visits if r == 1}
+    inst = instance_of(make_world([scenario]).view(), 0, [0, 2, 3])
+    theirs = {int(j) for j in np.nonzero(inst.eligible.any(0))[0]} - before
+    assert theirs and {j for _, j, r in run.result.visits if r != 1} == theirs

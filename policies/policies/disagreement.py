@@ -6,7 +6,8 @@ be off in the two ways a ROS team's are:
 - stale: each teammate's pose in a robot's view is the one of the tick before, with
   probability `stale` per robot, teammate and tick (a pose message that came late);
 - hidden: robot `hidden` is missing from the others' views for its first `hidden_ticks`
-  ticks (a teammate that one robot sees and the others do not yet: discovery).
+  ticks (a teammate that one robot sees and the others do not yet: discovery);
+- lost: robot `lost` stops at tick `lost_at` and leaves every view (a robot that died).
 A robot's own pose is always its true one, and teammates' velocities are not in its view
 (previous positions equal current ones, as a robot node builds them). The result counts
 the ticks at which the planners' plans differ (each robot's routes for every robot, where
@@ -55,9 +56,13 @@ def _view_of(world, robot: int, rng: np.random.Generator, stale: float, prev: to
     return view, rows.index(robot), shown
 
 
-def play_apart(scenario, make, stale: float = 0.0, hidden: int | None = None, hidden_ticks: int = 0, seed: int = 0) -> Disagreement:
+def play_apart(
+    scenario, make, stale: float = 0.0, hidden: int | None = None, hidden_ticks: int = 0, seed: int = 0,
+    lost: int | None = None, lost_at: int = 0,
+) -> Disagreement:  # fmt: skip
     """One episode of `scenario` where robot i acts by its own policy make() on its own
-    view (see the module's docstring)."""
+    view (see the module's docstring); robot `lost` stops at tick `lost_at` and is gone
+    from every view from then on (a teammate lost)."""
     world = make_world([scenario])
     n = world.positions.shape[1]
     policies = [make() for _ in range(n)]
@@ -69,13 +74,17 @@ def play_apart(scenario, make, stale: float = 0.0, hidden: int | None = None, hi
     while not bool(world.done[0]):
         t = int(world.t[0])
         hide = {hidden} if hidden is not None and t < hidden_ticks else set()
+        gone = {lost} if lost is not None and t >= lost_at else set()
         actions = torch.zeros((1, n), dtype=torch.long)
         plans = []
         for r in range(n):
-            view, ego, shown = _view_of(world, r, rng, stale, prev, hide - {r})
+            if r in gone:
+                plans.append(None)
+                continue
+            view, ego, shown = _view_of(world, r, rng, stale, prev, (hide | gone) - {r})
             shown_total += shown
             actions[0, r] = int(policies[r].act(view, torch.tensor([ego]))[0])  # as a robot node asks
-            plans.append(_plan_of(policies[r], view, r, hide - {r}))
+            plans.append(_plan_of(policies[r], view, r, (hide | gone) - {r}))
         known = [p for p in plans if p is not None]
         if len(known) > 1 and any(p != known[0] for p in known[1:]):
             differ += 1
@@ -106,6 +115,7 @@ CONDITIONS = {
     "stale 30%": {"stale": 0.3},
     "one robot unseen for 5 ticks": {"hidden": 0, "hidden_ticks": 5},
     "stale 10% + unseen": {"stale": 0.1, "hidden": 0, "hidden_ticks": 5},
+    "one robot lost at tick 5": {"lost": 0, "lost_at": 5},
 }
 
 

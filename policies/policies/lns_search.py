@@ -54,15 +54,20 @@ def _exact(problem: Problem, inst: Instance, first) -> tuple[float, list[list[in
 def search(
     inst: Instance, effort: int, weight: float = 0.0, first_penalty: np.ndarray | None = None
 ) -> SearchResult:
-    """The best routes found within `effort` units of work."""
-    problem = Problem(inst, weight, first_penalty)
-    work = Work(effort)
+    """The best routes found within `effort` units of work (for the tasks some robot of
+    the instance can complete; the others are left out)."""
     n, m = inst.n, inst.m
+    served = np.nonzero(inst.eligible.any(0))[0]
+    if len(served) < m:
+        sub = _sub_instance(inst, list(range(n)), served.tolist())
+        result = search(sub, effort, weight, None if first_penalty is None else first_penalty[:, served])
+        result.routes = [[int(served[j]) for j in r] for r in result.routes]
+        return result
     if m == 0:
         return SearchResult([[] for _ in range(n)], (0.0, 0.0), 0.0, 0, True, 0)
+    problem = Problem(inst, weight, first_penalty)
+    work = Work(effort)
     useful = [i for i in range(n) if inst.eligible[i].any()]
-    if not useful:  # nothing this team can complete
-        return SearchResult([[] for _ in range(n)], (0.0, 0.0), 0.0, 0, False, 0)
     if m <= subset_dp.MAX_TASKS and subset_dp.work(len(useful), m) <= effort * DP_UNITS:
         sub = _sub_instance(inst, useful, list(range(m)))
         value, sub_routes = _exact(problem, sub, None if first_penalty is None else first_penalty[useful])
