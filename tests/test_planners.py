@@ -267,12 +267,12 @@ def test_lns_search_reaches_the_milp_optimum_and_is_deterministic(n, m, seed):
 
     inst = inst_of(generate_grid(("uniform", "clustered", "quadrant")[seed], n, m, 24, 24, obstacles=0.1, seed=seed))
     optimum = solve_exact(inst, time_limit=60)
-    first = search(inst, 20000)
+    first = search(inst, 40000)
     assert not first.exact and first.rounds > 0
     assert optimum.optimal and first.makespan == optimum.makespan
     assert makespan_of(inst, first.routes) == first.makespan
     assert sorted(j for r in first.routes for j in r) == list(range(inst.m))
-    assert search(inst, 20000).routes == first.routes
+    assert search(inst, 40000).routes == first.routes
     assert search(inst, 2000).work < first.work  # the budget is work: less of it, less done
 
 

@@ -79,7 +79,7 @@ class LNSPolicy(GoalPolicy):
 
     members: list[int] | None = None  # an in-process team's rows of this policy (TeamPolicy)
 
-    def __init__(self, effort: int = 20000, latency_weight: float = 0.5, predict: bool = True):
+    def __init__(self, effort: int = 40000, latency_weight: float = 0.5, predict: bool = True):
         """predict=False plans as if every teammate ran lns (for measuring what the
         prediction of other policies is worth)."""
         self.effort = int(effort)

@@ -95,10 +95,11 @@ def search(
             cand = _exact_neighbourhood(current, inst, first_penalty, rng, rounds, work)
         else:
             cand = current.copy()
+            before = [list(r) for r in cand.routes]
             removed = _destroy(cand, rng, rounds % 4)
             if not repair(cand, removed, work):
                 continue
-            local_search(cand, work)
+            local_search(cand, work, {i for i in range(n) if cand.routes[i] != before[i]})
         if cand is None:
             continue
         cost = cand.cost()

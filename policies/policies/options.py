@@ -125,7 +125,7 @@ COMM_RANGE_OPTION = Option("comm_range", float, 0.0, "cbba: neighbour range of t
 WARP_OPTION = Option("warp", bool, False, "cbba/sga: bid warping (bids never rise along a bundle)")
 TIME_LIMIT_OPTION = Option("time_limit", float, 10.0, "exact: seconds per MILP solve", check=positive)
 EFFORT_OPTION = Option(
-    "effort", int, 20000, "lns: search work per plan (route evaluations; counted, not timed, so teammates agree)", check=positive
+    "effort", int, 40000, "lns: search work per plan (route evaluations; counted, not timed, so teammates agree)", check=positive
 )
 
 # Each built-in policy's options, here rather than only on its class so that the registry

@@ -18,6 +18,7 @@ from sim_node.world import make_world
 
 from .cbba import cbba
 from .exact import solve_exact
+from .options import EFFORT_OPTION, LATENCY_OPTION
 from .plans import PathScore, instance_of
 from .sga import sga
 
@@ -99,7 +100,7 @@ def _lns(args) -> None:
                 continue
             proven += 1
             start = time.perf_counter()
-            found = search(inst, 20000, 0.5)
+            found = search(inst, EFFORT_OPTION.default, LATENCY_OPTION.default)
             times.append(time.perf_counter() - start)
             gaps.append(found.makespan / exact.makespan - 1 if exact.makespan else 0.0)
         if gaps:

@@ -239,7 +239,7 @@ def repair(sol: Solution, tasks: list[int], work: Work) -> bool:
 # --------------------------------------------------------------------------- local search
 
 
-def _relocate(sol: Solution, work: Work) -> bool:
+def _relocate(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     p = sol.p
     base = sol.cost()
     best = None
@@ -252,7 +252,7 @@ def _relocate(sol: Solution, work: Work) -> bool:
             da, la = p.route_cost(a, without)
             work.spend(len(ra))
             for b in range(n):
-                if not p.eligible[b][j]:
+                if not p.eligible[b][j] or (focus is not None and a not in focus and b not in focus):
                     continue
                 if b == a:
                     nd, nl, q = insertion_into(p, a, without, da, la, arrivals_of(p, a, without), j)
@@ -277,16 +277,20 @@ def _relocate(sol: Solution, work: Work) -> bool:
     sol.routes[b].insert(q, j)
     sol.refresh(a)
     sol.refresh(b)
+    if focus is not None:
+        focus.update((a, b))
     return True
 
 
-def _swap(sol: Solution, work: Work) -> bool:
+def _swap(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     p = sol.p
     base = sol.cost()
     best = None
     n = p.n
     for a in range(n):
         for b in range(a + 1, n):
+            if focus is not None and a not in focus and b not in focus:
+                continue
             ra, rb = sol.routes[a], sol.routes[b]
             for x, j in enumerate(ra):
                 if not p.eligible[b][j]:
@@ -309,14 +313,16 @@ def _swap(sol: Solution, work: Work) -> bool:
     sol.routes[a], sol.routes[b] = na, nb
     sol.refresh(a)
     sol.refresh(b)
+    if focus is not None:
+        focus.update((a, b))
     return True
 
 
-def _two_opt(sol: Solution, work: Work) -> bool:
+def _two_opt(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     p = sol.p
     base = sol.cost()
     best = None
-    for a in range(p.n):
+    for a in range(p.n) if focus is None else sorted(focus):
         r = sol.routes[a]
         for x in range(len(r) - 1):
             for y in range(x + 1, len(r)):
@@ -334,7 +340,7 @@ def _two_opt(sol: Solution, work: Work) -> bool:
     return True
 
 
-def _cross(sol: Solution, work: Work) -> bool:
+def _cross(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     """Two routes exchange their tails (2-opt*): a[:x] + b[y:] and b[:y] + a[x:]."""
     p = sol.p
     base = sol.cost()
@@ -343,6 +349,8 @@ def _cross(sol: Solution, work: Work) -> bool:
     el = p.eligible
     for a in range(n):
         for b in range(a + 1, n):
+            if focus is not None and a not in focus and b not in focus:
+                continue
             ra, rb = sol.routes[a], sol.routes[b]
             if not ra and not rb:
                 continue
@@ -369,19 +377,22 @@ def _cross(sol: Solution, work: Work) -> bool:
     sol.routes[a], sol.routes[b] = na, nb
     sol.refresh(a)
     sol.refresh(b)
+    if focus is not None:
+        focus.update((a, b))
     return True
 
 
 MOVES = (_relocate, _swap, _two_opt, _cross)
 
 
-def local_search(sol: Solution, work: Work) -> Solution:
+def local_search(sol: Solution, work: Work, focus: set[int] | None = None) -> Solution:
     """Apply the best improving move of each neighbourhood in turn until none improves
-    (or the work runs out)."""
+    (or the work runs out); with `focus`, only moves that touch those routes (the ones a
+    repair changed; a route a move changes joins them)."""
     improved = True
     while improved and work.left:
         improved = False
         for move in MOVES:
-            while work.left and move(sol, work):
+            while work.left and move(sol, work, focus):
                 improved = True
     return sol
