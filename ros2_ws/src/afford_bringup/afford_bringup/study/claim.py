@@ -26,13 +26,17 @@ class Cell:
     label: str  # what differs from the paper network's base reading
     group: str  # core or factor
     changes: dict = field(default_factory=dict)  # TrainConfig fields (and `bonus`, `minibatch_samples`)
+    budget: float = 1.0  # its runs' env steps, as a share of the settings' steps
 
 
 CELLS = (
-    Cell("entity", "entity network", "core", {"net": "entity"}),
+    # the entity network passes the paper's thresholds by about 80,000 env steps, 128-sample
+    # minibatches sooner still; the paper network's 15-step runs need far more (docs/mappo.md)
+    Cell("entity", "entity network", "core", {"net": "entity"}, budget=0.5),
     Cell("paper", "paper network", "core", {"net": "paper"}),
     Cell("paper_bonus", "paper network, rewards with the completion bonus", "factor", {"net": "paper", "bonus": True}),
-    Cell("paper_mb128", "paper network, minibatches of 128 samples", "factor", {"net": "paper", "minibatch_samples": 128}),
+    Cell("paper_mb128", "paper network, minibatches of 128 samples", "factor", {"net": "paper", "minibatch_samples": 128},
+         budget=0.5),
     Cell("paper_rollout3", "paper network, 3-step rollouts", "factor", {"net": "paper", "rollout": 3}),
     Cell("paper_rollout_full", "paper network, whole-episode rollouts", "factor", {"net": "paper", "rollout": "episode"}),
     Cell("paper_mpe", "paper network, mpe world", "factor", {"net": "paper", "world": "mpe"}),
@@ -46,7 +50,7 @@ class ClaimSettings:
 
     core_seeds: int = 5
     factor_seeds: int = 3
-    steps: int = 99_840  # env steps per run (52 updates of 128 x 15)
+    steps: int = 299_520  # env steps per run (156 updates of 128 x 15), times its cell's budget
     envs: int = 128
     rollout: int = 15
     eval_every: int = 1_920  # env steps between evaluations, the same grid in every cell
@@ -97,7 +101,8 @@ def runs(settings: ClaimSettings) -> list[ClaimRun]:
     out = []
     for cell in CELLS:
         seeds = settings.core_seeds if cell.group == "core" else settings.factor_seeds
-        out += [ClaimRun(cell, obs, s, settings.steps) for s in range(seeds) for obs in OBSERVATIONS]
+        steps = round(settings.steps * cell.budget / settings.eval_every) * settings.eval_every
+        out += [ClaimRun(cell, obs, s, steps) for s in range(seeds) for obs in OBSERVATIONS]
     # the slow cells first, so that two workers finish together more often
     slow = {"paper_mb128": 0, "entity": 1}
     return sorted(out, key=lambda r: slow.get(r.cell.key, 2))

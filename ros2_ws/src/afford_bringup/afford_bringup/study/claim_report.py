@@ -242,7 +242,8 @@ def write_report(folder: Path, settings: ClaimSettings, plan: list[ClaimRun]) ->
         "# Does the affordance observation halve the samples?",
         "",
         f"Written by `afford study claim`: {s.core_seeds} seeds per observation in the core cells, {s.factor_seeds} in"
-        f" the one-factor cells, {s.steps:,} env steps per run, the paper's hyperparameters (lr 3e-4, 10 epochs,"
+        f" the one-factor cells, {s.steps:,} env steps per run times its cell's budget ("
+        + ", ".join(f"{c.key} {c.budget:g}" for c in CELLS) + "), the paper's hyperparameters (lr 3e-4, 10 epochs,"
         f" {s.envs} environments, two 64-unit layers), {s.rollout}-step rollouts unless the cell says otherwise, and"
         f" {s.eval_episodes} sampled episodes evaluated every {s.eval_every:,} env steps (every update when an update"
         " is longer). Cells: " + "; ".join(f"{c.key}: {c.label}" for c in CELLS) + ".",
