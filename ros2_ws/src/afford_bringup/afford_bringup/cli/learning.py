@@ -61,7 +61,8 @@ def add_option_flags(parser, options) -> None:
         flag = opt.flag
         if opt.type is bool:
             action = "store_false" if opt.default else "store_true"
-            parser.add_argument(flag, dest=opt.name, action=action, default=None, help=opt.help)
+            said = f"turn off (it is on by default): {opt.help}" if opt.default else opt.help
+            parser.add_argument(flag, dest=opt.name, action=action, default=None, help=said)
             continue
         metavar = "{" + ",".join(opt.choices) + "}" if opt.choices else flag.removeprefix("--").replace("-", "_").upper()
         shown = f"{opt.default:g}" if opt.type is float else opt.default
