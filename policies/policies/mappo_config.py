@@ -111,9 +111,8 @@ TRAIN_OPTIONS = (
     TrainOption("critic_features", bool, True, "the entity critic's derived target features (nearest other able robot,"
                 " fraction able); off: the ablation", cli="--no-critic-features", identity=True),  # fmt: skip
     TrainOption("compile", bool, True, "torch.compile the PPO update, networks and losses as one graph (the same maths)"
-                " where it pays: the entity network's runs of 100,000 env steps or more (a first compile on a machine"
-                " takes 13-30 s, then it comes from disk); shorter runs and the paper network run eager, faster there",
-                cli="--no-compile"),  # fmt: skip
+                " where it pays: runs of 100,000 env steps or more (a first compile on a machine takes 13-30 s, then it"
+                " comes from disk); shorter runs are faster eager", cli="--no-compile"),  # fmt: skip
     TrainOption("eval_argmax", bool, True, "evaluate argmax actions too, not only sampled ones (off: half the"
                 " evaluation time)", cli="--no-argmax-eval"),  # fmt: skip
     TrainOption("rho", float, RHO, "Algorithm 1 neighbour radius of the affordance observation", check=positive,

@@ -121,10 +121,9 @@ class Rollout:
 def compiles(config: TrainConfig) -> bool:
     """Whether the update of `config` is compiled: where it pays, and a C++ compiler at hand
     (inductor builds its kernels with one; without it the update runs eager, said once).
-    It pays for the entity network's runs of COMPILE_FROM_STEPS env steps or more: a first
-    compile on a machine takes 13-30 s, which a shorter run does not win back (the paper
-    network's few small products run faster eager at any length; docs/mappo.md)."""
-    if not (config.compile and config.net == "entity" and config.total_steps >= COMPILE_FROM_STEPS):
+    It pays for runs of COMPILE_FROM_STEPS env steps or more: a first compile on a machine
+    takes 13-30 s, which a shorter run does not win back (docs/mappo.md)."""
+    if not (config.compile and config.total_steps >= COMPILE_FROM_STEPS):
         return False
     if not any(shutil.which(c) for c in (os.environ.get("CXX", "c++"), "g++", "clang++")):
         _say_once("note: no C++ compiler found (torch.compile needs one): the PPO update runs eager")

@@ -360,7 +360,7 @@ def run(args) -> dict:
     print(f"MLP peer    {out['mlp_peer']['env_steps_per_s']:>8.0f} env steps/s  (2 x 64 MLPs, same PPO iteration, eager)")
     paper = {"eager": Trainer(_config(args, net="paper"))}
     if not args.quick:
-        paper["compiled"] = Trainer(_config(args, net="paper"), compile=True)  # (afford train runs it eager)
+        paper["compiled"] = Trainer(_config(args, net="paper", compile=True))
     out["paper"] = _interleaved(paper, args.iterations)
     print("paper net   " + ", ".join(f"{r['env_steps_per_s']:.0f} env steps/s {k}" for k, r in out["paper"].items())
           + "  (--net paper: the flat observation, attention over teammates, two 64-unit layers)")  # fmt: skip

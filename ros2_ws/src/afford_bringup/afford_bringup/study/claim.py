@@ -57,7 +57,7 @@ class ClaimSettings:
     eval_episodes: int = 100
     max_steps: int = 200
     workers: int = 2
-    compile: bool = True  # (the entity network's update; the paper network's runs eager)
+    compile: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
