@@ -5,10 +5,10 @@ file, no temporary folder."""
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -169,14 +169,16 @@ def _listing(folder) -> set[str]:
 
 
 @pytest.mark.parametrize("argv, fragments", BAD, ids=[" ".join(a[:3]) for a, _ in BAD])
-def test_bad_invocation_is_one_line_and_leaves_nothing(inputs, argv, fragments):
+def test_bad_invocation_is_one_line_and_leaves_nothing(inputs, argv, fragments, tmp_path_factory, monkeypatch):
     if inputs is None:
         pytest.skip("cannot make a read-only folder here")
-    before, temp_before = _listing(inputs), set(glob.glob("/tmp/afford_*"))
+    temp = tmp_path_factory.mktemp("temp")  # this run's temporary folders, apart from other tests' runs
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    before = _listing(inputs)
     args = [a.replace("{d}", str(inputs)) for a in argv]
     one_error(afford_here(*args), *[f.replace("{d}", str(inputs)) for f in fragments])
     assert _listing(inputs) == before
-    assert set(glob.glob("/tmp/afford_*")) <= temp_before
+    assert not list(temp.iterdir())
 
 
 @pytest.mark.parametrize("argv", [["team", "{d}/team.yaml"], ["policy", "robot_0", "greedy"], ["record", "--out", "{d}/b"],
