@@ -4,7 +4,6 @@ stopped by a signal from a script. Each runs the way a user runs it."""
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import re
@@ -24,13 +23,12 @@ def _shell_env(env: dict) -> dict:
     return {**env, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"}
 
 
-def test_readme_live_swap_as_written(ros_env):
+def test_readme_live_swap_as_written(ros_env, tmp_path):
     block = README.split("<!-- live-swap")[1].split("<!-- /live-swap -->")[0]
     lines = [line.strip() for line in block.split("```sh")[1].split("```")[0].splitlines() if line.strip()]
     team_line, *swaps, last = lines
     assert team_line.endswith("&") and last == "wait" and all(s.startswith("afford policy") for s in swaps)
-    env = _shell_env(ros_env)
-    temp_before = set(glob.glob("/tmp/afford_team_*"))
+    env = {**_shell_env(ros_env), "TMPDIR": str(tmp_path)}  # the team's temporary run folder goes here
     # SIGINT at its default, as in the user's interactive shell: pytest run from a script in
     # the background ignores SIGINT, and the launcher would inherit that (the CI rehearsal).
     team = subprocess.Popen(
@@ -63,7 +61,7 @@ def test_readme_live_swap_as_written(ros_env):
             out, err = team.communicate(timeout=30)
             raise AssertionError(f"the team did not stop within 60 s of Ctrl-C\n{err[-6000:]}\n{tree[-4000:]}") from None
     assert team.returncode == 130 and "afford: interrupted" in err and "Traceback" not in err, err
-    assert set(glob.glob("/tmp/afford_team_*")) <= temp_before  # its temporary run folder is gone
+    assert not list(tmp_path.glob("afford_team_*"))  # its temporary run folder is gone
 
 
 def test_hand_started_nodes_and_a_robot_claiming_too_much(ros_env):
