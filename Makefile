@@ -30,8 +30,10 @@ $(STAMP): requirements.txt $(SETUPS)
 demo: $(STAMP)
 	$(BIN)/afford team ros2_ws/demo.yaml
 
+# The suite on a pytest-xdist worker per core (tests/conftest.py says how tests share them).
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup tests
 
 $(DEV_STAMP): $(STAMP) requirements-dev.txt
 	$(BIN)/python -m pip install --quiet -r requirements-dev.txt

@@ -1,5 +1,10 @@
 """Shared fixtures. ROS tests each get their own ROS_DOMAIN_ID and check afterwards that
-no process of theirs is left and no Fast DDS segment of a dead process stays in /dev/shm."""
+no process of theirs is left and no Fast DDS segment of a dead process stays in /dev/shm.
+
+`make test` runs the suite on pytest-xdist workers (one a core). Tests that share an
+expensive module fixture run on one worker, and tests that make simulated hosts (marker
+`hosts`) one at a time, on one worker; each worker takes ROS domain ids from a band of
+its own."""
 
 from __future__ import annotations
 
@@ -17,8 +22,29 @@ _domains = itertools.count()
 
 
 def _domain_id() -> int:
-    # Spread over 1..200 by pid so that two suites on one host rarely meet.
-    return 1 + (os.getpid() * 37 + next(_domains)) % 200
+    # A band of 1..200 per xdist worker, spread in it by pid so that two suites on one host rarely meet.
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+    band = 200 // max(1, workers)
+    return 1 + worker * band + (os.getpid() * 37 + next(_domains)) % band
+
+
+# Module fixtures worth computing once: the tests that use one run on one worker.
+SHARED_FIXTURES = ("team_bag", "quick_study")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "hosts: makes simulated hosts (network namespaces); never two at once")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("hosts"):
+            item.add_marker(pytest.mark.xdist_group("hosts"))
+        else:
+            shared = [f for f in SHARED_FIXTURES if f in item.fixturenames]
+            if shared:
+                item.add_marker(pytest.mark.xdist_group(shared[0]))
 
 
 def processes_in_domain(domain: str) -> list[str]:
