@@ -1,10 +1,9 @@
 """Shared fixtures. ROS tests each get their own ROS_DOMAIN_ID and check afterwards that
 no process of theirs is left and no Fast DDS segment of a dead process stays in /dev/shm.
 
-`make test` runs the suite on pytest-xdist workers (one a core). Tests that share an
-expensive module fixture run on one worker, and tests that make simulated hosts (marker
-`hosts`) one at a time, on one worker; each worker takes ROS domain ids from a band of
-its own."""
+`make test` runs the suite on pytest-xdist workers (one a core): tests go to whichever
+worker is free, but those that share a module fixture, or make simulated hosts, one after
+another on one (make_scheduler); each worker takes ROS domain ids from a band of its own."""
 
 from __future__ import annotations
 
@@ -29,22 +28,28 @@ def _domain_id() -> int:
     return 1 + worker * band + (os.getpid() * 37 + next(_domains)) % band
 
 
-# Module fixtures worth computing once: the tests that use one run on one worker.
-SHARED_FIXTURES = ("team_bag", "quick_study")
+# What pytest-xdist may run on different workers at once (make_scheduler): any two tests,
+# but not two tests of a file whose tests share a module fixture (computed once per
+# worker), nor two that make simulated hosts (network namespaces and a bridge; such a
+# test has "host" or "partition" in its name), which run one after another.
+SHARED_FILES = ("test_bags.py", "test_study.py")
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "hosts: makes simulated hosts (network namespaces); never two at once")
+def _scope(nodeid: str) -> str:
+    path, _, name = nodeid.partition("::")
+    if "host" in name or "partition" in name:
+        return "simulated hosts"
+    return path if Path(path).name in SHARED_FILES else nodeid
 
 
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        if item.get_closest_marker("hosts"):
-            item.add_marker(pytest.mark.xdist_group("hosts"))
-        else:
-            shared = [f for f in SHARED_FIXTURES if f in item.fixturenames]
-            if shared:
-                item.add_marker(pytest.mark.xdist_group(shared[0]))
+def pytest_xdist_make_scheduler(config, log):
+    from xdist.scheduler import LoadScopeScheduling
+
+    class Scheduler(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _scope(nodeid)
+
+    return Scheduler(config, log)
 
 
 def processes_in_domain(domain: str) -> list[str]:

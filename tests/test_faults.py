@@ -253,7 +253,6 @@ def test_a_robot_that_restarts_rejoins_the_episode(ros_env):
     assert row["targets_completed"] == row["targets_total"] == row["targets_affordable_by_live"]
 
 
-@pytest.mark.hosts
 def test_a_partitioned_robot_is_lost_then_back_as_a_faults_row(ros_env):
     """The faults table's partition: the victim alone on a second simulated host, its
     link cut at tick 5 and restored 20 ticks later. The simulator loses it, finds it again

@@ -567,9 +567,7 @@ def _hosts_refused():
     return hosts_refused()
 
 
-def needs_hosts(test):
-    """A test that makes simulated hosts: root and ip netns, and never beside another (conftest)."""
-    return pytest.mark.hosts(pytest.mark.skipif(_hosts_refused() is not None, reason=f"simulated hosts: {_hosts_refused()}")(test))
+needs_hosts = pytest.mark.skipif(_hosts_refused() is not None, reason=f"simulated hosts: {_hosts_refused()}")
 HOSTS_TEAM = {
     "scenario": {"world": "continuous", "robots": 5, "targets": 8, "seed": 21},
     "stepping": {"mode": "lockstep", "deadline_s": 2.0},
