@@ -42,6 +42,7 @@ def _scope(nodeid: str) -> str:
     return path if Path(path).name in SHARED_FILES else nodeid
 
 
+@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist: the suite runs without it too
 def pytest_xdist_make_scheduler(config, log):
     from xdist.scheduler import LoadScopeScheduling
 
