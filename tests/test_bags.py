@@ -359,7 +359,9 @@ def test_foxglove_live_view(tmp_path, ros_env):
 
     config = tmp_path / "live.yaml"
     config.write_text(yaml.safe_dump({
-        "scenario": {"robots": 3, "targets": 6, "seed": 2, "max_steps": 40},
+        # Long enough that a loaded machine cannot end the episode before the client
+        # subscribes; the test stops the team with Ctrl-C once it has its ticks.
+        "scenario": {"robots": 3, "targets": 6, "seed": 2, "max_steps": 3000},
         "stepping": {"mode": "realtime", "rate_hz": 10},
     }))  # fmt: skip
     with socket.socket() as s:
@@ -368,6 +370,7 @@ def test_foxglove_live_view(tmp_path, ros_env):
     team = subprocess.Popen(
         [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--foxglove", str(port)],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # a background pytest ignores it
     )  # fmt: skip
     client = None
     try:
@@ -394,14 +397,15 @@ def test_foxglove_live_view(tmp_path, ros_env):
                 msg = deserialize_message(payload[13:], Clock)
                 ticks.append(msg.clock.sec * 10 + msg.clock.nanosec // 100_000_000)
         assert ticks == sorted(ticks) and len(set(ticks)) == 3
-        out, err = team.communicate(timeout=120)
+        team.send_signal(signal.SIGINT)
+        out, err = team.communicate(timeout=60)
     finally:
         if client is not None:
             client.close()
         if team.poll() is None:
             team.kill()
             team.wait()
-    assert team.returncode == 0, err
+    assert team.returncode == 130 and "afford: interrupted" in err, err
     assert f"ws://127.0.0.1:{port}" in out
 
 
