@@ -189,10 +189,10 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
                 np.arange(len(groups)) + k * width, [100 * (c.get("mean") or np.nan) for c in means], width,
                 yerr=[100 * (c.get("ci95") or 0.0) for c in means], label=short(p), color=colours[k], capsize=2,
             )  # fmt: skip
-        ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, [g.replace("_", "\n") for g in groups])
+        ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, [g.replace("_", "\n") for g in groups], fontsize=7)
         ax.set_title("completion summary (95% CI)")
         ax.set_ylim(0, 105)
-        ax.legend(fontsize=7, loc="lower right")
+        handles, labels = ax.get_legend_handles_labels()
         for slot, a in enumerate(gaps):
             # the paper's panel (f): the affordance heuristic against greedy and CBBA; lns against every other
             others = [b for b in (("greedy", "cbba") if a == "affordance" else planners) if b in planners and b != a]
@@ -202,7 +202,7 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
                 step = 0.8 / len(others)
                 ax.bar(np.arange(len(groups)) + k * step, vals, step, label=f"{a} - {short(b)}", color=colours[planners.index(b)])
             ax.axhline(0, color="black", lw=0.8)
-            ax.set_xticks(np.arange(len(groups)) + 0.4 - 0.4 / len(others), [g.replace("_", "\n") for g in groups])
+            ax.set_xticks(np.arange(len(groups)) + 0.4 - 0.4 / len(others), [g.replace("_", "\n") for g in groups], fontsize=7)
             ax.set_ylabel("completion gap (points)")
             ax.legend(fontsize=6)
             ax.set_title(f"{a} against the others")
@@ -220,7 +220,8 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_title(f"gap to the optimum ({len(sizes)} sizes, {min(n for n, _ in sizes)}-{max(n for n, _ in sizes)} robots)")
         seeds = s["seeds"]
         fig.suptitle(f"afford bench planners: {world}, {seeds} seed{'s' if seeds != 1 else ''} per configuration")
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0, 1, 0.93))
+        fig.legend(handles, labels, loc="upper center", ncol=len(planners), fontsize=8, bbox_to_anchor=(0.5, 0.955), frameon=False)
         path = folder / f"fig7_{world}.png"
         fig.savefig(path, dpi=80)
         plt.close(fig)
