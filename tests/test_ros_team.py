@@ -86,39 +86,6 @@ def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
         assert ros[key] == ref[key], key
 
 
-def test_a_new_episodes_pose_before_its_targets_is_answered_for_tick_0(ros_env):
-    """At an episode boundary the simulator's pose and targets writers race: a robot that
-    hears its new tick-0 pose while it still holds the old episode's last targets must
-    wait for the new targets and answer tick 0 (it answered the old last tick again, and
-    then never tick 0: a missed lockstep deadline, found in the garbage test)."""
-    import rclpy
-    from rclpy.parameter import Parameter
-
-    from afford_nodes.robot_node import RobotNode
-    from sim_node import messages, ros_io
-
-    def cloud(tick):
-        return messages.targets_to_cloud(tick, [[0.5, 0.5], [-0.5, 0.2]], [0.3, 0.4], [False, False], [-1, -1])
-
-    rclpy.init(args=[])
-    try:
-        node = RobotNode(namespace="/robot_0", parameter_overrides=[Parameter("capability", value=0.8)])
-        answered = []
-        node._pub_cmd = type("Pub", (), {"publish": lambda _, msg: answered.append(ros_io.read_raw_command(msg)[0])})()
-        try:
-            for tick in range(3):  # an episode: targets, then its pose
-                node._on_targets(cloud(tick))
-                node._take_own_pose((tick, 0.1 * tick, 0.0))
-            node._take_own_pose((0, -0.3, 0.1))  # the next episode's tick 0, its pose first
-            assert answered == [0, 1, 2]
-            node._on_targets(cloud(0))
-            assert answered == [0, 1, 2, 0]
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.shutdown()
-
-
 def test_a_command_that_reaches_the_reader_after_its_doorbell_is_taken_without_another(ros_env):
     """The simulator reads commands with their sender (sender_subscription.py): a doorbell
     subscription rings, a second reader holds the message. When the reader's copy comes

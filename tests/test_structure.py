@@ -199,6 +199,7 @@ ROS_FREE = [
     "sim_node.world", "sim_node.scenario", "sim_node.episode", "sim_node.topics", "sim_node.messages",
     "sim_node.world_kinds", "sim_node.grid_patterns", "policies.registry", "policies.cbba", "policies.mappo_train",
     "policies.pettingzoo_env", "afford_nodes.view", "afford_nodes.settings", "afford_nodes.teammates",
+    "afford_nodes.brain", "afford_nodes.decisions", "afford_nodes.dead_reckoning", "afford_nodes.shared_policies",
     "afford_bringup.cli", "afford_bringup.launch.team_config", "afford_bringup.launch.processes",
     "afford_bringup.bags.format", "afford_bringup.bags.counterfactual", "afford_bringup.bags.foxglove",
     "afford_bringup.viz.render", "afford_bringup.viz.curves", "afford_bringup.viz.grid_pictures",

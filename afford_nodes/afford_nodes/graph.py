@@ -98,15 +98,15 @@ def publishing_robots(
 _described: dict[int, tuple] = {}  # id(context) -> (context, topics, when looked)
 
 
-def published_descriptions(node, since: float | None = None) -> frozenset[str]:
-    """The world kinds' description topics (a grid's map) that have a publisher. `since`
-    (time.monotonic()'s): an answer looked up at or after it will do. A team hub's round
-    passes its start, so that one look serves all its robots (25 looks every 0.2 s were 2%
-    of a 100-robot container); a robot about to act at tick 0 passes when its targets came,
-    so that a container's robots take one look made since, not a look each."""
+def published_descriptions(node, since: float | None = None) -> tuple[frozenset[str], float]:
+    """The world kinds' description topics (a grid's map) that have a publisher, and when
+    that was looked up (time.monotonic()'s). `since`: an answer looked up at or after it
+    will do. A team hub's round passes its start, so that one look serves all its robots;
+    a robot about to act at tick 0 passes when its targets came, so that a container's
+    robots take one look made since, not a look each."""
     seen = _described.get(id(node.context))
     if since is not None and seen is not None and seen[0] is node.context and seen[2] >= since:
-        return seen[1]
+        return seen[1], seen[2]
     found = frozenset(k.description_topic for k in KINDS.values() if k.description_topic and count_publishers(node, k.description_topic))
     _described[id(node.context)] = (node.context, found, time.monotonic())
-    return found
+    return found, _described[id(node.context)][2]

@@ -187,6 +187,11 @@ class TeamModel:
         self._told = 0  # the table's lowered beliefs it was told of
 
     @property
+    def held(self) -> frozenset[str]:
+        """The teammates it discovered."""
+        return frozenset(self._held)
+
+    @property
     def mates(self) -> dict[str, Teammate]:
         return {n: m for n, m in self.table.mates.items() if n in self._held}
 

@@ -16,14 +16,14 @@ import collections
 import time
 
 TIMED = {  # (module, class or None, attribute) -> label
-    ("afford_nodes.robot_node", "RobotNode", "act"): "view inputs, evidence, own motion",
+    ("afford_nodes.brain", "Brain", "prepare"): "view inputs, evidence, own motion",
     ("afford_nodes.teammates", "TeamModel", "observe"): "evidence check",
     ("afford_nodes.dead_reckoning", "OwnMotion", "pose"): "own pose noted",
-    ("afford_nodes.team_hub", None, "weigh"): "own motion weighed",
-    ("afford_nodes.team_hub", None, "decide_together"): "decisions taken together (views, policy, publishing)",
-    ("afford_nodes.robot_node", "RobotNode", "_command"): "decisions taken alone",
+    ("afford_nodes.decisions", None, "weigh"): "own motion weighed",
+    ("afford_nodes.team_hub", None, "decide"): "decisions (views stacked, policy)",
+    ("afford_nodes.robot_node", "RobotNode", "answer"): "publishing the decisions",
     ("afford_nodes.team_hub", "TeamHub", "_fan_out"): "hub fan-out (own poses, targets, capabilities)",
-    ("afford_nodes.team_hub", "_PoseTakers", "__call__"): "teammates' poses into the robots' models",
+    ("afford_nodes.team_hub", "_PoseTakers", "__call__"): "teammates' poses into the robots' tables",
     ("afford_nodes.team_hub", "TeamHub", "_settle"): "readiness asked once a burst of poses is in",
     ("afford_nodes.robot_node", "RobotNode", "_on_targets"): "targets read",
     ("sim_node.sim_node", "SimNode", "_advance"): "simulator: world step and publishing",
