@@ -86,52 +86,6 @@ def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
         assert ros[key] == ref[key], key
 
 
-def test_a_command_that_reaches_the_reader_after_its_doorbell_is_taken_without_another(ros_env):
-    """The simulator reads commands with their sender (sender_subscription.py): a doorbell
-    subscription rings, a second reader holds the message. When the reader's copy comes
-    later than the ring, the subscription keeps taking until it has it (one retry 2 ms
-    later was not always enough: a lockstep command then waited for the next tick's ring,
-    past its deadline); a ring whose message never comes stops being owed."""
-    import rclpy
-    from geometry_msgs.msg import TwistStamped
-
-    from sim_node import messages, ros_io, topics
-    from sim_node.sender_subscription import SenderSubscription
-
-    rclpy.init(args=[])
-    try:
-        node = rclpy.create_node("doorbell_test")
-        got = []
-        sub = SenderSubscription(node, TwistStamped, "/robot_0/cmd_vel", ros_io.reader_qos(topics.CMD_VEL),
-                                 lambda msg, gid: got.append(messages.read_command(msg)[0]))  # fmt: skip
-        node.destroy_subscription(sub._doorbell)  # rings by hand: the reader's copy comes later
-        pub = node.create_publisher(TwistStamped, "/robot_0/cmd_vel", ros_io.writer_qos(topics.CMD_VEL))
-        executor = ros_io.make_executor()
-        executor.add_node(node)
-
-        def spin(seconds):
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.01)
-
-        deadline = time.monotonic() + 10
-        while not pub.get_subscription_count() and time.monotonic() < deadline:
-            spin(0.05)
-        sub._on_doorbell(None)
-        spin(0.1)  # 50 retries in vain
-        pub.publish(messages.make_command(7, 0.0, 0.0))
-        spin(0.3)
-        assert got == [7]
-        sub._on_doorbell(None)  # a ring for nothing: owed a second, then let go
-        spin(SenderSubscription.GIVE_UP_S + 0.3)
-        assert sub._retry.is_canceled() and sub._owed == 0
-        executor.shutdown()
-        sub.destroy()
-        node.destroy_node()
-    finally:
-        rclpy.shutdown()
-
-
 def test_stale_fast_dds_ports_are_cleaned_and_live_ones_kept(ros_env):
     """clean_stale_shm removes a port segment nobody maps or holds open (and its mutex),
     and leaves those of two live processes talking over shared memory, which go on."""
@@ -261,8 +215,8 @@ def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
         if team.poll() is None:
             team.kill()
             team.wait()
-    assert team.returncode == 0, err
-    assert "robot_4 exited" in err
+    assert team.returncode == 1, err  # a robot died: the run says which, and why
+    assert "robot_4 exited" in err and "afford: error: robot_4 died (exit code -9)" in err
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["missed_deadlines"]["robot_4"] > 0
     assert sum(c for _, c in result["missed_by_tick"]) == sum(result["missed_deadlines"].values())

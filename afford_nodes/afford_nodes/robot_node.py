@@ -22,7 +22,7 @@ import os
 import sys
 
 import torch
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -32,7 +32,7 @@ from std_msgs.msg import Float32, Float32MultiArray
 
 from policies.exchange import exchange_topic
 from policies.registry import POLICY_NAMES
-from sim_node import messages, ros_io, topics
+from sim_node import diagnostics, messages, ros_io, topics
 from sim_node.errors import ConfigError
 from sim_node.world_kinds import KINDS
 
@@ -180,12 +180,7 @@ class RobotNode(Node):
     def _say_events(self) -> None:
         """The brain's events not said yet (a policy that failed), as ERROR statuses."""
         events, self._said = self.brain.events[self._said :], len(self.brain.events)
-        self.hub.diagnostics.publish(DiagnosticArray(status=[
-            DiagnosticStatus(level=DiagnosticStatus.ERROR, name="afford/policy", message=f"{self.robot}: {text}",
-                             hardware_id=self.robot, values=[KeyValue(key="robot", value=self.robot),
-                                                             KeyValue(key="tick", value=str(tick))])
-            for tick, text in events
-        ]))  # fmt: skip
+        self.hub.diagnostics.publish(DiagnosticArray(status=[diagnostics.policy_failed(self.robot, t, text) for t, text in events]))
 
     def exchange_link(self) -> ExchangeLink | None:
         return self._links.get(exchange_topic(self.brain.policy) or "")

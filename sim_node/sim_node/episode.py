@@ -31,7 +31,8 @@ class EpisodeResult:
     visits: list[list[int]]
     missed_deadlines: dict[str, int] = field(default_factory=dict)
     missed_by_tick: list[list[int]] = field(default_factory=list)  # [tick, robots that missed it] (ROS runs)
-    robot_events: list[list] = field(default_factory=list)  # [tick, robot, "lost" | "back"] (ROS runs)
+    # ROS runs: [tick, robot, "lost" | "back" | "joined"], and [tick, robot, "fell_back", why]
+    robot_events: list[list] = field(default_factory=list)
     ignored_commands: dict[str, int] = field(default_factory=dict)  # from a publisher not the robot's (ROS runs)
     wall_time_s: float = 0.0
     travel: float = 0.0  # distance moved by all robots (grid: moves)

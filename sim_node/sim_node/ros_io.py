@@ -110,12 +110,34 @@ _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number with a dec
 
 
 def count_publishers(node, topic: str) -> int:
-    """node.count_publishers of a fully qualified topic name, without rclpy's expansion and
-    validation of the name in Python (3.5x faster, measured; a graph look asks it once
-    per robot). It is linear in the graph's writers (about 0.2 ms at 100 robots on 4
-    hosts): what can ask its own subscription's matched count instead should."""
-    with node.handle:
-        return node.handle.get_count_publishers(topic)
+    """Publishers of a fully qualified topic name; linear in the graph's writers: what can
+    ask its own subscription's matched count instead should."""
+    return node.count_publishers(topic)
+
+
+class Graph:
+    """What the DDS graph says, as start_gate.Graph asks it (rclpy's answers as Endpoints)."""
+
+    def __init__(self, node):
+        self._node = node
+
+    def publishers(self, topic: str):
+        return self._endpoints(self._node.get_publishers_info_by_topic(topic))
+
+    def subscribers(self, topic: str):
+        return self._endpoints(self._node.get_subscriptions_info_by_topic(topic))
+
+    def subscriptions_of(self, node: str, namespace: str) -> set[str] | None:
+        try:
+            return {t for t, _ in self._node.get_subscriber_names_and_types_by_node(node, namespace)}
+        except RuntimeError:  # rclpy's NodeNameNonExistentError: not in the graph cache yet
+            return None
+
+    @staticmethod
+    def _endpoints(infos):
+        from .start_gate import Endpoint
+
+        return [Endpoint(i.node_name, i.node_namespace, bytes(i.endpoint_gid[:16])) for i in infos]
 
 
 def declare(node, name: str, default, text: str, read_only: bool = False):
@@ -131,8 +153,9 @@ def declare(node, name: str, default, text: str, read_only: bool = False):
         expected = _TYPE_NAMES.get(kind, kind.__name__)
         if isinstance(default, list):
             expected = f"a list of {expected.split(' (')[0].removeprefix('a ').removeprefix('an ')}s"
-        given = getattr(node, "_parameter_overrides", {}).get(name)
-        got = f", got {given.value!r}" if given is not None else ""
+        # what was given, read back by declaring the name without a type (public API only)
+        given = node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True)).value
+        got = f", got {given!r}" if given is not None else ""
         raise AffordError(f"{node.get_fully_qualified_name()}: parameter {name}: expected {expected}{got}") from None
 
 

@@ -24,49 +24,78 @@ from rclpy.serialization import deserialize_message
 from .private_reader import PrivateReader
 
 
+class Rings:
+    """The count a SenderSubscription keeps of its doorbell's rings against the messages
+    taken from its reader (no ROS). Above 0 the reader is behind the doorbell (a timer
+    takes until it has them), below 0 ahead (a take got messages whose rings are still to
+    come); either for at most GIVE_UP_S: rings that never came (the doorbell's reader's
+    history overflowed), or messages this reader never had, are let go of."""
+
+    GIVE_UP_S = 1.0
+
+    def __init__(self):
+        self.owed, self._since = 0, 0.0
+
+    def ring(self, now: float) -> None:
+        if self.owed < 0 and now - self._since > self.GIVE_UP_S:
+            self.owed = 0  # rings that never came
+        self.owed += 1
+
+    def took(self, count: int, now: float) -> None:
+        was, self.owed = self.owed, self.owed - count
+        if self.owed < 0 <= was:
+            self._since = now  # ahead from now on
+
+    def behind(self, now: float) -> bool:
+        """After a ring's take: True when the reader is behind from now on (start retrying)."""
+        if self.owed == 1:
+            self._since = now
+            return True
+        return False
+
+    def retried(self, now: float) -> bool:
+        """After a retry's take: True when retrying is over (nothing owed, or owed for longer
+        than GIVE_UP_S: messages this reader never had)."""
+        if self.owed <= 0 or now - self._since > self.GIVE_UP_S:
+            self.owed = min(self.owed, 0)
+            return True
+        return False
+
+
 class SenderSubscription:
     """Subscribe `node` to `topic`; callback(msg, gid) with the sender's 16-byte GID (with
     `raw`, the message's serialized bytes instead). Call destroy() before the node goes."""
 
     RETRY_S = 0.002  # the timer's period while a ring is owed its message
-    GIVE_UP_S = 1.0  # a message the doorbell's reader had and this one not (its history overflowed)
 
     def __init__(self, node, msg_type, topic: str, qos, callback, raw: bool = False):
         self._reader = PrivateReader(node, msg_type, topic, qos)
         self._node, self._type, self._callback, self._raw = node, msg_type, callback, raw
-        # Rings minus messages taken: above 0 the reader is behind the doorbell, below 0
-        # ahead (a take got messages whose rings are still to come); since when.
-        self._owed, self._since = 0, 0.0
+        self.rings = Rings()
         self._retry = node.create_timer(self.RETRY_S, self._on_retry, autostart=False)
         self._doorbell = node.create_subscription(msg_type, topic, self._on_doorbell, qos, raw=True)
 
     def _on_doorbell(self, _raw) -> None:
         now = time.monotonic()
-        if self._owed < 0 and now - self._since > self.GIVE_UP_S:
-            self._owed = 0  # rings that never came: the doorbell's reader's history overflowed
-        self._owed += 1
+        self.rings.ring(now)
         self._take_all(now)
-        if self._owed == 1:  # behind from now on: the timer takes what is owed
-            self._since = now
+        if self.rings.behind(now):
             self._retry.reset()
 
     def _on_retry(self) -> None:
         now = time.monotonic()
         self._take_all(now)
-        if self._owed <= 0 or now - self._since > self.GIVE_UP_S:
+        if self.rings.retried(now):
             self._retry.cancel()
-            if self._owed > 0:  # messages this reader never had (its history overflowed)
-                self._owed = 0
 
     def _take_all(self, now: float) -> None:
         """Hand every message the reader holds to the callback."""
-        was = self._owed
+        count = 0
         while self._reader is not None and (taken := self._reader.take()) is not None:  # (one may destroy it)
-            self._owed -= 1
+            count += 1
             data, gid = taken
             self._callback(data if self._raw else deserialize_message(data, self._type), gid)
-        if self._owed < 0 <= was:
-            self._since = now  # ahead from now on
+        self.rings.took(count, now)
 
     def publisher_count(self) -> int:
         """Publishers matched with it (QoS-compatible ones: those whose messages can come);

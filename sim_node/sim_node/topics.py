@@ -114,8 +114,9 @@ CMD_VEL = Topic(
 )  # fmt: skip
 AFFORDANCE = Topic("/{robot}/affordance", "std_msgs/msg/Float32MultiArray", QoS(10), "robot", ", one value per target")
 DIAGNOSTICS = Topic(
-    "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QoS(10), "sim",
-    ", status `afford/episode`: targets done, steps, makespan, credit and missed deadlines per robot, visits (JSON)",
+    "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QoS(10), "sim, robot nodes",
+    ", status `afford/episode`: targets done, steps, makespan, credit and missed deadlines per robot, visits (JSON);"
+    " a robot's `afford/policy` (ERROR): its policy raised, and what it fell back to",
 )  # fmt: skip
 MARKERS = Topic("/viz/markers", "visualization_msgs/msg/MarkerArray", QoS(1), "sim", " (RViz / Foxglove)")
 MAP = Topic(

@@ -97,3 +97,13 @@ def write_json(path: str | Path | None, data: dict, flag: str = "--json") -> Non
             Path(path).write_text(json.dumps(data, indent=2) + "\n")
         except OSError as exc:
             raise ConfigError(f"{flag} {path}: cannot write ({exc.strerror})") from None
+
+
+def failures(result: dict) -> list[str]:
+    """One line for each robot that died or whose policy fell back during the run."""
+    episodes = result.get("episodes", [result])
+    lines = [f"{robot} fell back at tick {tick} (episode {k}): {why}"
+             for k, e in enumerate(episodes) for tick, robot, what, *rest in e.get("robot_events", []) if what == "fell_back"
+             for why in rest[:1]]  # fmt: skip
+    lines += [f"{name} died (exit code {code}): {said}" for name, code, said in result.get("exited", [])]
+    return lines

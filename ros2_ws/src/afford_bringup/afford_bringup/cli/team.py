@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from afford_bringup.argtypes import count, partition, port, positive
-from afford_bringup.report import check_out, check_out_dir, result_table, write_json
+from afford_bringup.report import check_out, check_out_dir, failures, result_table, write_json
 
 
 def _team(args) -> int:
@@ -43,7 +43,10 @@ def _team(args) -> int:
     if args.run_dir:
         print(f"parameters, scenarios, node logs and result kept in {args.run_dir}")
     write_json(args.json, result)
-    return 0
+    failed = failures(result)
+    for line in failed:
+        print(f"afford: error: {line}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _policy(args) -> int:

@@ -206,7 +206,7 @@ def _run_processes(
             procs.start_module("tick_file", "afford_bringup.launch.tick_file", [str(cuts.tick_path)], host=(hosts, 0))
         deadline = time.monotonic() + timeout_s
         started = last = time.monotonic()
-        reported = set()
+        reported, exited = set(), []
         todo = list(plan.actions)  # in order; a restart_sim waits after_s after the one before it
         while procs.procs["sim"].poll() is None or (todo and todo[0].do == "restart_sim"):
             if time.monotonic() > deadline:
@@ -231,6 +231,7 @@ def _run_processes(
                 if name != "sim" and name not in reported and name not in aliases and p.poll() not in (None, 0):
                     reported.add(name)
                     print(f"warning: {name} exited with code {p.returncode}:\n{procs.log_tail(name)}", file=sys.stderr)
+                    exited.append([name, p.returncode, _last_line(procs.log_tail(name, 50))])
             if cuts is not None:
                 cuts.poll()
             if watch is None:
@@ -241,6 +242,7 @@ def _run_processes(
             if said:
                 raise AffordError(f"the simulator stopped: {said[-1].removeprefix('sim_node: error: ')}")
             raise AffordError(f"the simulator exited with code {sim.returncode}:\n{procs.log_tail('sim')}")
+        return exited
     finally:
         if watch is not None:
             watch.close()
@@ -477,6 +479,7 @@ def _run(
     timeout_s = start_timeout_s + 30.0 + steps * (per_tick + 0.05)
     started = time.perf_counter()
     hosts = cuts = None
+    exited: list[list] = []  # robot processes that died: [name, exit code, their last log line]
     try:
         if single_process:
             os.environ.update({k: v for k, v in ros_environment().items() if k.startswith(("ROS_", "RMW_"))})
@@ -488,7 +491,7 @@ def _run(
                 serving = hosts is not None and where.discovery == "server"
                 on_host_0 = {"address": hosts.addresses[0], "port": HOST_SERVER_PORT, "wrap": partial(hosts.command, 0)} if serving else {}
                 with discovery_server.running(run_dir, serving, **on_host_0) as host_dds:
-                    _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts, dds_env or host_dds)
+                    exited = _run_processes(config, run_dir, params_file, verbose, timeout_s, plan, hosts, cuts, dds_env or host_dds)
             except OSError as exc:
                 raise AffordError(f"simulated hosts: {exc}") from None
             finally:
@@ -508,12 +511,20 @@ def _run(
         raise AffordError("the simulator wrote no result")
     result = json.loads(result_path.read_text())
     result["run_wall_time_s"] = time.perf_counter() - started
+    if exited:
+        result["exited"] = exited
     if cuts is not None:
         result["partitions"] = cuts.applied
     if record:
         result["bag"] = str(record)
         result["recorder_cpu_s"] = recording.cpu_s
     return result
+
+
+def _last_line(log: str) -> str:
+    """What a process that died said last (the exception's line of a traceback)."""
+    lines = [line.strip() for line in log.splitlines() if line.strip()]
+    return lines[-1] if lines else ""
 
 
 def _exchange_topic(policy: str) -> str | None:
