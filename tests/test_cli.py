@@ -46,7 +46,7 @@ def _team_file(tmp_path, config) -> str:
     "config, fragments",
     [
         ({"scenario": {"robots": 3}, "bogus": 1}, ["bogus", "unknown key"]),
-        ({"scenario": {"robots": 3}, "episodes": "three"}, ["episodes", "expected int"]),
+        ({"scenario": {"robots": 3}, "episodes": "three"}, ["episodes", "expected an integer"]),
         ({"scenario": {"robots": 3, "colour": "red"}}, ["scenario.colour", "unknown key"]),
         ({"scenario": {"robots": 3}, "default": {"policy": "nonsense"}}, ["default.policy", "unknown policy 'nonsense'"]),
         ({"scenario": {"robots": 3}, "robots": {"robot_9": {"policy": "greedy"}}}, ["robots.robot_9", "no robot"]),
@@ -130,7 +130,7 @@ def test_policy_swap_with_nobody_running(ros_env, tmp_path):
     [
         ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "capability:=1"], ["parameter capability", "1.0"]),
         ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "policy:=nonsense"], ["unknown policy"]),
-        ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "capability:=-0.5"], ["capability must be >= 0"]),
+        ("afford_nodes.robot_node", ["-r", "__ns:=/robot_0", "-p", "capability:=-0.5"], ["parameter capability", "must be >= 0"]),
         ("sim_node.sim_node", [], ["scenario_file"]),
         ("sim_node.sim_node", ["-p", "scenario_file:=nowhere.json"], ["nowhere.json", "cannot read"]),
     ],

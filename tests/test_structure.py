@@ -198,7 +198,8 @@ def _find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
 ROS_FREE = [
     "sim_node.world", "sim_node.scenario", "sim_node.episode", "sim_node.topics", "sim_node.messages",
     "sim_node.world_kinds", "sim_node.grid_patterns", "sim_node.stepping", "sim_node.start_gate", "sim_node.command_gate",
-    "sim_node.diagnostics", "policies.registry", "policies.cbba", "policies.mappo_train",
+    "sim_node.diagnostics", "sim_node.options", "sim_node.settings", "afford_bringup.settings_table",
+    "policies.registry", "policies.cbba", "policies.mappo_train",
     "policies.pettingzoo_env", "afford_nodes.view", "afford_nodes.settings", "afford_nodes.teammates",
     "afford_nodes.brain", "afford_nodes.decisions", "afford_nodes.dead_reckoning", "afford_nodes.shared_policies",
     "afford_bringup.cli", "afford_bringup.launch.team_config", "afford_bringup.launch.processes",

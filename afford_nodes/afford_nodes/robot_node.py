@@ -31,7 +31,6 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32, Float32MultiArray
 
 from policies.exchange import exchange_topic
-from policies.registry import POLICY_NAMES
 from sim_node import diagnostics, messages, ros_io, topics
 from sim_node.errors import ConfigError
 from sim_node.world_kinds import KINDS
@@ -39,7 +38,7 @@ from sim_node.world_kinds import KINDS
 from .brain import LOOK, WAIT, Brain
 from .exchange_link import ExchangeLink
 from .graph import discovery_server_warning, published_descriptions
-from .settings import robot_options
+from .settings import IDENTITY, POLICY, robot_options
 from .team_hub import TeamHub
 
 
@@ -93,21 +92,14 @@ class RobotNode(Node):
         super().destroy_node()
 
     def _declare_parameters(self) -> dict:
-        robot_name = ros_io.declare(self, "robot_name", "", "robot name when not run in a namespace", True)
-        capability = ros_io.declare(self, "capability", 0.0, "this robot's capability b_i (>= 0)", True)
-        if not capability >= 0:
-            raise ConfigError(f"parameter capability must be >= 0, got {capability}")
-        policy = ros_io.declare(
-            self, "policy", "affordance", f"decision policy: {', '.join(POLICY_NAMES)}, or your own as module:Class"
-        )
-        options = robot_options(policy).values()  # a user's class: its options too
-        values = {o.name: ros_io.declare(self, o.name, o.default, o.help, read_only=not o.live) for o in options}
-        for opt in options:
-            opt.validate(values[opt.name], f"parameter {opt.name}")
-        name = self.get_namespace().strip("/") or robot_name
-        if not name:
+        """Its parameters from the one schema: who it is, its policy, then every setting a
+        robot of that policy takes (a user's class: its options too)."""
+        values = ros_io.declare_options(self, [*IDENTITY, POLICY])
+        values.update(ros_io.declare_options(self, [o for o in robot_options(values["policy"]).values() if o.name != "policy"]))
+        values["robot_name"] = self.get_namespace().strip("/") or values["robot_name"]
+        if not values["robot_name"]:
             raise ConfigError("run the robot node in a namespace (-r __ns:=/robot_0) or set robot_name")
-        return {**values, "robot_name": name, "capability": capability, "policy": policy}
+        return values
 
     def _publisher(self, msg_type, topic: topics.Topic):
         return self.create_publisher(msg_type, topic.path(self.robot), ros_io.writer_qos(topic))

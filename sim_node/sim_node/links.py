@@ -16,21 +16,21 @@ from collections.abc import Callable
 
 import numpy as np
 
-# The settings of the injected link (the nodes' parameters and the team YAML's `links:`).
-PARAMETERS = {
-    "link_drop": (0.0, "injected loss: fraction of received pose, capability and command messages dropped"),
-    "link_delay_ticks": (0, "injected delay: ticks a received message is held"),
-    "link_seed": (0, "seed of the injected loss"),
-}
+from .options import Option, non_negative
 
 
-def problem(name: str, value) -> str | None:
-    """What is wrong with a link setting's value, or None."""
-    if name == "link_drop" and not 0.0 <= value < 1.0:
-        return "expected a fraction in [0, 1)"
-    if name == "link_delay_ticks" and value < 0:
-        return "must be >= 0"
-    return None
+def _fraction(value) -> str | None:
+    return None if 0.0 <= value < 1.0 else "expected a fraction in [0, 1)"
+
+
+# The injected link of every node's receive path: the nodes' parameters and the team YAML's `links:`.
+LINK_SETTINGS = (
+    Option("link_drop", float, 0.0, "injected loss: fraction of received pose, capability and command messages dropped",
+           check=_fraction, team="links.drop"),
+    Option("link_delay_ticks", int, 0, "injected delay: ticks a received message is held", check=non_negative,
+           team="links.delay_ticks"),
+    Option("link_seed", int, 0, "seed of the injected loss", team="links.seed"),
+)  # fmt: skip
 
 
 class Link:

@@ -140,6 +140,20 @@ class Graph:
         return [Endpoint(i.node_name, i.node_namespace, bytes(i.endpoint_gid[:16])) for i in infos]
 
 
+def declare_options(node, options) -> dict:
+    """Every Option (sim_node.options) as a parameter of `node`, its help as description,
+    read-only unless live; the values given, checked: one line naming the parameter when
+    one is wrong (a ConfigError)."""
+    values = {}
+    for o in options:
+        if o.type is list:  # (a parameter's type comes from its default: a list of one empty string)
+            given = declare(node, o.name, list(o.default) or [""], o.help, read_only=not o.live)
+            values[o.name] = o.validate([v for v in given if v], f"parameter {o.name}")
+        else:
+            values[o.name] = o.validate(declare(node, o.name, o.default, o.help, read_only=not o.live), f"parameter {o.name}")
+    return values
+
+
 def declare(node, name: str, default, text: str, read_only: bool = False):
     """Declare a node parameter; a value of the wrong type from a params file or the
     command line fails with one message naming the parameter, not an rclpy traceback."""

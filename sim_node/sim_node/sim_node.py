@@ -30,7 +30,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32
 from visualization_msgs.msg import MarkerArray
 
-from . import diagnostics, links, messages, ros_io, topics
+from . import diagnostics, messages, ros_io, topics
 from .command_gate import CommandGate
 from .episode import summarize
 from .errors import AffordError
@@ -38,11 +38,11 @@ from .links import Links
 from .markers import world_markers
 from .scenario import load
 from .sender_subscription import SenderSubscription
+from .settings import SIM_SETTINGS
 from .start_gate import StartGate
 from .stepping import Stepping
 from .world_kinds import kind_of
 
-STEPPING_MODES = ("lockstep", "realtime")
 COMMANDERS_PERIOD_S, COMMANDERS_SLICES = 1.0, 10  # each robot's cmd_vel publishers checked once a period
 
 
@@ -117,43 +117,11 @@ class SimNode(Node):
         return self.create_publisher(msg_type, topic.path(robot), ros_io.writer_qos(topic))
 
     def _declare_parameters(self) -> dict:
-        def declare(name, default, text):
-            return ros_io.declare(self, name, default, text)
-
-        files = declare("scenario_files", [""], "scenario JSON files, one per episode")
-        single = declare("scenario_file", "", "one scenario JSON file (played `episodes` times)")
-        episodes = declare("episodes", 1, "episodes to play when scenario_file is given")
-        values = {
-            "stepping": declare("stepping", "lockstep", "lockstep or realtime"),
-            "deadline_s": declare("deadline_s", 1.0, "lockstep: wall seconds to wait for commands"),
-            "rate_hz": declare("rate_hz", 10.0, "realtime: ticks per wall second"),
-            "max_missed": declare("max_missed", 3, "deadlines missed in a row before a robot is not awaited"),
-            "start_timeout_s": declare("start_timeout_s", 60.0, "wait this long for the team before starting"),
-            "result_file": declare("result_file", "", "write the result JSON here after each episode"),
-            "markers": declare("markers", True, "publish /viz/markers"),
-            "exit_when_done": declare("exit_when_done", True, "shut down after the last episode"),
-            "await_subscribers": [
-                n for n in declare("await_subscribers", [""], "nodes (a recorder) to subscribe to the world first") if n
-            ],
-            "late_robots": [n for n in declare("late_robots", [""], "robots that join later: not waited for at the start") if n],
-        }
-        if values["stepping"] not in STEPPING_MODES:
-            raise AffordError(f"parameter stepping: expected one of {STEPPING_MODES}, got {values['stepping']!r}")
-        values["pose_reliability"] = declare("pose_reliability", "reliable", "poses: reliable or best_effort")
-        if values["pose_reliability"] not in topics.RELIABILITY:
-            raise AffordError(f"parameter pose_reliability: expected reliable or best_effort, got {values['pose_reliability']!r}")
-        for name, (default, text) in links.PARAMETERS.items():
-            values[name] = declare(name, default, text)
-            wrong = links.problem(name, values[name])
-            if wrong:
-                raise AffordError(f"parameter {name}: {wrong}, got {values[name]!r}")
-        files = [f for f in files if f]
-        if single:
-            files += [single] * max(1, int(episodes))
+        values = ros_io.declare_options(self, SIM_SETTINGS)
+        files = values["scenario_files"] + [values["scenario_file"]] * values["episodes"] * bool(values["scenario_file"])
         if not files:
             raise AffordError("set parameter scenario_file (or scenario_files) to a scenario JSON file")
-        values["scenario_files"] = files
-        return values
+        return {**values, "scenario_files": files}
 
     # ------------------------------------------------------------------ start
 

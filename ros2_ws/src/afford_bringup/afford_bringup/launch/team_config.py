@@ -32,16 +32,30 @@ from typing import Any
 
 import yaml
 
-from afford_nodes.settings import robot_options
+from afford_nodes.settings import POLICY, robot_options
+from policies.options import Option, at_least_one
 from policies.registry import check_plays, make_policy, options_of
 from policies.team import TeamPolicy
 from sim_node.errors import AffordError, ConfigError, ScenarioError
 from sim_node.scenario import DEFAULT_MAX_STEPS, Scenario, generate_continuous, load
+from sim_node.settings import SIM_SETTINGS
 
-DEFAULT_POLICY = "affordance"
+DEFAULT_POLICY = POLICY.default
 _GENERATED_KEYS = {"world", "robots", "targets", "seed", "max_steps"}
-_TOP_KEYS = {"scenario", "stepping", "episodes", "default", "robots", "links", "composition"}
-_LINK_KEYS = {"drop": "link_drop", "delay_ticks": "link_delay_ticks", "seed": "link_seed", "pose": "pose_reliability"}
+ROBOTS_PER_PROCESS = Option(
+    "robots_per_process", int, 1, "robot nodes composed in one container process (a team hub: afford_nodes.team_hub)",
+    check=at_least_one, team="composition.robots_per_process",
+)  # fmt: skip
+# The team YAML's keys that are settings of the one schema, by section: episodes,
+# stepping.{mode, deadline_s, rate_hz}, links.{drop, delay_ticks, seed, pose}, composition.
+TEAM_OPTIONS: tuple[Option, ...] = tuple(o for o in (*SIM_SETTINGS, ROBOTS_PER_PROCESS) if o.team)
+SECTIONS: dict[str, dict[str, Option]] = {}
+for _o in TEAM_OPTIONS:
+    _section, _, _key = _o.team.rpartition(".")
+    SECTIONS.setdefault(_section, {})[_key] = _o
+_TOP_KEYS = {"scenario", "default", "robots", *SECTIONS, *SECTIONS[""]} - {""}
+_STEPPING_FOR = {"deadline_s": "lockstep", "rate_hz": "realtime"}  # a stepping key belongs to its mode
+_SIM = {o.name: o for o in SIM_SETTINGS}
 
 
 @dataclass(frozen=True)
@@ -51,7 +65,7 @@ class RobotConfig:
 
     def settings(self) -> dict:
         """Every setting of this robot's node, defaults filled in (its ROS parameters)."""
-        return {name: self.values.get(name, opt.default) for name, opt in robot_options(self.policy).items()}
+        return {**{name: self.values.get(name, opt.default) for name, opt in robot_options(self.policy).items()}, "policy": self.policy}
 
     def options(self) -> dict:
         """The values its policy takes, as given (the rest are the policy's defaults)."""
@@ -64,14 +78,14 @@ class RobotConfig:
 @dataclass(frozen=True)
 class TeamConfig:
     scenarios: tuple[Scenario, ...]  # one per episode
-    stepping: str = "lockstep"
-    deadline_s: float = 1.0
-    rate_hz: float = 10.0
+    stepping: str = _SIM["stepping"].default
+    deadline_s: float = _SIM["deadline_s"].default
+    rate_hz: float = _SIM["rate_hz"].default
     robots: dict[str, RobotConfig] = field(default_factory=dict)  # every scenario robot
     source: str = "team config"
     python_path: tuple[str, ...] = ()  # where users' policy modules are looked up
     links: dict = field(default_factory=dict)  # the injected link of every node: link_drop, ...
-    robots_per_process: int = 1  # robot nodes composed in one container process (team_hub)
+    robots_per_process: int = ROBOTS_PER_PROCESS.default
 
     def process_groups(self, names: list[str] | None = None) -> list[list[str]]:
         """The robots (of `names`, default all) of each robot process, in team order."""
@@ -122,7 +136,7 @@ def _robot_values(raw: Any, policy: str, where: str, relative_to: Path) -> dict:
         if key == "policy":
             continue
         if key not in known:
-            _fail(f"{where}.{key}", f"unknown key (allowed: policy, {', '.join(known)})")
+            _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(known)})")
         opt = known[key]
         if opt.path and isinstance(value, str) and value:
             value = str((relative_to / value).resolve())
@@ -182,30 +196,21 @@ def _check_same_team(scenarios: tuple[Scenario, ...], files: list[str], where: s
             _fail(where, f"{name} has other robots (names or capabilities) than {files[0]}; one team plays all episodes")
 
 
-def _links(raw: Any, where: str) -> dict:
-    """`links: {drop: 0.1, delay_ticks: 2, seed: 0}`: loss and delay injected into every
-    node's receive path (sim_node/links.py), as their link_* parameters."""
-    from sim_node.links import PARAMETERS, problem
-    from sim_node.topics import RELIABILITY
-
+def _section(data: dict, name: str, source: str) -> dict:
+    """The values a section of the team YAML gives (`name`: "stepping", ...; "" for the top
+    level's), by option name, each checked by its Option."""
+    options = SECTIONS[name]
+    raw = (data.get(name) or {}) if name else {k: v for k, v in data.items() if k in options}
+    where = f"{source}: {name}" if name else f"{source}:"
     if not isinstance(raw, dict):
-        _fail(where, f"expected a mapping like {{drop: 0.1, delay_ticks: 2}}, got {raw!r}")
+        example = ", ".join(f"{k}: {o.default!r}" for k, o in options.items())
+        _fail(where, f"expected a mapping like {{{example}}}, got {raw!r}")
     out = {}
     for key, value in raw.items():
-        if key not in _LINK_KEYS:
-            _fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(_LINK_KEYS)})")
-        name = _LINK_KEYS[key]
-        if key == "pose":
-            if value not in RELIABILITY:
-                _fail(f"{where}.pose", f"expected reliable or best_effort, got {value!r}")
-            out[name] = value
-            continue
-        kind = type(PARAMETERS[name][0])
-        value = _check_type(value, kind, f"{where}.{key}")
-        wrong = problem(name, value)
-        if wrong:
-            _fail(f"{where}.{key}", f"{wrong}, got {value!r}")
-        out[name] = value
+        at = f"{where}.{key}" if name else f"{where} {key}"
+        if key not in options:
+            _fail(at, f"unknown key (allowed: {', '.join(options)})")
+        out[options[key].name] = options[key].validate(value, at)
     return out
 
 
@@ -213,18 +218,6 @@ def _with_python_path(dirs: tuple[str, ...]) -> None:
     for d in dirs:
         if d not in sys.path:
             sys.path.append(d)
-
-
-def _composition(raw: Any, where: str) -> int:
-    if not isinstance(raw, dict):
-        _fail(where, f"expected a mapping like {{robots_per_process: 10}}, got {raw!r}")
-    for key in raw:
-        if key != "robots_per_process":
-            _fail(f"{where}.{key}", "unknown key (allowed: robots_per_process)")
-    k = _check_type(raw.get("robots_per_process", 1), int, f"{where}.robots_per_process")
-    if k < 1:
-        _fail(f"{where}.robots_per_process", f"must be at least 1, got {k}")
-    return k
 
 
 def parse(data: Any, source: str = "team config", relative_to: Path = Path(".")) -> TeamConfig:
@@ -235,28 +228,17 @@ def parse(data: Any, source: str = "team config", relative_to: Path = Path("."))
             _fail(f"{source}: {key}", f"unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
     if "scenario" not in data:
         _fail(source, "missing key 'scenario'")
-    episodes = _check_type(data.get("episodes", 1), int, f"{source}: episodes")
-    if episodes < 1:
-        _fail(f"{source}: episodes", f"must be at least 1, got {episodes}")
-
-    stepping = data.get("stepping", {}) or {}
-    if not isinstance(stepping, dict):
-        _fail(f"{source}: stepping", f"expected a mapping, got {stepping!r}")
-    mode = stepping.get("mode", "lockstep")
-    allowed_step = {"lockstep": {"mode", "deadline_s"}, "realtime": {"mode", "rate_hz"}}
-    if mode not in allowed_step:
-        _fail(f"{source}: stepping.mode", f"expected lockstep or realtime, got {mode!r}")
-    for key in stepping:
-        if key not in allowed_step[mode]:
-            _fail(f"{source}: stepping.{key}", f"unknown key for {mode} (allowed: {', '.join(sorted(allowed_step[mode]))})")
-    deadline = _check_type(stepping.get("deadline_s", 1.0), float, f"{source}: stepping.deadline_s")
-    rate = _check_type(stepping.get("rate_hz", 10.0), float, f"{source}: stepping.rate_hz")
-    for key, value in (("deadline_s", deadline), ("rate_hz", rate)):
-        if not value > 0:
-            _fail(f"{source}: stepping.{key}", f"must be positive, got {value:g}")
-
-    link_values = _links(data.get("links", {}) or {}, f"{source}: links")
-    per_process = _composition(data.get("composition", {}) or {}, f"{source}: composition")
+    episodes = _section(data, "", source).get("episodes", _SIM["episodes"].default)
+    stepping = _section(data, "stepping", source)
+    mode = stepping.get("stepping", _SIM["stepping"].default)
+    for key, belongs in _STEPPING_FOR.items():
+        if _SIM[key].name in stepping and belongs != mode:
+            allowed = ", ".join(k for k in SECTIONS["stepping"] if _STEPPING_FOR.get(k, mode) == mode)
+            _fail(f"{source}: stepping.{key}", f"unknown key for {mode} (allowed: {allowed})")
+    deadline = stepping.get("deadline_s", _SIM["deadline_s"].default)
+    rate = stepping.get("rate_hz", _SIM["rate_hz"].default)
+    link_values = _section(data, "links", source)
+    per_process = _section(data, "composition", source).get("robots_per_process", ROBOTS_PER_PROCESS.default)
     python_path = tuple(dict.fromkeys([str(Path.cwd()), str(relative_to.resolve())]))
     _with_python_path(python_path)
     scenarios = _scenarios(data["scenario"], episodes, f"{source}: scenario", relative_to)
