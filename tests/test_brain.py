@@ -87,7 +87,7 @@ class Team:
         for b in self.brains.values():
             tick = b.ready()
             if tick == LOOK:
-                b.descriptions_published(frozenset(), float("inf"))
+                b.descriptions_looked_up(frozenset(), float("inf"))
                 tick = b.ready()
             if tick == WAIT:
                 self.waiting.add(b.name)
@@ -179,7 +179,7 @@ def test_it_waits_for_a_published_world_description_and_looks_again_at_tick_0():
     b.hear_targets(targets(0))
     b.hear_own_pose(0, 0.0, 0.0)
     assert b.ready() == LOOK  # tick 0: the graph may have changed since the last look
-    b.descriptions_published(frozenset({grid.description_topic}), float("inf"))
+    b.descriptions_looked_up(frozenset({grid.description_topic}), float("inf"))
     assert b.ready() is None  # a grid's map is published: wait for it
     b.hear_description(grid, messages.map_to_msg(GridMap(np.zeros((4, 4), dtype=bool))))
     assert b.ready() == 0 and b.dynamics.name == "grid"
@@ -287,11 +287,12 @@ def test_a_policy_that_raises_falls_back_and_the_robot_plays_on():
     assert b.policy_name == "affordance"  # the policy before the one that raised
     assert b.events == [(1, "policy explodes raised ZeroDivisionError: no targets to divide by at tick 1; falling back to affordance")]
     assert ("error", b.events[0][1]) in team.log.lines
-    b.policy, b.policy_name = Explodes(), "explodes"  # again, with nothing to fall back to
-    b._previous = None
-    team.targets(3)
-    team.pose("robot_0", 3, 0.3)
-    assert b.policy_name == "stay" and team.answers[-1] == ("robot_0", 3) and b.motion.sent[3] == (0.0, 0.0)
+    alone = Team()  # a robot whose first policy raises: nothing to fall back to but standing still
+    b = alone.brains["robot_0"]
+    b.policy, b.policy_name = Explodes(), "explodes"
+    alone.targets(0)
+    alone.pose("robot_0", 0, 0.3)
+    assert b.policy_name == "stay" and alone.answers == [("robot_0", 0)] and b.motion.sent[0] == (0.0, 0.0)
 
 
 def test_a_live_swap_is_built_tried_and_refused_with_its_reason(monkeypatch):
@@ -358,3 +359,60 @@ def test_decisions_are_the_in_process_rows():
         got = [list(team.brains[n].motion.sent[tick]) for n in scenario.robot_names]
         assert got == [ACTIONS[a].tolist() for a in want] and all(mine[n] == tick for n in scenario.robot_names)
         world.step(torch.tensor([[ACTIONS[a].tolist() for a in want]]))
+
+
+# ---------------------------------------------------------------- a team wired to the stepping
+# (tests/wired.py: what a ROS team does, tick by tick, without ROS)
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["one table (a container)", "a table each"])
+def test_a_lockstep_team_of_brains_plays_the_in_process_episode(shared):
+    from wired import play
+
+    from policies.registry import make_policy
+    from policies.team import TeamPolicy
+    from sim_node.episode import rollout
+    from sim_node.scenario import generate_continuous
+
+    for seed in range(3):
+        scenario = generate_continuous(5, 8, seed=20 + seed)
+        mixed = {"robot_1": "greedy", "robot_3": "greedy"}
+        result = play(scenario, policies=mixed, shared=shared)
+        team = TeamPolicy([make_policy(mixed.get(n, "affordance")) for n in scenario.robot_names])
+        expected, _ = rollout(scenario, team.act)
+        assert (result["visits"], result["steps"]) == (expected.visits, expected.steps)
+        assert sum(result["missed_deadlines"].values()) == 0 and result["robot_events"] == []
+
+
+LINK_FAULTS = [
+    ("10% lost, lockstep: a dropped command costs a deadline", True, {"link_drop": 0.1, "link_seed": 4}),
+    ("2 ticks late, lockstep: the answer at tick t is the one to t - 2", True, {"link_delay_ticks": 2, "link_seed": 4}),
+    ("20% lost and 2 ticks late, realtime", False, {"link_drop": 0.2, "link_delay_ticks": 2, "link_seed": 4}),
+]
+
+
+@pytest.mark.parametrize("case, lockstep, links", LINK_FAULTS, ids=[c[0] for c in LINK_FAULTS])
+def test_a_team_behind_a_lossy_late_link_finishes(case, lockstep, links):
+    from wired import play
+
+    from sim_node.scenario import generate_continuous
+
+    result = play(generate_continuous(3, 5, seed=2, max_steps=300), lockstep=lockstep, links=links)
+    assert result["targets_completed"] == result["targets_total"], result
+    missed = sum(result["missed_deadlines"].values())
+    if "link_drop" in links:
+        assert missed > 0  # losses cost ticks
+    elif lockstep:
+        assert missed == 2 * 3  # only the answers to ticks 0 and 1, which no robot can give
+
+
+def test_a_robot_that_starts_late_joins_and_takes_up_the_targets_it_alone_can_do():
+    from wired import play
+
+    from sim_node.scenario import generate_continuous
+
+    scenario = generate_continuous(3, 6, seed=0, max_steps=400)
+    strongest = max(scenario.robots, key=lambda r: r.capability).name
+    result = play(scenario, lockstep=False, late={strongest: 5})
+    assert [e[1:] for e in result["robot_events"]] == [[strongest, "joined"]]
+    assert result["targets_completed"] == 6

@@ -358,23 +358,20 @@ def test_injected_loss_and_delay_are_seeded_and_the_team_keeps_running():
     assert got == [0, 1, 2]
 
 
-def test_a_team_under_loss_finishes_in_lockstep_and_realtime(tmp_path, ros_env):
-    """10% of pose, capability and command messages lost: a lockstep team (a dropped command
-    costs a deadline) completes its episode; so do a lockstep team whose messages all come
-    2 ticks late (the answer at tick t is the one to t - 2) and a realtime one with 20% lost
-    and 2 ticks of delay on top. Composed in one process (the links are the nodes' own, in
-    either layout; the faults table plays them in processes)."""
+def test_a_team_under_loss_and_delay_finishes(tmp_path, ros_env):
+    """20% of pose, capability and command messages lost and 2 ticks of delay on top, in
+    realtime, composed in one process: the nodes' links (their brains' and the
+    simulator's) in a team of nodes. (Lockstep under loss or delay alone, and this, at
+    brain level: test_brain.py.)"""
     from afford_bringup.launch.launcher import run_team
     from afford_bringup.launch.team_config import parse
 
-    for stepping, links in (({"mode": "lockstep", "deadline_s": 0.3}, {"drop": 0.1, "seed": 4}),
-                            ({"mode": "lockstep", "deadline_s": 0.3}, {"delay_ticks": 2, "seed": 4}),
-                            ({"mode": "realtime", "rate_hz": 10}, {"drop": 0.2, "delay_ticks": 2, "seed": 4})):  # fmt: skip
-        config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300}, "stepping": stepping,
-                        "links": links, "default": {"teammate_wait_s": 0.1}}, source="loss test")  # fmt: skip
-        result = run_team(config, single_process=True, run_dir=tmp_path / f"{stepping['mode']}{len(links)}")
-        assert result["targets_completed"] == result["targets_total"], (stepping, result)
-        assert sum(result["missed_deadlines"].values()) > 0, stepping  # losses cost ticks
+    config = parse({"scenario": {"robots": 3, "targets": 5, "seed": 2, "max_steps": 300},
+                    "stepping": {"mode": "realtime", "rate_hz": 10}, "links": {"drop": 0.2, "delay_ticks": 2, "seed": 4},
+                    "default": {"teammate_wait_s": 0.1}}, source="loss test")  # fmt: skip
+    result = run_team(config, single_process=True, run_dir=tmp_path / "run")
+    assert result["targets_completed"] == result["targets_total"], result
+    assert sum(result["missed_deadlines"].values()) > 0  # losses cost ticks
 
 
 def test_lockstep_under_delay_misses_only_the_ticks_no_robot_can_answer(tmp_path, ros_env):

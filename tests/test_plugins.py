@@ -189,43 +189,23 @@ class Explodes(ExplodesLater):
 def test_a_plugin_that_raises_takes_no_robot_down_and_the_run_says_so(tmp_path, ros_env):
     """robot_0's policy raises from its third decision: the robot says so on /diagnostics,
     falls back to standing still and keeps answering; the simulator puts it in the
-    result's robot_events and `afford team` exits 1 naming the robot and why. A live swap
-    to a policy that raises on the robot's current view is refused with the reason."""
-    import subprocess
-    import sys
-    import time
-
+    result's robot_events and `afford team` exits 1 naming the robot and why. (A live swap
+    to a policy that raises is refused: tests/test_brain.py.)"""
     folder = tmp_path / "project"
     (folder / "bad_policies").mkdir(parents=True)
     (folder / "bad_policies" / "__init__.py").write_text("")
     (folder / "bad_policies" / "explodes.py").write_text(EXPLODING)
     team = folder / "team.yaml"
     team.write_text(yaml.safe_dump({
-        "scenario": {"robots": 3, "targets": 30, "seed": 2, "max_steps": 60},
-        "stepping": {"mode": "realtime", "rate_hz": 10.0},
+        "scenario": {"robots": 3, "targets": 6, "seed": 2, "max_steps": 60},
         "robots": {"robot_0": {"policy": "bad_policies.explodes:ExplodesLater"}},
     }))  # fmt: skip
-    env = {**ros_env, "PYTHONPATH": f"{folder}:{ros_env.get('PYTHONPATH', '')}"}
-    run = subprocess.Popen([sys.executable, "-m", "afford_bringup.cli", "team", str(team), "--json", str(tmp_path / "r.json"),
-                            "--run-dir", str(tmp_path / "run")], env=env, cwd=REPO, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60
-        while not (tmp_path / "run" / "robot_1.log").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        refused = afford("policy", "robot_1", "bad_policies.explodes:Explodes", "--timeout", "30", env=env, timeout=60)
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-    assert refused.returncode == 2, refused.stdout
-    assert "fails on this robot's view: ValueError: not today" in refused.stderr and "Traceback" not in refused.stderr
-    assert run.returncode == 1, err
-    said = [line for line in err.splitlines() if line.startswith("afford: error: ")]
+    run = afford("team", str(team), "--json", str(tmp_path / "r.json"), "--run-dir", str(tmp_path / "run"), env=ros_env)
+    assert run.returncode == 1, run.stderr
+    said = [line for line in run.stderr.splitlines() if line.startswith("afford: error: ")]
     assert said == ["afford: error: robot_0 fell back at tick 2 (episode 0): policy bad_policies.explodes:ExplodesLater raised"
-                    " ZeroDivisionError: no targets to divide by at tick 2; falling back to stay"], err  # fmt: skip
+                    " ZeroDivisionError: no targets to divide by at tick 2; falling back to stay"], run.stderr  # fmt: skip
     result = json.loads((tmp_path / "r.json").read_text())
     assert [e[:3] for e in result["robot_events"]] == [[2, "robot_0", "fell_back"]]
-    assert result["missed_deadlines"]["robot_0"] <= 2  # it kept answering (never lost), at 10 Hz on a busy machine
+    assert sum(result["missed_deadlines"].values()) == 0  # it kept answering, in lockstep
     assert "exited" not in result and "Traceback" not in (tmp_path / "run" / "robot_0.log").read_text()

@@ -94,8 +94,8 @@ class Brain:
         self.pose: tuple[int, float, float] | None = None
         self.prev_pose: tuple[int, float, float] | None = None
         self.now = 0  # the targets' tick: what time it is
-        self.described: set[str] = set()  # description topics heard
-        self.describing: frozenset[str] = frozenset()  # description topics with a publisher
+        self.descriptions_heard: set[str] = set()  # description topics heard
+        self.descriptions_published: frozenset[str] = frozenset()  # description topics with a publisher
         self.capabilities: dict[str, float] = {}  # teammates' last capabilities heard
         self.on_new_episode: list[Callable[[], None]] = []  # (the node's exchange links)
         self.events: list[tuple[int, str]] = []  # (tick, what): policies that failed
@@ -144,11 +144,11 @@ class Brain:
     def hear_description(self, kind, msg) -> None:
         """A world kind's description (a grid's map; messages.MessageError if malformed)."""
         self.dynamics = self.motion.dynamics = kind.dynamics_from_description(msg, self.dynamics)
-        self.described.add(kind.description_topic)
+        self.descriptions_heard.add(kind.description_topic)
 
-    def descriptions_published(self, found: frozenset[str], looked_at: float) -> None:
+    def descriptions_looked_up(self, found: frozenset[str], looked_at: float) -> None:
         """The description topics that have a publisher, looked up at `looked_at`."""
-        self.describing = found
+        self.descriptions_published = found
         if self.targets_at is not None and looked_at >= self.targets_at:
             self._look_due = False
 
@@ -210,7 +210,7 @@ class Brain:
     def ready(self) -> int | str | None:
         """The tick to decide for now (it is then not ready again for that tick), WAIT
         while teammates are awaited, LOOK when the published descriptions must be looked
-        up first (descriptions_published), or None."""
+        up first (descriptions_looked_up), or None."""
         if self.pose is None or self.targets is None:
             return None
         tick = self.pose[0]
@@ -220,7 +220,7 @@ class Brain:
             return WAIT
         if tick == 0 and self._look_due:
             return LOOK
-        if self.describing - self.described:
+        if self.descriptions_published - self.descriptions_heard:
             return None  # e.g. a grid world: wait for its map (latched, it comes)
         self._acted_tick = tick
         return tick

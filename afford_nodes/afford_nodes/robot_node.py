@@ -58,20 +58,21 @@ class RobotNode(Node):
         self._links: dict[str, ExchangeLink] = {}
         self._said = 0  # brain events said on /diagnostics
 
-        hub = self.hub
-        pose_qos = ros_io.reader_qos(topics.pose_topic(settings["pose_reliability"]))
-        hub.subscribe(self, PoseStamped, topics.POSE.path(name), self._on_own_pose, pose_qos, raw=True)
-        hub.subscribe(self, PointCloud2, topics.TARGETS.path(), self._on_targets, ros_io.reader_qos(topics.TARGETS))
+        hub, brain = self.hub, self.brain
+        pose = topics.POSE.path(name)
+        qos = ros_io.reader_qos(topics.pose_topic(settings["pose_reliability"]))
+        hub.subscribe(self, PoseStamped, pose, self._heard(pose, lambda d: brain.hear_own_pose(*ros_io.read_raw_pose_once(d))), qos, raw=True)
+        targets = topics.TARGETS.path()
+        hub.subscribe(self, PointCloud2, targets, self._heard(targets, lambda m: brain.hear_targets(ros_io.read_targets(m))),
+                      ros_io.reader_qos(topics.TARGETS))  # fmt: skip
         for kind in KINDS.values():
             if kind.description_topic:
                 entry = topics.find(kind.description_topic)
-                hub.subscribe(
-                    self, messages.message_class(entry.type), entry.path(), lambda msg, k=kind: self._on_description(k, msg),
-                    ros_io.reader_qos(entry),
-                )  # fmt: skip
+                hub.subscribe(self, messages.message_class(entry.type), entry.path(),
+                              self._heard(entry.path(), lambda m, k=kind: brain.hear_description(k, m)), ros_io.reader_qos(entry))  # fmt: skip
         # Listed teammates' capabilities are heard from the start: a discovery-server client
         # learns of a publisher only through a subscription of its own (graph.py).
-        for mate in sorted((self.brain.roster or set()) - {name}):
+        for mate in sorted((brain.roster or set()) - {name}):
             hub.subscribe(self, Float32, topics.CAPABILITY.path(mate), lambda msg, n=mate: self.on_mate_capability(n, msg),
                           ros_io.reader_qos(topics.CAPABILITY))  # fmt: skip
         self._pub_cap.publish(messages.make_capability(settings["capability"]))
@@ -106,29 +107,27 @@ class RobotNode(Node):
 
     # ------------------------------------------------------------------ what it hears
 
-    def _hear(self, topic: str, take) -> None:
-        try:
-            take()
-        except messages.MessageError as exc:
-            self.dropped(topic, str(exc))
-            return
-        self.try_act()
+    def _heard(self, topic: str, take):
+        """The callback of a subscription: take(msg) into the brain (a message that breaks
+        the contract is dropped and said), then decide if that made it ready."""
 
-    def _on_own_pose(self, data: bytes) -> None:
-        self._hear(topics.POSE.path(self.robot), lambda: self.brain.hear_own_pose(*ros_io.read_raw_pose_once(data)))
+        def callback(msg) -> None:
+            try:
+                take(msg)
+            except messages.MessageError as exc:
+                self.dropped(topic, str(exc))
+                return
+            self.try_act()
 
-    def _on_targets(self, msg: PointCloud2) -> None:
-        self._hear(topics.TARGETS.path(), lambda: self.brain.hear_targets(ros_io.read_targets(msg)))
-
-    def _on_description(self, kind, msg) -> None:
-        self._hear(kind.description_topic, lambda: self.brain.hear_description(kind, msg))
+        return callback
 
     def on_mate_capability(self, name: str, msg: Float32) -> None:
-        self._hear(topics.CAPABILITY.path(name), lambda: self.brain.hear_mate_capability(name, messages.read_capability(msg)))
+        topic = topics.CAPABILITY.path(name)
+        self._heard(topic, lambda m: self.brain.hear_mate_capability(name, messages.read_capability(m)))(msg)
 
     def on_mate_pose(self, name: str, data: bytes) -> None:
         """A teammate's pose this robot takes on its own (its link has an injected fault)."""
-        self._hear(topics.POSE.path(name), lambda: self.brain.hear_mate_pose(name, *ros_io.read_raw_pose_once(data)))
+        self._heard(topics.POSE.path(name), lambda d: self.brain.hear_mate_pose(name, *ros_io.read_raw_pose_once(d)))(data)
 
     def dropped(self, topic: str, reason: str) -> None:
         """A message on `topic` broke the contract (said at most every few seconds)."""
@@ -140,7 +139,7 @@ class RobotNode(Node):
         """Decide (with the others of its hub) if what it has heard makes it ready."""
         tick = self.brain.ready()
         if tick == LOOK:  # tick 0: the graph may have changed; a look made since its targets came
-            self.brain.descriptions_published(*published_descriptions(self, since=self.brain.targets_at))
+            self.brain.descriptions_looked_up(*published_descriptions(self, since=self.brain.targets_at))
             tick = self.brain.ready()
         if tick == WAIT:
             if not self._waiting:

@@ -69,7 +69,7 @@ class TeamHub:
         self._robot_of: dict[int, object] = {}  # id(brain) -> its robot node
         self._subscribed: dict[int, list] = {}  # id(robot) -> what unsubscribes its world topics
         self._mates: dict[int, dict[str, list]] = {}  # id(robot) -> teammate -> what unsubscribes it
-        self._looked: dict[int, frozenset] = {}  # id(robot) -> the graph answer its team is from
+        self._team_answer: dict[int, frozenset] = {}  # id(robot) -> the graph answer its team is from
         self._tables: dict[tuple, TeamTable] = {}  # the team tables its robots share, by how they hear
         self._poses: dict[tuple, _PoseTakers] = {}  # (topic, qos) -> the robots whose tables take its poses
         self._topics: dict[tuple, tuple[object, list]] = {}  # (topic, type, qos, raw) -> (subscription, callbacks)
@@ -103,7 +103,7 @@ class TeamHub:
         for unsubscribe in [*self._subscribed.pop(id(robot), []), *itertools.chain(*self._mates.pop(id(robot), {}).values())]:
             unsubscribe()
         robot.brain.forget_team()
-        self._looked.pop(id(robot), None)
+        self._team_answer.pop(id(robot), None)
 
     def close(self) -> None:
         """Before its node goes."""
@@ -123,8 +123,8 @@ class TeamHub:
             brain = robot.brain
             s = brain.settings
             looked = publishing_robots(self.node, s["graph_period_s"], s["graph_quiet_period_s"], brain.roster, now)
-            if looked is not self._looked.get(id(robot)):  # (the answer kept from the last round changes nothing)
-                self._looked[id(robot)] = looked
+            if looked is not self._team_answer.get(id(robot)):  # (the answer kept from the last round changes nothing)
+                self._team_answer[id(robot)] = looked
                 joined, left = brain.meet(looked)
                 mates = self._mates.setdefault(id(robot), {})
                 for name in joined:
@@ -135,7 +135,7 @@ class TeamHub:
                 for name in left:
                     for unsubscribe in mates.pop(name, []):
                         unsubscribe()
-            brain.descriptions_published(*published_descriptions(self.node, since=now))
+            brain.descriptions_looked_up(*published_descriptions(self.node, since=now))
 
     def subscribe_capability(self, robot, name: str):
         """Robot node `robot` hears teammate `name`'s capability; returns what unsubscribes it."""
