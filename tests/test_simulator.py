@@ -136,6 +136,7 @@ START = [
 @pytest.mark.parametrize("case, graph, after, starts, waits_for", START, ids=[c[0] for c in START])
 def test_the_start_waits_for_the_team_as_the_graph_shows_it(case, graph, after, starts, waits_for):
     gate = StartGate(NAMES)
+    assert StartGate(NAMES, late=("robot_1",)).missing(robot_graph(NAMES, missing=("robot_1",)), 0.0)[0] == []  # late: not awaited
     gate.missing(graph, 100.0)
     robots, nodes = gate.missing(graph, 100.0 + after)
     assert (not robots and not nodes) == starts and robots == waits_for

@@ -267,7 +267,11 @@ class Brain:
         if exchange_topic(self.policy) is None:
             return None
         view, ego, names = team_view(*pending.heard)
-        return self.policy.start_exchange(view, ego, names, talking)
+        try:
+            return self.policy.start_exchange(view, ego, names, talking)
+        except Exception as exc:  # noqa: BLE001 (a user's policy may raise anything)
+            self.policy_failed(exc, pending.tick)
+            return None
 
     def affordance(self, view, egos) -> torch.Tensor:
         """The affordance vectors it publishes, of its rows `egos` of `view`: [B, M]."""
