@@ -4,6 +4,8 @@ of it; the ROS wiring around the brains is the lockstep teams' (test_ros_team, t
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -285,7 +287,10 @@ def test_a_policy_that_raises_falls_back_and_the_robot_plays_on():
         team.pose("robot_0", tick, 0.1 * tick)
     assert team.answers == [("robot_0", t) for t in (0, 1, 2)]  # it never stopped answering
     assert b.policy_name == "affordance"  # the policy before the one that raised
-    assert b.events == [(1, "policy explodes raised ZeroDivisionError: no targets to divide by at tick 1; falling back to affordance")]
+    (tick, text), = b.events
+    assert tick == 1 and re.fullmatch(
+        r"policy explodes raised ZeroDivisionError: no targets to divide by \(test_brain.py:\d+, in act\) at tick 1;"
+        r" falling back to affordance", text), text  # what, and where in the user's module  # fmt: skip
     assert ("error", b.events[0][1]) in team.log.lines
     alone = Team()  # a robot whose first policy raises: nothing to fall back to but standing still
     b = alone.brains["robot_0"]

@@ -5,6 +5,7 @@ a plugin can be wrong as one `afford: error:` line."""
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 import torch
@@ -203,9 +204,25 @@ def test_a_plugin_that_raises_takes_no_robot_down_and_the_run_says_so(tmp_path, 
     run = afford("team", str(team), "--json", str(tmp_path / "r.json"), "--run-dir", str(tmp_path / "run"), env=ros_env)
     assert run.returncode == 1, run.stderr
     said = [line for line in run.stderr.splitlines() if line.startswith("afford: error: ")]
-    assert said == ["afford: error: robot_0 fell back at tick 2 (episode 0): policy bad_policies.explodes:ExplodesLater raised"
-                    " ZeroDivisionError: no targets to divide by at tick 2; falling back to stay"], run.stderr  # fmt: skip
+    assert len(said) == 1 and re.fullmatch(
+        r"afford: error: robot_0 fell back at tick 2 \(episode 0\): policy bad_policies.explodes:ExplodesLater raised"
+        r" ZeroDivisionError: no targets to divide by \(explodes.py:\d+, in goals\) at tick 2; falling back to stay", said[0]
+    ), run.stderr  # fmt: skip
     result = json.loads((tmp_path / "r.json").read_text())
     assert [e[:3] for e in result["robot_events"]] == [[2, "robot_0", "fell_back"]]
     assert sum(result["missed_deadlines"].values()) == 0  # it kept answering, in lockstep
     assert "exited" not in result and "Traceback" not in (tmp_path / "run" / "robot_0.log").read_text()
+
+
+def test_a_plugin_that_raises_in_process_is_one_line_saying_what_and_where(tmp_path, examples_on_path):
+    """`afford solve` and `afford eval` with a user's policy that raises: one line naming the
+    policy, the exception and the line of the user's module (no traceback), exit 2."""
+    (tmp_path / "bad_policies").mkdir()
+    (tmp_path / "bad_policies" / "__init__.py").write_text("")
+    (tmp_path / "bad_policies" / "explodes.py").write_text(EXPLODING)
+    save(generate_continuous(3, 3, seed=1), tmp_path / "s.json")
+    team = tmp_path / "team.yaml"
+    team.write_text(yaml.safe_dump({"scenario": "s.json", "robots": {"robot_1": {"policy": "bad_policies.explodes:ExplodesLater"}}}))
+    said = one_error(afford_here("solve", str(tmp_path / "s.json"), "--team", str(team)),
+                     "policy bad_policies.explodes:ExplodesLater raised ZeroDivisionError: no targets to divide by")  # fmt: skip
+    assert re.search(r"\(explodes.py:\d+, in goals\)", said)

@@ -31,7 +31,7 @@ from policies.exchange import exchange_topic
 from policies.registry import check_plays, make_policy, options_of
 from sim_node import messages, topics
 from sim_node.dynamics import ACTIONS, ContinuousDynamics
-from sim_node.errors import AffordError
+from sim_node.errors import AffordError, PolicyError
 from sim_node.links import Links
 from sim_node.rewards import VISIT_RADIUS
 
@@ -346,6 +346,8 @@ class Brain:
 
 
 def _one_line(exc: Exception) -> str:
+    if isinstance(exc, PolicyError):  # a user's policy: what it raised, and where
+        return exc.raised
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 

@@ -21,12 +21,15 @@ from __future__ import annotations
 
 import functools
 import inspect
+import traceback
 from abc import ABC, abstractmethod
+from pathlib import Path
 from typing import ClassVar
 
 import torch
 
 from sim_node.dynamics import euclidean as euclidean_of
+from sim_node.errors import AffordError, PolicyError
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO, affordance, affordance_rows
@@ -42,6 +45,7 @@ class Policy(ABC):
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         adapt_rows(cls, "act")
+        guard(cls, "act")
 
     def reset(self) -> None:
         """Forget per-episode state; called before the first tick of an episode."""
@@ -65,6 +69,39 @@ def adapt_rows(cls: type, method: str) -> None:
         return out if egos is None else take_rows(out, egos.view(-1, 1))[:, 0]
 
     setattr(cls, method, with_egos)
+
+
+def guard(cls: type, method: str) -> None:
+    """A user's class (defined outside the project's `policies` package): what its `method`
+    raises becomes a PolicyError, one line naming the policy, the exception and where it
+    was raised in the user's module, which a robot node reports before it falls back and
+    the command line prints as its error line."""
+    own = cls.__dict__.get(method)
+    if own is None or getattr(own, "__isabstractmethod__", False) or cls.__module__.split(".")[0] == "policies":
+        return
+
+    @functools.wraps(own)
+    def guarded(self, *args, **kwargs):
+        try:
+            return own(self, *args, **kwargs)
+        except AffordError:
+            raise
+        except Exception as exc:  # noqa: BLE001 (a user's policy may raise anything)
+            raise PolicyError(f"{cls.__module__}:{cls.__qualname__}", _raised(exc, inspect.getsourcefile(cls))) from exc
+
+    setattr(cls, method, guarded)
+
+
+def _raised(exc: Exception, source: str | None) -> str:
+    """`Type: first line of the message (file.py:line, in function)`, where `file` is the
+    deepest frame in `source` (the user's module), else the deepest of all."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    mine = [f for f in frames if source and f.filename == source] or frames
+    lines = str(exc).strip().splitlines()
+    text = f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+    if mine:
+        text += f" ({Path(mine[-1].filename).name}:{mine[-1].lineno}, in {mine[-1].name})"
+    return text
 
 
 def take_rows(t: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,7 @@ from sim_node.rewards import completable, shares_positions
 from sim_node.world import TeamView
 
 from .affordance import DELTA, RHO
-from .base import Policy, adapt_rows, take_rows, team_affordance
+from .base import Policy, adapt_rows, guard, take_rows, team_affordance
 from .options import AFFORDANCE_OPTIONS
 
 
@@ -43,6 +43,7 @@ class GoalPolicy(Policy):
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         adapt_rows(cls, "goals")
+        guard(cls, "goals")
 
     @abstractmethod
     def goals(self, view: TeamView, egos: torch.Tensor | None = None) -> torch.Tensor:

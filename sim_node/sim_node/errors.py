@@ -15,3 +15,11 @@ class ConfigError(AffordError):
 
 class MapError(ScenarioError):
     """A grid map (a MovingAI .map file or a scenario's grid object) is malformed."""
+
+
+class PolicyError(AffordError):
+    """A user's policy raised while deciding: `raised` says what, in one line, and where."""
+
+    def __init__(self, policy: str, raised: str):
+        super().__init__(f"policy {policy} raised {raised}")
+        self.policy, self.raised = policy, raised
