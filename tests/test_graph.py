@@ -9,21 +9,8 @@ class _GraphOf:
 
     publishers: dict = {}
 
-    @property
-    def handle(self):
-        node = self
-
-        class Handle:
-            def __enter__(self):
-                return self
-
-            def __exit__(self, *exc):
-                return False
-
-            def get_count_publishers(self, topic):
-                return node.publishers.get(topic, 0)
-
-        return Handle()
+    def count_publishers(self, topic):
+        return self.publishers.get(topic, 0)
 
 
 def test_listed_teammates_are_looked_up_by_name():
