@@ -399,6 +399,10 @@ def test_foxglove_live_view(tmp_path, ros_env):
         assert ticks == sorted(ticks) and len(set(ticks)) == 3
         team.send_signal(signal.SIGINT)
         out, err = team.communicate(timeout=60)
+    except ConnectionError:
+        team.kill()
+        out, err = team.communicate(timeout=60)
+        raise AssertionError(f"the server closed the connection; afford team exited {team.returncode}: {err[-3000:]}") from None
     finally:
         if client is not None:
             client.close()
