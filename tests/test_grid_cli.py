@@ -127,6 +127,7 @@ def test_bench_planners_quick_suite_writes_results_summary_figures_and_resumes(t
     assert summary["optimality"]["lns"]["mean"] == 0.0
     assert (out / "fig7_small_scale.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "small instances" in proc.stdout and "overall" in proc.stdout
+    assert 0.0 < summary["path_vs_straight"]["small_scale"]["disagree"] < 0.5 and "order two targets" in proc.stdout
     again = afford("bench", "planners", "--suite", "quick", "--out", str(out), "--no-progress", env=ENV)
     assert again.returncode == 0 and list(csv.DictReader((out / "results.csv").open())) == rows
     other = afford("bench", "planners", "--suite", "quick", "--seeds", "2", "--out", str(out), env=ENV)

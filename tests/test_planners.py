@@ -319,7 +319,7 @@ def test_lns_robots_that_see_differently_lose_no_target():
     assert shared.differ == 0 and shared.result.targets_completed == 8
     for kw in ({"stale": 0.3, "seed": 1}, {"hidden": 2, "hidden_ticks": 5}):
         apart = play_apart(scenario, lns, **kw)
-        assert apart.result.targets_completed == 8, kw
+        assert apart.result.targets_completed == 8 and apart.undone == 0, kw
         assert apart.result.makespan <= shared.result.makespan + 5, kw
 
 
@@ -335,3 +335,17 @@ def test_lns_covers_the_targets_of_a_teammate_lost_on_the_way():
     inst = instance_of(make_world([scenario]).view(), 0, [0, 2, 3])
     theirs = {int(j) for j in np.nonzero(inst.eligible.any(0))[0]} - before
     assert theirs and {j for _, j, r in run.result.visits if r != 1} == theirs
+    assert run.undone == 0 and run.result.targets_completed < 8  # only the lost robot's own targets stay undone
+
+
+def test_path_and_straight_line_disagree_more_on_a_maze_than_on_an_empty_map():
+    """The maps suite's measure of where the two distances part: on an empty 4-connected
+    grid a path is the Manhattan length, 4/pi times the straight line on average over
+    directions, and the two rarely order two targets differently; a maze's corridors
+    make paths far longer and reverse many of those orders."""
+    from afford_bringup.bench.planner_suite import path_vs_straight
+
+    empty, maze = path_vs_straight("empty-32-32"), path_vs_straight("maze-32-32-2")
+    assert empty["detour"] == pytest.approx(4 / np.pi, abs=0.03)
+    assert empty["disagree"] < 0.1 and maze["disagree"] > 2 * empty["disagree"]
+    assert maze["detour"] > 2 * empty["detour"]

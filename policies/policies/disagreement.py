@@ -33,6 +33,19 @@ class Disagreement:
     ticks: int  # ticks played
     differ: int  # ticks at which two planners' plans differed
     stale_views: int  # teammate rows shown stale, over all robots and ticks
+    undone: int  # targets the team could still complete (a lost robot's excepted) left undone
+
+
+def _undone(scenario, result: EpisodeResult, lost: int | None) -> int:
+    """Targets left undone that some robot still in the team can complete, or that were done
+    (by the lost robot before it went): a target only the lost robot affords is nobody's fault."""
+    from sim_node.rewards import visitors
+
+    can = visitors(scenario.robots, scenario.targets)
+    if lost is not None:
+        can[lost] = False
+    done = {j for _, j, _ in result.visits}
+    return sum(1 for j in range(len(scenario.targets)) if j not in done and bool(can[:, j].any()))
 
 
 def _view_of(world, robot: int, rng: np.random.Generator, stale: float, prev: torch.Tensor, hidden_from: set[int]):
@@ -90,7 +103,8 @@ def play_apart(
             differ += 1
         prev = world.positions.clone()
         world.step(actions)
-    return Disagreement(EpisodeResult.from_world(world, scenario), int(world.t[0]), differ, shown_total)
+    result = EpisodeResult.from_world(world, scenario)
+    return Disagreement(result, int(world.t[0]), differ, shown_total, _undone(scenario, result, lost))
 
 
 def _plan_of(policy, view: TeamView, robot: int, hidden: set[int]):
@@ -126,8 +140,8 @@ def _scenarios(count: int, n: int = 5, m: int = 10):
 
 
 def views_table(count: int, planners=("lns", "sga")) -> list[dict]:
-    """Each planner under each condition: ticks at which plans differed, makespan against
-    its shared-view run, targets left undone."""
+    """Each planner under each condition: ticks at which plans differed, the makespan
+    against its shared-view run (steps and %), targets left undone that the team could do."""
     from .registry import make_policy
 
     rows = []
@@ -137,12 +151,13 @@ def views_table(count: int, planners=("lns", "sga")) -> list[dict]:
         base = [play_apart(s, make) for s in scenarios]
         for label, kw in CONDITIONS.items():
             runs = [play_apart(s, make, seed=k, **kw) for k, s in enumerate(scenarios)]
-            rise = [r.result.makespan / b.result.makespan - 1 for r, b in zip(runs, base) if b.result.makespan]
+            pairs = [(r.result.makespan, b.result.makespan) for r, b in zip(runs, base) if b.result.makespan]
             rows.append({
                 "planner": name, "condition": label,
                 "differ": sum(r.differ for r in runs) / sum(r.ticks for r in runs),
-                "makespan_rise": float(np.mean(rise)), "worst_rise": float(np.max(rise)),
-                "undone": sum(r.result.targets_total - r.result.targets_completed for r in runs),
+                "steps_later": float(np.mean([a - b for a, b in pairs])), "worst_steps": int(max(a - b for a, b in pairs)),
+                "makespan_rise": float(np.mean([a / b - 1 for a, b in pairs])),
+                "undone": sum(r.undone for r in runs),
                 "episodes_differing": sum(r.differ > 0 for r in runs),
             })  # fmt: skip
     return rows
@@ -184,11 +199,13 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     views = views_table(args.scenarios)
     print(f"{args.scenarios} grid scenarios, 5 robots x 10 targets, 24 x 24, 10% obstacles; each robot its own view")
-    print(f"{'planner':<6} {'condition':<30} {'ticks differing':>15} {'episodes':>9} {'makespan':>9} {'worst':>7} {'undone':>7}")
+    print("plans differing: share of ticks, and episodes with any; makespan against shared views: mean steps later,")
+    print("the worst, the mean rise; undone: targets the team could complete, left undone (all scenarios)")
+    print(f"{'planner':<6} {'condition':<30} {'ticks':>7} {'episodes':>9} {'steps':>7} {'worst':>6} {'rise':>7} {'undone':>7}")
     for r in views:
         print(
-            f"{r['planner']:<6} {r['condition']:<30} {100 * r['differ']:>14.1f}% {r['episodes_differing']:>9}"
-            f" {100 * r['makespan_rise']:>+8.1f}% {100 * r['worst_rise']:>+6.0f}% {r['undone']:>7}"
+            f"{r['planner']:<6} {r['condition']:<30} {100 * r['differ']:>6.1f}% {r['episodes_differing']:>9}"
+            f" {r['steps_later']:>+7.2f} {r['worst_steps']:>+6d} {100 * r['makespan_rise']:>+6.1f}% {r['undone']:>7}"
         )
     mixed = mixed_table(args.scenarios)
     print("\nmixed teams: three planners, a greedy and an affordance robot (5 robots x 9 targets)")

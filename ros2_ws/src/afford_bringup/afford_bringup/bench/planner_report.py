@@ -56,6 +56,7 @@ def summary(rows: list[dict], settings: dict) -> dict:
         for world, by_planner in overall.items():
             out[field].setdefault(world, {})["overall"] = by_planner
     out["completion_by_pattern"] = _ci_tree(_group(table4, ("world", "pattern", "planner"), "completion"))
+    out["gap_common"] = _common_gaps(table4, settings["planners"])
     out["timing"] = {
         p: {
             "ms_per_decision": sum(float(r["plan_ms_per_decision"]) for r in mine) / len(mine),
@@ -82,6 +83,23 @@ def summary(rows: list[dict], settings: dict) -> dict:
     return out
 
 
+def _common_gaps(rows: list[dict], planners: list[str]) -> dict:
+    """Per world and planner, the makespan gap to the optimum (or bound) over the Table 4
+    episodes that every planner finished: the same scenarios for all, so a planner that
+    finishes harder episodes is not charged for them."""
+    by_scenario: dict = {}
+    for r in rows:
+        if r.get("gap") not in ("", None):
+            key = (r["world"], r["experiment"], r["robots"], r["targets"], r["pattern"], r["seed"])
+            by_scenario.setdefault(key, {})[r["planner"]] = float(r["gap"])
+    out: dict = {}
+    for key, gaps in by_scenario.items():
+        if all(p in gaps for p in planners):
+            for p in planners:
+                out.setdefault(key[0], {}).setdefault(p, []).append(gaps[p])
+    return _ci_tree(out)
+
+
 def short(label: str) -> str:
     """A planner label for a table's column (affordance/euclidean=true: affordance-eucl)."""
     return label.replace("/euclidean=true", "-eucl")
@@ -101,10 +119,23 @@ def tables(data: dict) -> str:
         if not comp:
             continue
         lines.append(f"{world}: target completion within the step budget (mean over seeds and sizes)")
+        far = data.get("path_vs_straight", {}).get(world)
+        if far:
+            lines.append(
+                f"  path and straight-line distance order two targets differently {100 * far['disagree']:.1f}% of the"
+                f" time; paths are {far['detour']:.2f} x the straight line"
+            )
         lines.append(f"{'experiment':<16}" + "".join(f"{short(p):>{width}}" for p in planners))
         for exp in [e for e in s["experiments"] if e in comp] + ["overall"]:
             cells = [comp[exp].get(p, {}).get("mean") for p in planners]
             lines.append(f"{exp:<16}" + "".join(f"{_pct(c):>{width}}" for c in cells))
+        common = data.get("gap_common", {}).get(world)
+        if common:
+            n = next(iter(common.values()))["n"]
+            lines.append(
+                f"{'gap (common)':<16}" + "".join(f"{_pct(common.get(p, {}).get('mean')):>{width}}" for p in planners)
+                + f"   makespan over the optimum, the {n} episodes every planner finished"
+            )  # fmt: skip
         by_pattern = data["completion_by_pattern"].get(world, {})
         lines.append(f"{'pattern':<16}" + "".join(f"{short(p):>{width}}" for p in planners))
         for pattern in s["patterns"]:
@@ -159,7 +190,10 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             continue
         exps = [e for e in s["experiments"] if e in comp]
         gaps = [a for a in ("affordance", "lns") if a in planners and len(planners) > 1]
+        common = data.get("gap_common", {}).get(world)
         extra = ["summary", *gaps] + (["optimality"] if "optimality" in data and world == s["worlds"][0] else [])
+        if "optimality" not in extra and common:
+            extra.append("common")
         panels = len(exps) + len(extra)
         cols = min(4, panels)
         nrows = math.ceil(panels / cols)
@@ -218,6 +252,17 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_ylabel("makespan over the optimum (%)")
             sizes = s.get("optimality_sizes") or OPTIMALITY
             ax.set_title(f"gap to the optimum ({len(sizes)} sizes, {min(n for n, _ in sizes)}-{max(n for n, _ in sizes)} robots)")
+        if "common" in extra:
+            ax = axes[k0 + 1 + len(gaps)]
+            present = [p for p in planners if p in common]
+            o = [common[p] for p in present]
+            ax.bar(
+                np.arange(len(present)), [100 * x["mean"] for x in o], 0.6, yerr=[100 * (x["ci95"] or 0.0) for x in o],
+                color=[colours[planners.index(p)] for p in present], capsize=3,
+            )  # fmt: skip
+            ax.set_xticks(np.arange(len(present)), [short(p) for p in present], fontsize=7, rotation=20)
+            ax.set_ylabel("makespan over the optimum (%)")
+            ax.set_title(f"gap to the optimum ({o[0]['n']} episodes all finished)")
         seeds = s["seeds"]
         fig.suptitle(f"afford bench planners: {world}, {seeds} seed{'s' if seeds != 1 else ''} per configuration")
         fig.tight_layout(rect=(0, 0, 1, 0.93))

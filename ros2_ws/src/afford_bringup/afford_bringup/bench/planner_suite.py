@@ -238,3 +238,35 @@ def reference(world: str, experiment: str, n: int, m: int, pattern: str, seed: i
     if result.optimal:
         return {**key, "reference": result.makespan, "kind": "optimum"}
     return {**key, "reference": result.bound, "kind": "bound"}
+
+
+def path_vs_straight(world: str, sources: int = 200, pairs: int = 25, seed: int = 0) -> dict:
+    """How far a world's path lengths are from straight-line distances, over random free
+    cells of its largest connected part: `disagree`, the share of (robot cell, target a,
+    target b) where the two distances order a and b differently (ties left out), which is
+    when a nearest-first rule on straight lines heads for the other target; `detour`, the
+    mean path length over the straight-line distance."""
+    import numpy as np
+
+    from sim_node.grid import distance_fields, grid_graph
+
+    grid = world_of(world).grid()
+    labels = grid.components()
+    big = np.bincount(labels[labels >= 0]).argmax()
+    cells = np.nonzero(labels == big)[0]
+    rng = np.random.default_rng(seed)
+    src = rng.choice(cells, size=min(sources, len(cells)), replace=False)
+    field = distance_fields(grid_graph(grid), src)  # [S, H * W]
+    xy = np.stack([cells % grid.width, cells // grid.width], 1).astype(float)
+    a, b = rng.choice(len(cells), (2, len(src), pairs))
+    sxy = np.stack([src % grid.width, src // grid.width], 1).astype(float)[:, None]
+    straight_a, straight_b = np.linalg.norm(xy[a] - sxy, axis=-1), np.linalg.norm(xy[b] - sxy, axis=-1)
+    rows = np.arange(len(src))[:, None]
+    path_a, path_b = field[rows, cells[a]], field[rows, cells[b]]
+    order_s, order_p = np.sign(straight_a - straight_b), np.sign(path_a - path_b)
+    counted = (order_s != 0) & (order_p != 0)
+    apart = straight_a > 0
+    return {
+        "disagree": float((order_s != order_p)[counted].mean()),
+        "detour": float((path_a[apart] / straight_a[apart]).mean()),
+    }

@@ -26,7 +26,19 @@ import tempfile
 import time
 from pathlib import Path
 
-from .planner_suite import EXPERIMENTS, LEVELS, MAPS, Task, parse_planner, reference, run_task, suite, tasks, world_of
+from .planner_suite import (
+    EXPERIMENTS,
+    LEVELS,
+    MAPS,
+    Task,
+    parse_planner,
+    path_vs_straight,
+    reference,
+    run_task,
+    suite,
+    tasks,
+    world_of,
+)  # fmt: skip
 
 ROW_FIELDS = (
     "world", "experiment", "robots", "targets", "pattern", "seed", "planner", "completed", "total", "completion",
@@ -215,6 +227,7 @@ def run(args) -> dict:
     try:
         rows = measure(settings, folder, workers, progress=not args.no_progress)
         data = planner_report.summary(rows, settings)
+        data["path_vs_straight"] = {w: path_vs_straight(w) for w in settings["worlds"]}
         data["wall_s_this_call"] = round(time.perf_counter() - start, 1)
         data["workers"] = workers
         print(planner_report.tables(data))
