@@ -116,6 +116,9 @@ BAD = [
     (["eval", "--checkpoint", "{d}/log.csv"], ["log.csv", "not a readable checkpoint", "a training log"]),
     (["train", "--resume", "{d}/missing.pt", "--out", "{d}/m.pt"], ["missing.pt", "no such checkpoint"]),
     (["train", "--out", "{d}/file/m.pt"], ["--out", "does not exist"]),
+    (["study", "paper", "--quick", "--out", "{d}/ro/study"], ["--out", "folder {d}/ro is not writable"]),
+    (["study", "claim", "--quick", "--out", "{d}/ro/study"], ["--out", "folder {d}/ro is not writable"]),
+    (["study", "paper", "--quick", "--out", "{d}/file"], ["--out", "is a file"]),
     # eval
     (["eval", "--episodes", "0", "--policy", "greedy"], ["--episodes", "at least 1"]),
     (["eval", "--episodes", "-3", "--policy", "greedy"], ["--episodes", "at least 1"]),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from afford_bringup.argtypes import count
 from afford_bringup.evaluation import EVAL_SEED_BASE, evaluate
-from afford_bringup.report import check_out, write_json
+from afford_bringup.report import check_out, check_out_dir, write_json
 from sim_node.errors import ConfigError
 
 from .policy_flags import add_policy_flags, policy_values
@@ -36,7 +36,13 @@ def _train(args) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)  # runs/ by default
         check_out(path, flag)
     end = planned_steps(config, done)
-    if end != max(config.total_steps, done):
+    if done and config.total_steps <= done:
+        print(
+            f"note: {args.resume} has {done:,} env steps, the --steps total ({config.total_steps:,}) or more; nothing to"
+            " train (a larger --steps trains on)",
+            file=sys.stderr,
+        )
+    elif end != max(config.total_steps, done):
         print(
             f"note: --steps {config.total_steps:,} is not a whole number of updates ({config.steps_per_update:,} env steps"
             f" each: --envs x --rollout); training to {end:,}",
@@ -171,6 +177,7 @@ def _study(args) -> int:
     if getattr(settings, "seeds", 1) < 1 or settings.workers < 1:
         raise ConfigError("--seeds and --workers must be at least 1")
     out = Path(args.out)
+    check_out_dir(out, "--out")
     saved = out / "settings.json"
     if saved.exists():
         import json
