@@ -43,6 +43,8 @@ READER_DEPTH = 100
 HOLD_TIMEOUT_S = 30.0
 MATCH_SETTLE_S = 0.5
 LINGER_S = 0.3
+SETTLE_QUIET_S = 0.5
+SETTLE_MAX_S = 2.0
 NODE_NAME = "recorder"
 # Every node publishes these; recorded only when named with --topics.
 NOISE_TOPICS = ("/rosout", "/parameter_events")
@@ -202,6 +204,22 @@ class Recorder(Node):
         return sorted(self._subs)
 
 
+def _settled(node: Recorder, end: float | None):
+    """A predicate: true once the node's topics have stayed the same SETTLE_QUIET_S after
+    it found the first, or SETTLE_MAX_S passed (or the recording's end)."""
+    start = time.monotonic()
+    last = {"count": len(node.topics), "at": start}
+
+    def done() -> bool:
+        now = time.monotonic()
+        if len(node.topics) != last["count"]:
+            last.update(count=len(node.topics), at=now)
+        quiet = last["count"] > 0 and now - last["at"] >= SETTLE_QUIET_S
+        return quiet or now - start >= SETTLE_MAX_S or (end is not None and now >= end)
+
+    return done
+
+
 def record(
     out: str | Path | None,
     patterns: list[str] | None = None,
@@ -229,10 +247,14 @@ def record(
     try:
         node = Recorder(writer, patterns, known, status_file, node_name=node_name, optional=optional)
         node.discover()
-        if on_recording is not None:
-            on_recording(node.topics)
         end = time.monotonic() + duration_s if duration_s else None
         with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a recording ends
+            if on_recording is not None:
+                # Say so once discovery has shown what runs, so the line names what is
+                # recorded (DDS discovery takes a moment); messages are written meanwhile.
+                ros_io.spin_until([node], _settled(node, end))
+                if rclpy.ok():
+                    on_recording(node.topics)
             ros_io.spin_until([node], lambda: end is not None and time.monotonic() >= end)
     finally:
         if node is not None:

@@ -17,7 +17,9 @@ def _qos_text(profiles: list[dict]) -> str:
     p = profiles[0]
     latched = ", latched" if p.get("durability") == "transient_local" else ""
     more = f" (+{len(profiles) - 1} publishers)" if len(profiles) > 1 else ""
-    return f"{p.get('reliability', '?')}{latched}, depth {p.get('depth', '?')}{more}"
+    # The ROS graph reports no publisher's history depth (0): say one only where known.
+    depth = f", depth {p['depth']}" if p.get("depth") else ""
+    return f"{p.get('reliability', '?')}{latched}{depth}{more}"
 
 
 def bag_info(path: str) -> dict:
