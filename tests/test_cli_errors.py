@@ -36,6 +36,16 @@ def _read_only(folder: Path) -> bool:
     return False
 
 
+RAISES = """
+from policies import GoalPolicy
+
+
+class Raises(GoalPolicy):
+    def goals(self, view, egos=None):
+        raise ZeroDivisionError("no targets to divide by")
+"""
+
+
 @pytest.fixture
 def inputs(tmp_path):
     """A continuous and a grid scenario, a team config, a training log, a file that is
@@ -51,6 +61,11 @@ def inputs(tmp_path):
     save_grid(generate_grid("uniform", 3, 4, 8, 8, seed=1), tmp_path / "g.json")
     (tmp_path / "team.yaml").write_text(yaml.safe_dump({"scenario": "s.json"}))
     (tmp_path / "big.yaml").write_text(yaml.safe_dump({"scenario": {"robots": 20 * (os.cpu_count() or 1)}}))
+    (tmp_path / "rate.yaml").write_text(yaml.safe_dump({"scenario": "s.json", "stepping": {"mode": "realtime", "rate_hz": -5}}))
+    (tmp_path / "table_policies").mkdir()
+    (tmp_path / "table_policies" / "__init__.py").write_text("")
+    (tmp_path / "table_policies" / "raises.py").write_text(RAISES)
+    (tmp_path / "raises.yaml").write_text(yaml.safe_dump({"scenario": "s.json", "robots": {"robot_1": {"policy": "table_policies.raises:Raises"}}}))
     (tmp_path / "log.csv").write_text("env_steps,wall_s,sample_targets\n0,0,1\n")
     (tmp_path / "file").write_text("a file, not a folder")
     for name, close in (("gridbag", True), ("robag", False)):
@@ -81,6 +96,7 @@ BAD = [
     (["team", "{d}/team.yaml", "--run-dir", "{d}/ro/run"], ["--run-dir", "folder {d}/ro is not writable"]),
     (["team", "{d}/team.yaml", "--run-dir", "{d}/file"], ["--run-dir", "is a file"]),
     (["team", "{d}/team.yaml", "--hosts", "50"], ["--hosts 50", "3 robots", "at most 3 hosts"]),
+    (["team", "{d}/rate.yaml"], ["rate.yaml", "stepping.rate_hz: must be positive, got -5"]),
     (["team", "{d}/big.yaml", "--discovery", "multicast"], ["--discovery multicast", "do not start under simple discovery",
                                                             "--discovery server", "composition"]),
     (["faults", "{d}/big.yaml", "--faults", "die"], ["do not start under simple discovery", "faults need"]),
@@ -109,6 +125,8 @@ BAD = [
     (["solve", "{d}/g.json", "--planner", "mappo", "--checkpoint", CKPT], ["mappo plays continuous or mpe worlds only"]),
     (["solve", "{d}/s.json", "--team", "{d}/team.yaml", "--rho", "1"], ["--rho", "--team"]),
     (["solve", "{d}/s.json", "--option", "rho"], ["--option", "NAME=VALUE"]),
+    (["solve", "{d}/s.json", "--team", "{d}/raises.yaml"],  # a user's policy that raises: what, and where in the module
+     ["policy table_policies.raises:Raises raised ZeroDivisionError: no targets to divide by", "raises.py:", "in goals"]),
     # train
     (["train", "--steps", "many"], ["--steps", "expected an integer, got 'many'"]),
     (["train", "--steps", "0"], ["argument --steps", "must be at least 1"]),
@@ -116,6 +134,9 @@ BAD = [
     (["eval", "--checkpoint", "{d}/log.csv"], ["log.csv", "not a readable checkpoint", "a training log"]),
     (["train", "--resume", "{d}/missing.pt", "--out", "{d}/m.pt"], ["missing.pt", "no such checkpoint"]),
     (["train", "--out", "{d}/file/m.pt"], ["--out", "does not exist"]),
+    (["train", "--resume", CKPT, "--robots", "3", "--out", "{d}/m.pt"],  # a resumed run keeps its team, world, network
+     ["trained with --robots 5 (given 3)", "a resumed run keeps them"]),
+    (["train", "--resume", CKPT, "--net", "paper", "--out", "{d}/m.pt"], ["trained with --net entity (given paper)"]),
     (["study", "paper", "--quick", "--out", "{d}/ro/study"], ["--out", "folder {d}/ro is not writable"]),
     (["study", "claim", "--quick", "--out", "{d}/ro/study"], ["--out", "folder {d}/ro is not writable"]),
     (["study", "paper", "--quick", "--out", "{d}/file"], ["--out", "is a file"]),
