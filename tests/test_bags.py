@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, afford, afford_here
+from conftest import REPO, afford, afford_here, one_error
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
@@ -191,6 +191,21 @@ def test_counterfactual_replay(team_bag, tmp_path):
     assert bad.returncode == 2 and "no /robot_9/pose" in bad.stderr and "robot_0" in bad.stderr
     bad = afford_here("replay", str(bag), "--as", "robot_0", "--policy", "nonsense")
     assert bad.returncode == 2 and "unknown policy 'nonsense'" in bad.stderr
+
+
+def test_counterfactual_replay_refuses_what_team_and_solve_refuse(team_bag, tmp_path):
+    """The same check as `afford team` and `afford solve` (registry.check_plays): a paper-
+    network actor trained for another team size than the bag's is one line, before any tick."""
+    from policies import mappo_checkpoint as ckpt
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import Trainer
+
+    bag, _ = team_bag
+    trainer = Trainer(TrainConfig(net="paper", robots=3, targets=4, envs=4, rollout=4, eval_episodes=2, total_steps=16))
+    ckpt.save(tmp_path / "p.pt", trainer.payload())
+    said = one_error(afford_here("replay", str(bag), "--as", "robot_0", "--policy", "mappo", "--checkpoint", str(tmp_path / "p.pt")),
+                     f"{bag}: --policy mappo", "trained for 3 robots x 4 targets", "cannot play 5 robots x 5 targets")  # fmt: skip
+    assert "tick" not in said
 
 
 def test_render_png_and_gif(team_bag, tmp_path):

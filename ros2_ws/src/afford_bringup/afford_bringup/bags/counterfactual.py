@@ -131,6 +131,9 @@ def counterfactual(bag: str, robot: str, policy, rho: float, delta: float, label
             robots = ", ".join(topics.robots_in(reader.topics)) or "none"
             raise BagError(f"{bag} has no {topic}; robots recorded in it: {robots}")
     rec = _Recorded(reader)
+    first = next((t for episode in rec.targets for _, t in episode), None)
+    if first is not None:  # and the team it was recorded with (a fixed-size actor's check)
+        check_plays(policy, bag_world(reader), f"{bag}: --policy {label}", team=(len(rec.robots), len(first.requirements)))
     aff_topic = topics.AFFORDANCE.path(robot)
     affordances = [msg.data for _, msg in reader.decoded(aff_topic)] if aff_topic in reader.topics else []
 
