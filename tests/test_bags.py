@@ -374,10 +374,12 @@ def test_foxglove_live_view(tmp_path, ros_env):
 
     config = tmp_path / "live.yaml"
     config.write_text(yaml.safe_dump({
-        # Long enough that a loaded machine cannot end the episode before the client
-        # subscribes; the test stops the team with Ctrl-C once it has its ticks.
-        "scenario": {"robots": 3, "targets": 6, "seed": 2, "max_steps": 3000},
-        "stepping": {"mode": "realtime", "rate_hz": 10},
+        # Long enough that a loaded machine cannot end the run before the client has
+        # subscribed (an episode ends once its targets are done: 84 ticks here, 42 s at
+        # 2 Hz, six of them); the test stops the team with Ctrl-C once it has its ticks.
+        "scenario": {"robots": 3, "targets": 40, "seed": 2, "max_steps": 3000},
+        "stepping": {"mode": "realtime", "rate_hz": 2},
+        "episodes": 6,
     }))  # fmt: skip
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -415,9 +417,11 @@ def test_foxglove_live_view(tmp_path, ros_env):
         team.send_signal(signal.SIGINT)
         out, err = team.communicate(timeout=60)
     except ConnectionError:
+        running = team.poll() is None
         team.kill()
         out, err = team.communicate(timeout=60)
-        raise AssertionError(f"the server closed the connection; afford team exited {team.returncode}: {err[-3000:]}") from None
+        how = "was still running (killed now)" if running else f"had exited {team.returncode}"
+        raise AssertionError(f"the server closed the connection; afford team {how}: {err[-3000:]}") from None
     finally:
         if client is not None:
             client.close()
