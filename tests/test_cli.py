@@ -158,3 +158,15 @@ def test_sourcing_the_venv_keeps_dds_discovery_on_this_machine():
     said = subprocess.run(["bash", "-c", f". {activate} && echo $ROS_AUTOMATIC_DISCOVERY_RANGE"],
                           env={**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}, capture_output=True, text=True, check=True)  # fmt: skip
     assert said.stdout.split() == ["SUBNET"]
+
+
+def test_a_resumed_run_already_past_its_steps_says_so(tmp_path):
+    """`train --resume` with a --steps total the run has passed trains nothing and says so,
+    instead of printing the checkpoint's figures as if it had trained."""
+    shipped = REPO / "policies" / "checkpoints" / "affordance_mappo.pt"
+    ran = afford_here("train", "--resume", str(shipped), "--steps", "1000", "--out", str(tmp_path / "m.pt"), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    assert "--steps total (1,000) or more; nothing to train" in ran.stderr
+    from policies import mappo_checkpoint as ckpt
+
+    assert ckpt.load(tmp_path / "m.pt")["env_steps"] == ckpt.load(shipped)["env_steps"]
