@@ -26,7 +26,8 @@ def test_every_size_has_every_policy_on_the_same_scenarios(quick_generalization)
     assert sizes == [ep.size_name(s) for s in generalization.QUICK.sizes]
     for r, size in zip(res["sizes"], generalization.QUICK.sizes):
         policies = r["policies"]
-        assert set(policies) == {"greedy", "affordance", generalization.SHIPPED, "best known"}
+        planners = set(generalization.QUICK.planners) if size[0] * size[1] <= generalization.QUICK.planner_most else set()
+        assert set(policies) == {"greedy", "affordance", generalization.SHIPPED, "best known"} | planners
         group = ep.scenarios(size, generalization.QUICK.episodes)
         # each row is its policy's episodes on exactly these scenarios
         again = ep.play(make_policy("greedy"), group)
@@ -36,7 +37,7 @@ def test_every_size_has_every_policy_on_the_same_scenarios(quick_generalization)
             assert row["avg_steps"] == pytest.approx(sum(row["steps"]) / len(row["steps"]))
         best = policies["best known"]["steps"]
         assert all(b <= u for b, u in zip(best, r["upper"]))
-        for label in ("greedy", "affordance", generalization.SHIPPED):
+        for label in {"greedy", "affordance", generalization.SHIPPED} | planners:
             row = policies[label]
             done = [c == size[1] for c in row["completed"]]
             assert all(b <= s for b, s, d in zip(best, row["steps"], done) if d)
@@ -98,3 +99,72 @@ def test_mixed_teams_quick_with_a_ros_sample(tmp_path, ros_env):
 def _built(partner: str, checkpoints: dict) -> dict:
     entry = mixed_teams._robot(partner, checkpoints)
     return {"name": entry.pop("policy"), "values": entry}
+
+
+def test_a_window_of_the_policys_own_size_is_the_policy_itself():
+    from policies.windowed import Windowed
+    from sim_node.episode import rollout_batch
+
+    actor = make_policy("mappo", {"checkpoint": mixed_teams._checkpoints(mixed_teams.QUICK)["mappo"]})
+    group = ep.scenarios((5, 5), 20)
+    alone, windowed = rollout_batch(group, actor.act), rollout_batch(group, Windowed(actor, 5, 5).act)
+    assert windowed["steps"].tolist() == alone["steps"].tolist()
+
+
+def test_windows_hold_the_nearest_and_phantoms_that_change_nothing():
+    import torch
+
+    from policies.affordance import affordance
+    from policies.windowed import windows
+    from sim_node.world import make_world
+
+    view = make_world(ep.scenarios((3, 7), 2)).view()
+    view.visited[0, 1] = True
+    sub = windows(view, 5, 4)  # 2 phantom teammates, 4 of 7 targets
+    assert sub.positions.shape == (6, 5, 2) and sub.target_positions.shape == (6, 4, 2)
+    assert torch.equal(sub.positions[:, 0], view.positions.reshape(6, 2))  # each ego first
+    assert bool((sub.capabilities[:, 3:] == 0).all()) and bool((sub.positions[:, 3:] == sub.positions[:, :1]).all())
+    # robot 0 of environment 0 sees its four nearest unvisited targets, in target order
+    d = (view.target_positions[0] - view.positions[0, 0]).norm(dim=-1).masked_fill(view.visited[0], 1e9)
+    nearest = d.topk(4, largest=False).indices.sort().values
+    assert torch.equal(sub.target_positions[0], view.target_positions[0, nearest])
+    # the phantoms leave the ego's affordance for its real targets as it is without them
+    small = windows(view, 3, 4)
+    a = affordance(sub.positions, sub.capabilities, sub.target_positions, sub.requirements, sub.visited)[:, 0]
+    b = affordance(small.positions, small.capabilities, small.target_positions, small.requirements, small.visited)[:, 0]
+    assert torch.allclose(a, b)
+
+
+def test_the_study_verb_runs_them_and_refuses_what_is_not_theirs(tmp_path):
+    from conftest import afford_here, one_error
+
+    ran = afford_here("study", "generalization", "--quick", "--sizes", "2x3", "--episodes", "3", "--out", str(tmp_path / "g"), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    res = json.loads((tmp_path / "g" / "results.json").read_text())
+    assert [r["size"] for r in res["sizes"]] == ["2x3"] and res["sizes"][0]["episodes"] == 3
+    one_error(afford_here("study", "paper", "--out", str(tmp_path / "p"), "--actor", "a=b"), "--actor", "study generalization")
+    one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--seeds", "2"), "--seeds")
+    one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--sizes", "5y5"), "--sizes", "5y5")
+    one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--actor", "a"), "LABEL=CHECKPOINT")
+    one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--actor", "a=/no/such.pt"), "no such file")
+    one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "x"), "--episodes", "0"), "--episodes")
+    one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "x"), "--sizes", "5x5"), "--sizes", "mixed-teams")
+    (tmp_path / "file").write_text("")
+    one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "file")), "is a file")
+
+
+def test_eval_reports_the_steps_against_the_makespan_bound(tmp_path):
+    from conftest import afford_here
+
+    from policies.bounds import lower_bound
+
+    ran = afford_here("eval", "--policy", "greedy", "--episodes", "12", "--json", str(tmp_path / "e.json"), "--no-progress")
+    assert ran.returncode == 0, ran.stderr
+    assert "steps / makespan lower bound: mean" in ran.stdout
+    res = json.loads((tmp_path / "e.json").read_text())
+    lower = [lower_bound(s).lower for s in ep.scenarios((5, 5), 12)]
+    ratio = [s / lo for s, lo in zip(res["episode_steps"], lower)]
+    assert res["bound_ratio_mean"] == pytest.approx(sum(ratio) / 12) and res["bound_ratio_worst"] == pytest.approx(max(ratio))
+    assert min(ratio) >= 1.0
+    skipped = afford_here("eval", "--policy", "greedy", "--episodes", "3", "--no-bound", "--no-progress")
+    assert "makespan" not in skipped.stdout

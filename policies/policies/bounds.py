@@ -239,8 +239,9 @@ def upper_bound(scenarios: list, routes: list[list[list[int]]]) -> torch.Tensor:
 
 
 def lower_bounds(scenarios: list, time_limit: float = 2.0, workers: int = 1, progress=None) -> list[MakespanBound]:
-    """lower_bound of each scenario, in `workers` processes; `progress(k)` after each."""
-    if workers <= 1 or len(scenarios) < 2:
+    """lower_bound of each scenario, in `workers` processes (spawned: the caller may hold
+    threads that a fork would copy mid-lock); `progress(k)` after each."""
+    if workers <= 1 or len(scenarios) < 40:  # a worker's start costs what 40 small bounds do
         out = []
         for s in scenarios:
             out.append(lower_bound(s, time_limit))
@@ -250,7 +251,7 @@ def lower_bounds(scenarios: list, time_limit: float = 2.0, workers: int = 1, pro
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(lower_bound, s, time_limit) for s in scenarios]
         out = []
         for f in futures:

@@ -7,8 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from afford_bringup.argtypes import count
-from afford_bringup.evaluation import EVAL_SEED_BASE, evaluate
+from afford_bringup.argtypes import count, positive
+from afford_bringup.evaluation import EVAL_SEED_BASE, bound_ratios, evaluate
 from afford_bringup.report import check_out, check_out_dir, write_json
 from sim_node.errors import ConfigError
 
@@ -123,6 +123,9 @@ def _eval(args) -> int:
     for world in sorted({s.world for s in scenarios}):
         check_plays(policy, world, args.scenarios or "the evaluation scenarios")
     result = evaluate(policy, scenarios, rewards, progress=not args.no_progress)
+    worlds = {s.world for s in scenarios}
+    if not args.no_bound and worlds == {"continuous"}:
+        result.update(bound_ratios(scenarios, result["episode_steps"], args.bound_time_limit, not args.no_progress))
     result["policy"] = label
     result["actions"] = "sampled" if getattr(policy, "sample", False) else "argmax"
     result["seed"] = None if args.scenarios else args.seed
@@ -133,6 +136,13 @@ def _eval(args) -> int:
         f" {result['exec_time_s']:>7.3f} +- {result['exec_time_std_s']:.3f}"
     )
     print(f"{result['episodes']} episodes, {result['actions']} actions")
+    if "bound_ratio_mean" in result:
+        print(
+            f"steps / makespan lower bound: mean {result['bound_ratio_mean']:.3f}, worst {result['bound_ratio_worst']:.2f}"
+            f" (mean bound {result['bound_mean']:.2f} steps; docs/generalization.md)"
+        )
+    elif not args.no_bound:
+        print(f"no makespan bound for {', '.join(sorted(worlds))} scenarios (continuous ones only)")
     write_json(args.json, result)
     return 0
 
@@ -163,6 +173,11 @@ def _study(args) -> int:
     from afford_bringup.study.plan import FULL, QUICK
     from afford_bringup.study.runner import run_study
 
+    from . import size_studies
+
+    size_studies.refuse_foreign(args, ("seeds", "steps", "side_steps"))
+    if args.which in size_studies.STUDIES:
+        return size_studies.run(args)
     if args.which == "claim":
         from afford_bringup.study import claim
 
@@ -207,6 +222,8 @@ def _study(args) -> int:
 def add_verbs(verbs) -> None:
     from policies.mappo_config import TRAIN_OPTIONS
 
+    from . import size_studies
+
     p = verbs.add_parser(
         "train", help="train MAPPO on the batched continuous world",
         description="Train MAPPO (one of the paper's four variants); defaults are the paper's hyperparameters"
@@ -237,6 +254,14 @@ def add_verbs(verbs) -> None:
         "--world", choices=["continuous", "mpe"], help="world of the generated scenarios (default: the checkpoint's, else continuous)"
     )
     p.add_argument("--json", metavar="PATH", help="write the figures here")
+    p.add_argument(
+        "--no-bound", dest="no_bound", action="store_true",
+        help="skip the steps' ratio to each scenario's makespan lower bound (seconds a scenario at large teams)",
+    )  # fmt: skip
+    p.add_argument(
+        "--bound-time-limit", dest="bound_time_limit", type=positive, default=2.0,
+        help="seconds per MILP of a makespan bound (default 2)",
+    )  # fmt: skip
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     add_policy_flags(p, "the policy (--checkpoint alone: a MAPPO actor)")
     p.set_defaults(func=_eval)
@@ -255,14 +280,16 @@ def add_verbs(verbs) -> None:
     p.set_defaults(func=_curves)
 
     p = verbs.add_parser(
-        "study", help="the paper's results section, or its central claim, in one command (train, test, report)",
+        "study", help="the paper's results section, its central claim, generalization, mixed teams (train, test, report)",
         description="Train and evaluate every model of the paper's results section (Tables 1-3, Figures 2, 4, 5, the"
         " mpe world, the critic ablation) and write OUT/report.md and OUT/results.json. Resumes what a previous call"
         " left unfinished.",
     )  # fmt: skip
-    p.add_argument("which", choices=["paper", "claim"],
+    p.add_argument("which", choices=["paper", "claim", "generalization", "mixed-teams"],
                    help="paper: the paper's results section; claim: does the affordance observation halve the samples"
-                        " (network x observation, then one factor at a time; docs/mappo.md)")  # fmt: skip
+                        " (network x observation, then one factor at a time; docs/mappo.md); generalization: actors"
+                        " against the heuristics at every team size; mixed-teams: k MAPPO robots with 5 - k of another"
+                        " policy (docs/generalization.md)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="the study's folder (runs, tests, report)")
     p.add_argument("--quick", action="store_true", help="a tiny version end to end (minutes; for tests)")
     p.add_argument("--seeds", type=int, help="training seeds per model (default 3)")
@@ -271,6 +298,7 @@ def add_verbs(verbs) -> None:
         "--side-steps", dest="side_steps", type=int,
         help="env steps per run of the mpe, ablation and step-bonus models (more than before: the runs go on)",
     )  # fmt: skip
-    p.add_argument("--workers", type=int, help="runs trained side by side (default 2, one core each)")
+    p.add_argument("--workers", type=int, help="runs trained (or bounds solved) side by side (default 2, one core each)")
+    size_studies.add_flags(p)
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_study)

@@ -20,6 +20,7 @@ _OWN = {  # flag (dest) -> the studies that take it
     "partners": ("mixed-teams",),
     "no_ros": ("mixed-teams",),
 }
+PARTNER_FLAGS = {"greedy": "greedy", "affordance": "affordance", "baseline": "baseline MAPPO"}
 _SIZE = re.compile(r"^([1-9][0-9]*)x([1-9][0-9]*)$")
 
 
@@ -36,8 +37,8 @@ def add_flags(p) -> None:
     p.add_argument("--sizes", nargs="+", metavar="NxM", help="generalization: robots x targets (default 3x3 5x5 5x10 10x10 15x15 20x40)")
     p.add_argument("--checkpoint", help="mixed-teams: the affordance actor (default the shipped one)")
     p.add_argument(
-        "--partners", nargs="+", choices=["greedy", "affordance", "baseline MAPPO"],
-        help="mixed-teams: the other policies of the mixed teams (default all three)",
+        "--partners", nargs="+", choices=list(PARTNER_FLAGS),
+        help="mixed-teams: the other policies of the mixed teams (baseline: baseline MAPPO; default all three)",
     )  # fmt: skip
     p.add_argument("--no-ros", dest="no_ros", action="store_true", default=None, help="mixed-teams: no ROS sample")
 
@@ -108,8 +109,9 @@ def run(args) -> int:
                 raise ConfigError(f"--checkpoint: no such file {args.checkpoint}")
             given["checkpoint"] = args.checkpoint
         if args.partners:
-            given["partners"] = tuple(args.partners)
-            given["ros_partners"] = tuple(p for p in settings.ros_partners if p in args.partners) or tuple(args.partners[:1])
+            partners = tuple(dict.fromkeys(PARTNER_FLAGS[p] for p in args.partners))
+            given["partners"] = partners
+            given["ros_partners"] = tuple(p for p in settings.ros_partners if p in partners) or partners[:1]
     settings = replace(settings, **given)
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -21,6 +21,7 @@ from . import episodes as ep
 
 SIZES = ((3, 3), (5, 5), (5, 10), (10, 10), (15, 15), (20, 40))
 HEURISTICS = ("greedy", "affordance")
+PLANNERS = ("sga", "cbba", "exact")  # Appendix E's planners, at the small sizes (their plans grow fast)
 REFERENCE = "affordance"  # what each actor is compared with, episode by episode
 SHIPPED = "affordance MAPPO"
 
@@ -32,13 +33,15 @@ class Settings:
     bound_time_limit: float = 2.0  # seconds per MILP of a bound (policies.bounds.lower_bound)
     workers: int = 2  # processes solving bounds
     actors: tuple[tuple[str, str], ...] = ()  # (label, checkpoint); empty: the shipped actor
+    planners: tuple[str, ...] = PLANNERS
+    planner_most: int = 25  # planners play sizes of at most this many robots x targets
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 FULL = Settings()
-QUICK = Settings(sizes=((3, 3), (5, 5), (4, 8)), episodes=6, bound_time_limit=0.5, workers=1)
+QUICK = Settings(sizes=((3, 3), (5, 5), (4, 8)), episodes=6, bound_time_limit=0.5, workers=1, planners=("exact",), planner_most=9)
 
 
 def shipped_checkpoint() -> str:
@@ -49,6 +52,19 @@ def shipped_checkpoint() -> str:
 
 def actor_list(settings: Settings) -> list[tuple[str, str]]:
     return list(settings.actors) or [(SHIPPED, shipped_checkpoint())]
+
+
+def windowed_twins(built: list) -> list:
+    """A fixed-size actor (the paper network) also plays every size through a window of
+    its own size (policies.windowed): how a team it cannot take is given to it."""
+    from policies.windowed import Windowed
+
+    twins = []
+    for label, policy in built:
+        config = getattr(policy, "config", None)
+        if getattr(config, "net", "entity") == "paper":
+            twins.append((f"{label}, windowed", Windowed(policy, config.robots, config.targets)))
+    return twins
 
 
 def refusal(policy, size: tuple[int, int]) -> str | None:
@@ -84,7 +100,9 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     players = [(name, name, {}) for name in HEURISTICS]
     players += [(label, "mappo", {"checkpoint": path}) for label, path in actor_list(settings)]
+    players += [(name, name, {"time_limit": 2.0} if name == "exact" else {}) for name in settings.planners]
     built = [(label, make_policy(name, values)) for label, name, values in players]  # a bad checkpoint fails first
+    built += windowed_twins(built)
     bar = _bar(progress, len(settings.sizes) * settings.episodes)
     sizes = []
     for size in settings.sizes:
@@ -93,6 +111,8 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
                           settings.workers, bar.update if bar else None)  # fmt: skip
         result = SizeResult(ep.size_name(size), len(group), found["lower"], found["upper"], sum(found["exact"]))
         for label, policy in built:
+            if label in settings.planners and size[0] * size[1] > settings.planner_most:
+                continue
             why = refusal(policy, size)
             if why:
                 result.policies[label] = {"refused": why}
@@ -120,7 +140,7 @@ def _compare(result: SizeResult, targets: int) -> None:
         for k, (steps, done) in enumerate(zip(row["steps"], row["completed"])):
             if done == targets:
                 best[k] = min(best[k], steps)
-        if label not in HEURISTICS and "steps" in reference:
+        if label not in HEURISTICS + PLANNERS and "steps" in reference:
             row["minus_reference"] = ep.paired(row["steps"], reference["steps"])
     result.policies["best known"] = {"steps": best, **ep.summary({"steps": best, "completed": [targets] * len(best)}, targets, result.lower)}
 
@@ -135,7 +155,7 @@ def _bar(progress: bool, total: int):
 
 def report(results: dict) -> str:
     s = results["settings"]
-    labels = [k for k in results["sizes"][0]["policies"] if k != "best known"]
+    labels = list(dict.fromkeys(k for r in results["sizes"] for k in r["policies"] if k != "best known"))
     lines = [
         "# Generalization: every team size, the same unseen scenarios",
         "",
@@ -152,7 +172,10 @@ def report(results: dict) -> str:
         best = p["best known"]
         cells = []
         for label in labels:
-            row = p[label]
+            row = p.get(label)
+            if row is None:
+                cells.append("")
+                continue
             if "refused" in row:
                 cells.append("cannot take this size")
                 continue
@@ -183,10 +206,10 @@ def plot(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     sizes = [r["size"] for r in results["sizes"]]
-    labels = [k for k in results["sizes"][0]["policies"]]
+    labels = list(dict.fromkeys(k for r in results["sizes"] for k in r["policies"]))
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     for label in labels:
-        rows = [r["policies"][label] for r in results["sizes"]]
+        rows = [r["policies"].get(label, {}) for r in results["sizes"]]
         xs = [k for k, row in enumerate(rows) if "steps" in row]
         style = {"linestyle": "--", "color": "black"} if label == "best known" else {"marker": "o"}
         left.plot(xs, [rows[k]["bound_ratio_mean"] for k in xs], label=label, **style)
