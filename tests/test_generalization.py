@@ -168,3 +168,29 @@ def test_eval_reports_the_steps_against_the_makespan_bound(tmp_path):
     assert min(ratio) >= 1.0
     skipped = afford_here("eval", "--policy", "greedy", "--episodes", "3", "--no-bound", "--no-progress")
     assert "makespan" not in skipped.stdout
+
+
+def test_training_on_a_mix_of_sizes_plays_each_in_turn(tmp_path):
+    import torch
+
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import Trainer, planned_steps, train
+
+    config = TrainConfig(sizes="3x3,5x10", envs=8, rollout=4, epochs=1, eval_episodes=2, total_steps=200, max_steps=20, compile=False)
+    trainer = Trainer(config)
+    played = []
+    for _ in range(4):
+        batch = trainer.collect()
+        played.append((trainer.worlds.config.robots, trainer.worlds.config.targets, batch.actions.numel()))
+        trainer.update(batch)
+    # 8 envs x 5 robots of samples a tick: 13 envs of 3 robots, 8 of 5
+    assert played == [(3, 3, 13 * 3 * 4), (5, 10, 8 * 5 * 4)] * 2
+    assert trainer.env_steps == 2 * (13 + 8) * 4
+    assert planned_steps(config) == 13 * 4 + 8 * 4 + 13 * 4 + 8 * 4 + 13 * 4  # whole updates past 200
+    history = train(config, tmp_path / "mix.pt", progress=False)
+    assert history[-1]["env_steps"] == planned_steps(config)
+    assert {"argmax_steps_3x3", "argmax_steps_5x10", "argmax_target_rate_5x10"} <= set(history[-1])
+    saved = torch.load(tmp_path / "mix.pt", weights_only=False)
+    assert saved["trained_for"]["sizes"] == [[3, 3], [5, 10]]
+    with pytest.raises(Exception, match="sizes"):
+        TrainConfig(sizes="3x3,5").validate()

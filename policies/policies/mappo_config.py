@@ -33,6 +33,7 @@ their checks and `afford train`'s flags all come from that one list.
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING
 
@@ -76,6 +77,28 @@ def _unit(value) -> str | None:
     return None if 0 < value <= 1 else "must be in (0, 1]"
 
 
+_SIZE = re.compile(r"^([1-9][0-9]*)x([1-9][0-9]*)$")
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    """'3x3,5x10' -> [(3, 3), (5, 10)] (robots x targets); ValueError naming a bad one."""
+    sizes = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        m = _SIZE.match(part)
+        if not m:
+            raise ValueError(f"expected robots x targets like 5x10, not {part!r}")
+        sizes.append((int(m.group(1)), int(m.group(2))))
+    return sizes
+
+
+def _sizes(value: str) -> str | None:
+    try:
+        parse_sizes(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 TRAIN_OPTIONS = (
     TrainOption("variant", str, "affordance", "observation layout x reward structure", choices=tuple(VARIANTS), identity=True),
     TrainOption("net", str, "entity", "network and observation: entity (attention over target and teammate entities, any"
@@ -84,6 +107,9 @@ TRAIN_OPTIONS = (
     TrainOption("seed", int, 0, "seed of the networks, the scenarios and the sampling", identity=True),
     TrainOption("robots", int, 5, "robots per training scenario", check=_at_least_one, identity=True),
     TrainOption("targets", int, 5, "targets per training scenario", check=_at_least_one, identity=True),
+    TrainOption("sizes", str, "", "a mix of team sizes to train on, robots x targets, comma-separated (3x3,5x5,20x40):"
+                " each update plays the next size in turn, with envs x robots / N environments of N robots (the same"
+                " samples an update); empty: robots x targets alone (docs/generalization.md)", check=_sizes),  # fmt: skip
     TrainOption("total_steps", int, 300_000, "environment steps to train in all, in whole updates (envs x rollout);"
                 " with --resume, the total including the steps already trained", check=_at_least_one, cli="--steps"),  # fmt: skip
     TrainOption("envs", int, 128, "environments stepped together (the paper's batch 128)", check=_at_least_one),
@@ -147,13 +173,29 @@ class TrainConfig:
             setattr(self, o.name, o.validate(getattr(self, o.name), o.name))
         if (self.envs * self.rollout * self.robots) < self.minibatches:
             raise ConfigError("minibatches: fewer samples per update than minibatches")
+        if self.sizes and self.net == "paper":
+            raise ConfigError("sizes: the paper network takes one team size (train it with --robots and --targets)")
         if self.net == "paper" and not self.critic_features:
             raise ConfigError("critic_features: the paper network's critic has no derived features to leave out")
         return self
 
     @property
+    def team_sizes(self) -> list[tuple[int, int]]:
+        """The sizes an update plays, in turn: the mix of `sizes`, else robots x targets."""
+        return parse_sizes(self.sizes) or [(self.robots, self.targets)]
+
+    def envs_of(self, robots: int) -> int:
+        """Environments an update of `robots` robots plays: as many robot samples as envs x robots."""
+        return max(1, round(self.envs * self.robots / robots)) if self.sizes else self.envs
+
+    @property
     def steps_per_update(self) -> int:
         return self.envs * self.rollout
+
+    def steps_of_update(self, update: int) -> int:
+        """Env steps that update number `update` collects (its size's envs x rollout)."""
+        sizes = self.team_sizes
+        return self.envs_of(sizes[update % len(sizes)][0]) * self.rollout
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -21,7 +21,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -82,12 +82,18 @@ class ValueNorm(nn.Module):
 
 
 class TrainingWorlds:
-    """A batch of continuous (or mpe) worlds that refills finished environments in place."""
+    """A batch of continuous (or mpe) worlds that refills finished environments in place:
+    config.envs environments of config.robots x config.targets."""
 
     def __init__(self, config: TrainConfig, generator: torch.Generator):
         self.config, self.gen = config, generator
         self.dynamics = KINDS[config.world].dynamics([])
         self.world = self._fresh(config.envs)
+
+    @classmethod
+    def of_size(cls, config: TrainConfig, size: tuple[int, int], generator: torch.Generator) -> TrainingWorlds:
+        """The worlds of one size of config's mix (config.envs_of(robots) environments)."""
+        return cls(replace(config, robots=size[0], targets=size[1], envs=config.envs_of(size[0]), sizes=""), generator)
 
     def _fresh(self, count: int) -> World:
         c = self.config
@@ -165,13 +171,12 @@ class Trainer:
             self.history = list(resume.get("history", []))
             if "generator" in resume:
                 self.gen.set_state(resume["generator"])
-        self.worlds = TrainingWorlds(config, self.gen)
-        self.eval_scenarios = [
-            generate_continuous(
-                config.robots, config.targets, seed=TRAIN_EVAL_SEED_BASE + k, max_steps=config.max_steps, world=config.world
-            )
-            for k in range(config.eval_episodes)
-        ]
+        # one batch of worlds per size of the mix (made when first played), an update a size in turn
+        self.size_worlds: dict[tuple[int, int], TrainingWorlds] = {}
+        self.worlds = self._worlds_of_update(self.updates)
+        self.eval_scenarios = self._eval_scenarios((config.robots, config.targets))
+        # a mix is also evaluated at each of its sizes (argmax steps and target rate, per size)
+        self.size_eval = {s: self._eval_scenarios(s) for s in config.team_sizes} if config.sizes else {}
         # The update's losses, compiled: both networks and the losses in one graph (fewer
         # calls, the losses' elementwise work fused; interleaved against the two networks
         # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The rollout
@@ -187,6 +192,22 @@ class Trainer:
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
             self._piece_losses = torch.compile(self._losses_of, dynamic=False)
 
+    def _eval_scenarios(self, size: tuple[int, int]) -> list:
+        c = self.config
+        return [
+            generate_continuous(size[0], size[1], seed=TRAIN_EVAL_SEED_BASE + k, max_steps=c.max_steps, world=c.world)
+            for k in range(c.eval_episodes)
+        ]
+
+    def _worlds_of_update(self, update: int) -> TrainingWorlds:
+        sizes = self.config.team_sizes
+        if len(sizes) == 1 and not self.config.sizes:
+            return self.size_worlds.setdefault(sizes[0], TrainingWorlds(self.config, self.gen))
+        size = sizes[update % len(sizes)]
+        if size not in self.size_worlds:
+            self.size_worlds[size] = TrainingWorlds.of_size(self.config, size, self.gen)
+        return self.size_worlds[size]
+
     # ------------------------------------------------------------------ rollout
 
     def _observe(self, world: World):
@@ -199,7 +220,8 @@ class Trainer:
     @torch.no_grad()
     def collect(self) -> Rollout:
         c = self.config
-        e, n, t_len = c.envs, c.robots, c.rollout
+        self.worlds = self._worlds_of_update(self.updates)
+        e, n, t_len = self.worlds.config.envs, self.worlds.config.robots, c.rollout
         obs_list, state_list = [], []
         actions = torch.zeros(t_len, e * n, dtype=torch.long)
         logp = torch.zeros(t_len, e * n)
@@ -305,6 +327,11 @@ class Trainer:
             row[f"{mode}_target_rate"] = round(stats["target_rate"], 4)
             row[f"{mode}_steps"] = round(stats["avg_steps"], 2)
             row[f"{mode}_reward"] = round(stats["avg_reward"], 3)
+        policy = _LivePolicy(self.actor, self.config, sample=False)
+        for (n, m), scenarios in self.size_eval.items():
+            stats = rollout_batch(scenarios, policy.act, self.config.rewards(), compact=policy.stateless)
+            row[f"argmax_steps_{n}x{m}"] = round(stats["avg_steps"], 2)
+            row[f"argmax_target_rate_{n}x{m}"] = round(stats["target_rate"], 4)
         return row
 
     def payload(self) -> dict:
@@ -316,7 +343,7 @@ class Trainer:
             "variant": c.variant,
             "layout": c.layout,
             "features": ckpt.features(c),
-            "trained_for": {"robots": c.robots, "targets": c.targets},
+            "trained_for": {"robots": c.robots, "targets": c.targets, "sizes": [list(s) for s in c.team_sizes]},
             "revision": ckpt.revision(),
             "env_steps": self.env_steps,
             "updates": self.updates,
@@ -363,13 +390,19 @@ def resumed_config(path: str, given: dict) -> tuple[TrainConfig, list[str]]:
     return merged, notes
 
 
-def planned_steps(config: TrainConfig, done: int = 0) -> int:
-    """The env steps a run of `config` ends at, from `done`: whole updates (an update
-    collects envs x rollout env steps), so config.total_steps rounded up."""
+def planned_steps(config: TrainConfig, done: int = 0, updates: int = 0) -> int:
+    """The env steps a run of `config` ends at, from `done` after `updates` updates: whole
+    updates (an update collects envs x rollout env steps; in a mix of sizes, its size's),
+    so config.total_steps rounded up."""
     if done >= config.total_steps:
         return done
-    per = config.steps_per_update
-    return done + -(-(config.total_steps - done) // per) * per
+    if not config.sizes:
+        per = config.steps_per_update
+        return done + -(-(config.total_steps - done) // per) * per
+    while done < config.total_steps:
+        done += config.steps_of_update(updates)
+        updates += 1
+    return done
 
 
 def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, resume: str | None = None, progress=True):
@@ -393,7 +426,7 @@ def train(config: TrainConfig, out: str | Path, log: str | Path | None = None, r
     trainer = Trainer(config, resume_data)
     out = Path(out)
     log = Path(log) if log else out.with_suffix(".csv")
-    end = planned_steps(config, trainer.env_steps)
+    end = planned_steps(config, trainer.env_steps, trainer.updates)
     bar = None
     if progress:
         from tqdm import tqdm

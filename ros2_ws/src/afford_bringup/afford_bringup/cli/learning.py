@@ -20,14 +20,15 @@ def _train(args) -> int:
     from policies.mappo_train import planned_steps, resumed_config, train
 
     given = {o.name: getattr(args, o.name) for o in TRAIN_OPTIONS if getattr(args, o.name, None) is not None}
-    done = 0
+    done = updates = 0
     if args.resume:
         from policies import mappo_checkpoint as ckpt
 
         config, notes = resumed_config(args.resume, given)
         for note in notes:
             print(f"note: {note}", file=sys.stderr)
-        done = ckpt.load(args.resume)["env_steps"]
+        saved = ckpt.load(args.resume)
+        done, updates = saved["env_steps"], saved.get("updates", 0)
     else:
         config = TrainConfig(**given).validate()
     out = Path(args.out or args.resume or f"runs/{config.variant}_seed{config.seed}.pt")
@@ -35,14 +36,14 @@ def _train(args) -> int:
         if path is not None and path.parent != Path("") and not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)  # runs/ by default
         check_out(path, flag)
-    end = planned_steps(config, done)
+    end = planned_steps(config, done, updates)
     if done and config.total_steps <= done:
         print(
             f"note: {args.resume} has {done:,} env steps, the --steps total ({config.total_steps:,}) or more; nothing to"
             " train (a larger --steps trains on)",
             file=sys.stderr,
         )
-    elif end != max(config.total_steps, done):
+    elif end != max(config.total_steps, done) and not config.sizes:
         print(
             f"note: --steps {config.total_steps:,} is not a whole number of updates ({config.steps_per_update:,} env steps"
             f" each: --envs x --rollout); training to {end:,}",
