@@ -238,27 +238,31 @@ def upper_bound(scenarios: list, routes: list[list[list[int]]]) -> torch.Tensor:
     return torch.where(world.visited.all(-1), span, world.t)
 
 
-def lower_bounds(scenarios: list, time_limit: float = 2.0, workers: int = 1, progress=None) -> list[MakespanBound]:
+def lower_bounds(scenarios: list, time_limit: float = 2.0, workers: int = 1, progress=None, done=None) -> list[MakespanBound]:
     """lower_bound of each scenario, in `workers` processes (spawned: the caller may hold
-    threads that a fork would copy mid-lock); `progress(k)` after each."""
+    threads that a fork would copy mid-lock); `progress(1)` after each, `done(k, bound)`
+    as each is found (scenario index k)."""
+    out: list = [None] * len(scenarios)
+
+    def found(k: int, bound: MakespanBound) -> None:
+        out[k] = bound
+        if done:
+            done(k, bound)
+        if progress:
+            progress(1)
+
     if workers <= 1 or len(scenarios) < 40:  # a worker's start costs what 40 small bounds do
-        out = []
-        for s in scenarios:
-            out.append(lower_bound(s, time_limit))
-            if progress:
-                progress(1)
+        for k, s in enumerate(scenarios):
+            found(k, lower_bound(s, time_limit))
         return out
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(lower_bound, s, time_limit) for s in scenarios]
-        out = []
-        for f in futures:
-            out.append(f.result())
-            if progress:
-                progress(1)
-        return out
+        futures = {pool.submit(lower_bound, s, time_limit): k for k, s in enumerate(scenarios)}
+        for f in as_completed(futures):
+            found(futures[f], f.result())
+    return out
 
 
 def ratios(steps, lower) -> dict:

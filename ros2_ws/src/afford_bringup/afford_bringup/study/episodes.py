@@ -32,28 +32,46 @@ def play(policy, group: list) -> dict:
     return {"steps": stats["steps"].tolist(), "completed": stats["completed"].tolist()}
 
 
-def bounds(group: list, path: Path, time_limit: float, workers: int = 1, progress=None) -> dict:
+def bounds(group: list, path: Path, time_limit: float, workers: int = 1, progress=None, every: int = 50) -> dict:
     """Makespan bounds of each scenario of `group`: lower (policies.bounds.lower_bound),
     whether the relaxation was solved whole (exact), and upper (its plan executed in the
-    world). Kept in `path` by seed, so that only new scenarios are solved."""
+    world). Kept in `path` by seed, written every `every` new ones, so that a stopped study
+    solves only the scenarios it had not."""
     from policies.bounds import lower_bounds, upper_bound
 
     kept = json.loads(path.read_text()) if path.exists() else {}
     if kept.get("time_limit") != time_limit:
         kept = {"time_limit": time_limit, "by_seed": {}}
-    missing = [s for s in group if str(s.seed) not in kept["by_seed"]]
-    if missing:
-        found = lower_bounds(missing, time_limit, workers, progress)
-        upper = upper_bound(missing, [b.routes for b in found])
-        for s, b, u in zip(missing, found, upper.tolist()):
-            kept["by_seed"][str(s.seed)] = {"lower": b.lower, "exact": b.exact, "upper": int(u)}
+    by_seed = kept["by_seed"]
+    missing = [s for s in group if str(s.seed) not in by_seed or "upper" not in by_seed[str(s.seed)]]
+    if progress:
+        progress(len(group) - len(missing))
+
+    def save() -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(kept) + "\n")
         tmp.replace(path)
-    elif progress:
-        progress(len(group))
-    rows = [kept["by_seed"][str(s.seed)] for s in group]
+
+    new = [0]
+
+    def done(k: int, bound) -> None:
+        by_seed[str(missing[k].seed)] = {"lower": bound.lower, "exact": bound.exact, "routes": bound.routes}
+        new[0] += 1
+        if new[0] % every == 0:
+            save()
+
+    if missing:
+        todo = [s for s in missing if str(s.seed) not in by_seed]
+        index = {id(s): k for k, s in enumerate(missing)}
+        lower_bounds(todo, time_limit, workers, progress, done=lambda k, b: done(index[id(todo[k])], b))
+        upper = upper_bound(missing, [by_seed[str(s.seed)]["routes"] for s in missing])
+        for s, u in zip(missing, upper.tolist()):
+            row = by_seed[str(s.seed)]
+            row["upper"] = int(u)
+            del row["routes"]
+        save()
+    rows = [by_seed[str(s.seed)] for s in group]
     return {k: [r[k] for r in rows] for k in ("lower", "exact", "upper")}
 
 
