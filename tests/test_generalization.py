@@ -26,7 +26,7 @@ def test_every_size_has_every_policy_on_the_same_scenarios(quick_generalization)
     assert sizes == [ep.size_name(s) for s in generalization.QUICK.sizes]
     for r, size in zip(res["sizes"], generalization.QUICK.sizes):
         policies = r["policies"]
-        planners = set(generalization.QUICK.planners) if size[0] * size[1] <= generalization.QUICK.planner_most else set()
+        planners = {p for p, most in generalization.QUICK.planners if size[0] * size[1] <= most}
         assert set(policies) == {"greedy", "affordance", generalization.SHIPPED, "best known"} | planners
         group = ep.scenarios(size, generalization.QUICK.episodes)
         # each row is its policy's episodes on exactly these scenarios

@@ -21,7 +21,8 @@ from . import episodes as ep
 
 SIZES = ((3, 3), (5, 5), (5, 10), (10, 10), (15, 15), (20, 40))
 HEURISTICS = ("greedy", "affordance")
-PLANNERS = ("sga", "cbba", "exact")  # Appendix E's planners, at the small sizes (their plans grow fast)
+# the planners and the largest team (robots x targets) each plays: their plans grow fast
+PLANNERS = {"sga": 25, "cbba": 25, "exact": 25, "lns": 100}
 REFERENCE = "affordance"  # what each actor is compared with, episode by episode
 SHIPPED = "affordance MAPPO"
 
@@ -33,15 +34,14 @@ class Settings:
     bound_time_limit: float = 2.0  # seconds per MILP of a bound (policies.bounds.lower_bound)
     workers: int = 2  # processes solving bounds
     actors: tuple[tuple[str, str], ...] = ()  # (label, checkpoint); empty: the shipped actor
-    planners: tuple[str, ...] = PLANNERS
-    planner_most: int = 25  # planners play sizes of at most this many robots x targets
+    planners: tuple[tuple[str, int], ...] = tuple(PLANNERS.items())  # (planner, most robots x targets it plays)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 FULL = Settings()
-QUICK = Settings(sizes=((3, 3), (5, 5), (4, 8)), episodes=6, bound_time_limit=0.5, workers=1, planners=("exact",), planner_most=9)
+QUICK = Settings(sizes=((3, 3), (5, 5), (4, 8)), episodes=6, bound_time_limit=0.5, workers=1, planners=(("exact", 9),))
 
 
 def shipped_checkpoint() -> str:
@@ -100,7 +100,8 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     players = [(name, name, {}) for name in HEURISTICS]
     players += [(label, "mappo", {"checkpoint": path}) for label, path in actor_list(settings)]
-    players += [(name, name, {"time_limit": 2.0} if name == "exact" else {}) for name in settings.planners]
+    players += [(name, name, {"time_limit": 2.0} if name == "exact" else {}) for name, _ in settings.planners]
+    most = dict(settings.planners)
     built = [(label, make_policy(name, values)) for label, name, values in players]  # a bad checkpoint fails first
     built += windowed_twins(built)
     bar = _bar(progress, len(settings.sizes) * settings.episodes)
@@ -111,7 +112,7 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
                           settings.workers, bar.update if bar else None)  # fmt: skip
         result = SizeResult(ep.size_name(size), len(group), found["lower"], found["upper"], sum(found["exact"]))
         for label, policy in built:
-            if label in settings.planners and size[0] * size[1] > settings.planner_most:
+            if label in most and size[0] * size[1] > most[label]:
                 continue
             why = refusal(policy, size)
             if why:
@@ -140,7 +141,7 @@ def _compare(result: SizeResult, targets: int) -> None:
         for k, (steps, done) in enumerate(zip(row["steps"], row["completed"])):
             if done == targets:
                 best[k] = min(best[k], steps)
-        if label not in HEURISTICS + PLANNERS and "steps" in reference:
+        if label not in HEURISTICS and label not in PLANNERS and "steps" in reference:
             row["minus_reference"] = ep.paired(row["steps"], reference["steps"])
     result.policies["best known"] = {"steps": best, **ep.summary({"steps": best, "completed": [targets] * len(best)}, targets, result.lower)}
 
