@@ -45,4 +45,9 @@ LATENCY_OPTION = Option(
     "latency_weight", float, 0.5, "lns: weight of the mean arrival time beside the makespan (0: only on ties)", check=non_negative
 )
 LNS_OPTIONS = (EFFORT_OPTION, LATENCY_OPTION)
+CANDIDATES_OPTION = Option(
+    "candidates", int, 4, "rollout: targets each robot tries besides the heuristic's (its most afforded)", check=non_negative
+)
+HORIZON_OPTION = Option("horizon", int, 120, "rollout: ticks a simulation runs at most", check=positive)
+ROLLOUT_OPTIONS = (CANDIDATES_OPTION, HORIZON_OPTION)
 MAPPO_OPTIONS = (CHECKPOINT_OPTION, SAMPLE_OPTION)

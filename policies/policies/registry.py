@@ -37,6 +37,7 @@ BUILTIN = {
     "cbba": ("policies.cbba", "CBBAPolicy", opts.CBBA_OPTIONS),
     "exact": ("policies.exact", "ExactPolicy", opts.EXACT_OPTIONS),
     "lns": ("policies.lns", "LNSPolicy", opts.LNS_OPTIONS),
+    "rollout": ("policies.rollout", "RolloutPolicy", opts.ROLLOUT_OPTIONS),
     "mappo": ("policies.mappo_policy", "MappoPolicy", opts.MAPPO_OPTIONS),
 }
 POLICY_NAMES = tuple(BUILTIN)
