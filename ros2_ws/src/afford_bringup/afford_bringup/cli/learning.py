@@ -223,7 +223,7 @@ def _study(args) -> int:
 def add_verbs(verbs) -> None:
     from policies.mappo_config import TRAIN_OPTIONS
 
-    from . import size_studies
+    from . import distill, size_studies
 
     p = verbs.add_parser(
         "train", help="train MAPPO on the batched continuous world",
@@ -240,6 +240,7 @@ def add_verbs(verbs) -> None:
     )  # fmt: skip
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
+    distill.add_verb(verbs)
 
     p = verbs.add_parser(
         "eval", help="evaluate a checkpoint or a policy on unseen scenarios",

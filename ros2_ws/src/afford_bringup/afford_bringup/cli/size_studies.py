@@ -4,7 +4,6 @@ afford_bringup.study.mixed_teams)."""
 
 from __future__ import annotations
 
-import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +20,6 @@ _OWN = {  # flag (dest) -> the studies that take it
     "no_ros": ("mixed-teams",),
 }
 PARTNER_FLAGS = {"greedy": "greedy", "affordance": "affordance", "baseline": "baseline MAPPO"}
-_SIZE = re.compile(r"^([1-9][0-9]*)x([1-9][0-9]*)$")
 
 
 def add_flags(p) -> None:
@@ -55,14 +53,14 @@ def refuse_foreign(args, paper_flags: tuple[str, ...]) -> None:
                 raise ConfigError(f"--{dest.replace('_', '-')}: not a flag of `study {args.which}`")
 
 
-def _sizes(values: list[str]) -> tuple[tuple[int, int], ...]:
-    out = []
-    for v in values:
-        m = _SIZE.match(v)
-        if not m:
-            raise ConfigError(f"--sizes: expected robots x targets like 5x10, got {v!r}")
-        out.append((int(m.group(1)), int(m.group(2))))
-    return tuple(out)
+def parse_sizes(values: list[str]) -> tuple[tuple[int, int], ...]:
+    """--sizes 3x3 5x10 ... -> ((3, 3), (5, 10), ...), or a ConfigError naming the flag."""
+    from policies.mappo_config import parse_sizes as parse
+
+    try:
+        return tuple(parse(",".join(values)))
+    except ValueError as exc:
+        raise ConfigError(f"--sizes: {exc}") from None
 
 
 def _actors(values: list[str]) -> tuple[tuple[str, str], ...]:
@@ -100,7 +98,7 @@ def run(args) -> int:
         given["workers"] = args.workers
     if args.which == "generalization":
         if args.sizes:
-            given["sizes"] = _sizes(args.sizes)
+            given["sizes"] = parse_sizes(args.sizes)
         if args.actor:
             given["actors"] = _actors(args.actor)
     else:

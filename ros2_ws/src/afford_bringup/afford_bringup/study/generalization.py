@@ -21,8 +21,9 @@ from . import episodes as ep
 
 SIZES = ((3, 3), (5, 5), (5, 10), (10, 10), (15, 15), (20, 40))
 HEURISTICS = ("greedy", "affordance")
-# the planners and the largest team (robots x targets) each plays: their plans grow fast
-PLANNERS = {"sga": 25, "cbba": 25, "exact": 25, "lns": 100}
+# the planners (and rollout, the distillation teacher) and the largest team (robots x targets) each
+# plays: their plans grow fast
+PLANNERS = {"sga": 25, "cbba": 25, "exact": 25, "lns": 100, "rollout": 100}
 REFERENCE = "affordance"  # what each actor is compared with, episode by episode
 SHIPPED = "affordance MAPPO"
 

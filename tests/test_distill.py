@@ -1,0 +1,71 @@
+"""afford distill (policies.distill): the actor learns to act as its teacher does."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from policies.distill import DistillConfig, distill
+from policies.observations import observe
+from policies.registry import make_policy
+from sim_node.scenario import generate_continuous
+from sim_node.world import make_world
+
+SHIPPED = "policies/checkpoints/affordance_mappo.pt"
+
+
+def agreement(policy, teacher, size=(3, 3), count=24, seed=123_000) -> float:
+    """The share of robot-ticks of the teacher's own episodes where the policy's action is the teacher's."""
+    world = make_world([generate_continuous(*size, seed=seed + k) for k in range(count)])
+    same = total = 0
+    while not bool(world.done.all()):
+        view = world.view()
+        live = ~world.done
+        label = teacher.act(view)
+        same += int((policy.act(view) == label)[live].sum())
+        total += int(live.sum()) * size[0]
+        world.step(label)
+    return same / total
+
+
+def test_the_actor_learns_its_teachers_actions(tmp_path):
+    """Greedy's actions differ from the affordance actor's; a few iterations of DAgger on
+    greedy make the actor agree with greedy far more often, and the checkpoint says how it
+    was made. (By default the actor kept is the one closest to beating the affordance
+    heuristic on validation; here the last.)"""
+    greedy = make_policy("greedy")
+    before = agreement(make_policy("mappo", {"checkpoint": SHIPPED}), greedy)
+    config = DistillConfig(teacher="greedy", sizes=((3, 3),), envs=48, iterations=4, teacher_iterations=2,
+                           steps_per_iteration=60, eval_every=4, eval_episodes=4, lr=1e-3, keep_best=False)  # fmt: skip
+    out = tmp_path / "greedy.pt"
+    record = distill(SHIPPED, out, config, progress=False)
+    assert record["best_iteration"] == 4 and record["states"] > 0
+    after = agreement(make_policy("mappo", {"checkpoint": str(out)}), greedy)
+    assert after > before + 0.1, (before, after)
+    saved = torch.load(out, weights_only=True)
+    assert saved["distilled"][-1]["config"]["teacher"] == "greedy"
+
+
+def test_bad_teacher_and_options_are_one_line(tmp_path, capsys):
+    from afford_bringup.cli import main
+
+    for argv, said in (
+        (["--teacher", "mappo"], "--teacher: a built-in policy other than mappo"),
+        (["--teacher-option", "effort=3"], "--teacher-option: expected NAME=VALUE with NAME one of candidates, horizon"),
+        (["--sizes", "5by5"], "--sizes: expected robots x targets like 5x10"),
+    ):
+        assert main(["distill", "--init", SHIPPED, "--out", str(tmp_path / "x.pt"), *argv]) == 2
+        assert said in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()
+
+
+@pytest.mark.parametrize("size", [(3, 3), (5, 10)])
+def test_observations_of_a_live_subset_are_the_rows_of_the_whole(size):
+    """play_labelled observes only the live environments (view.rows): the same numbers as
+    those environments' rows of the whole view's observation."""
+    world = make_world([generate_continuous(*size, seed=5 + k) for k in range(4)])
+    view = world.view()
+    rows = torch.tensor([0, 2])
+    whole, part = observe(view, "affordance"), observe(view.rows(rows), "affordance")
+    for a, b in ((whole.ego[rows], part.ego), (whole.targets[rows], part.targets), (whole.mates[rows], part.mates)):
+        assert torch.equal(a, b)
