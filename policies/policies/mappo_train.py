@@ -343,7 +343,7 @@ class Trainer:
             "variant": c.variant,
             "layout": c.layout,
             "features": ckpt.features(c),
-            "trained_for": {"robots": c.robots, "targets": c.targets, "sizes": [list(s) for s in c.team_sizes]},
+            "trained_for": {"robots": c.robots, "targets": c.targets, **({"sizes": [list(s) for s in c.team_sizes]} if c.sizes else {})},
             "revision": ckpt.revision(),
             "env_steps": self.env_steps,
             "updates": self.updates,

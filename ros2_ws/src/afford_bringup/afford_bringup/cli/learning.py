@@ -73,8 +73,8 @@ def add_option_flags(parser, options) -> None:
             continue
         metavar = "{" + ",".join(opt.choices) + "}" if opt.choices else flag.removeprefix("--").replace("-", "_").upper()
         shown = f"{opt.default:g}" if opt.type is float else opt.default
-        parser.add_argument(flag, dest=opt.name, type=_parsed_by(opt), metavar=metavar, default=None,
-                            help=f"{opt.help} (default {shown})")  # fmt: skip
+        said = f"{opt.help} (default {shown})" if shown != "" else opt.help  # an empty default: the help says what it means
+        parser.add_argument(flag, dest=opt.name, type=_parsed_by(opt), metavar=metavar, default=None, help=said)
 
 
 def _parsed_by(opt):
