@@ -5,6 +5,7 @@ bounds below every episode, the ROS sample equal to the in-process episodes."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -64,6 +65,25 @@ def test_a_second_run_reads_the_bounds_it_kept(quick_generalization, monkeypatch
     again = generalization.run(quick_generalization, generalization.QUICK, progress=False)
     before = json.loads((quick_generalization / "results.json").read_text())
     assert [r["lower"] for r in again["sizes"]] == [r["lower"] for r in before["sizes"]]
+
+
+def test_a_second_run_replays_only_what_changed(quick_generalization, tmp_path, monkeypatch):
+    """Each size's results are kept with what they depend on: the same players reuse them
+    (a stopped study goes on where it was); another player set plays again."""
+    import shutil
+
+    out = tmp_path / "study"
+    shutil.copytree(quick_generalization, out)
+    calls = []
+    real = ep.play
+    monkeypatch.setattr(ep, "play", lambda policy, group: calls.append(policy) or real(policy, group))
+    again = generalization.run(out, generalization.QUICK, progress=False)
+    assert calls == []
+    before = json.loads((quick_generalization / "results.json").read_text())
+    assert again["sizes"] == before["sizes"]
+    fewer = replace(generalization.QUICK, planners=())
+    generalization.run(out, fewer, progress=False)
+    assert len(calls) >= len(fewer.sizes) * len(generalization.HEURISTICS)
 
 
 def test_a_size_an_actor_cannot_take_is_reported_not_played(tmp_path, monkeypatch):

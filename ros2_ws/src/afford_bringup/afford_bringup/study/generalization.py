@@ -8,7 +8,8 @@ its 95% interval, and the best makespan known for each scenario (the bound's pla
 executed in the world, or any policy's episode that completed every target, whichever is
 shorter). An actor that cannot take a size (the paper network's fixed-width input) is
 reported so, with its reason, not played. Writes OUT/results.json, OUT/report.md and
-OUT/generalization.png; the bounds are kept in OUT/bounds/ (a rerun reads them).
+OUT/generalization.png; the bounds are kept in OUT/bounds/ and each size's results in
+OUT/sizes/ (a rerun reads them: a stopped study goes on where it was).
 """
 
 from __future__ import annotations
@@ -106,8 +107,15 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
     built = [(label, make_policy(name, values)) for label, name, values in players]  # a bad checkpoint fails first
     built += windowed_twins(built)
     bar = _bar(progress, len(settings.sizes) * settings.episodes)
+    key = _players_key(players, settings)
     sizes = []
     for size in settings.sizes:
+        kept = _kept_size(out, size, key)
+        if kept is not None:  # this size was played to its end by the same players before
+            sizes.append(kept)
+            if bar:
+                bar.update(settings.episodes)
+            continue
         group = ep.scenarios(size, settings.episodes)
         found = ep.bounds(group, out / "bounds" / f"{ep.size_name(size)}.json", settings.bound_time_limit,
                           settings.workers, bar.update if bar else None)  # fmt: skip
@@ -123,6 +131,7 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
             result.policies[label] = {**ep.summary(played, size[1], found["lower"]), **played}
         _compare(result, size[1])
         sizes.append(result)
+        _keep_size(out, size, key, result)
     if bar:
         bar.close()
     results = {"settings": settings.to_dict(), "sizes": [asdict(s) for s in sizes]}
@@ -130,6 +139,39 @@ def run(out: Path, settings: Settings, progress: bool = True) -> dict:
     (out / "report.md").write_text(report(results))
     plot(results, out / "generalization.png")
     return results
+
+
+def _players_key(players: list, settings: Settings) -> dict:
+    """What a size's results depend on: the players (a checkpoint by its content), the
+    scenarios and the bounds' time limit."""
+    import hashlib
+
+    def who(label, name, values):
+        path = values.get("checkpoint")
+        return [label, name, {**values, "checkpoint": hashlib.sha1(Path(path).read_bytes()).hexdigest()} if path else values]
+
+    return {"players": [who(*p) for p in players], "planners": [list(p) for p in settings.planners],
+            "episodes": settings.episodes, "bound_time_limit": settings.bound_time_limit}  # fmt: skip
+
+
+def _size_file(out: Path, size: tuple[int, int]) -> Path:
+    return out / "sizes" / f"{ep.size_name(size)}.json"
+
+
+def _kept_size(out: Path, size: tuple[int, int], key: dict) -> SizeResult | None:
+    path = _size_file(out, size)
+    if not path.exists():
+        return None
+    kept = json.loads(path.read_text())
+    return SizeResult(**kept["result"]) if kept.get("key") == json.loads(json.dumps(key)) else None
+
+
+def _keep_size(out: Path, size: tuple[int, int], key: dict, result: SizeResult) -> None:
+    path = _size_file(out, size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": key, "result": asdict(result)}) + "\n")
+    tmp.replace(path)
 
 
 def _compare(result: SizeResult, targets: int) -> None:
