@@ -111,11 +111,10 @@ def run(args) -> int:
             given["partners"] = partners
             given["ros_partners"] = tuple(p for p in settings.ros_partners if p in partners) or partners[:1]
     settings = replace(settings, **given)
+    from afford_bringup.report import check_out_dir
+
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, expected a folder")
-    if not out.exists() and not out.parent.is_dir():
-        raise ConfigError(f"--out {out}: folder {out.parent} does not exist")
+    check_out_dir(out, "--out")
     extra = {"ros": not args.no_ros} if module is mixed_teams else {}
     module.run(out, settings, progress=not args.no_progress, **extra)
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and the plot")
