@@ -124,7 +124,9 @@ except KeyboardInterrupt:
         live = {n for n in _shm_in_use(SHM) if n.startswith(("fastrtps_", "sem.fastrtps_"))}
         assert any(n.startswith("fastrtps_port") for n in live), live  # they talk through a port segment
         removed = clean_stale_shm(settle_s=0.0)
-        assert set(stale) <= set(removed) and not live & set(removed), (removed, live)
+        # Gone, whoever removed them: another pytest worker's clean may come first.
+        assert not [n for n in stale if (SHM / n).exists()] and not live & set(removed), (removed, live)
+        assert all((SHM / n).exists() for n in live), live
         assert all(heard() for _ in range(20))  # still heard after the clean
     finally:
         for proc in procs:
