@@ -252,19 +252,21 @@ def plot(results: dict, path: Path) -> None:
     sizes = [r["size"] for r in results["sizes"]]
     labels = list(dict.fromkeys(k for r in results["sizes"] for k in r["policies"]))
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    for label in labels:
+    colors = plt.get_cmap("tab20").colors
+    for n, label in enumerate(labels):
         rows = [r["policies"].get(label, {}) for r in results["sizes"]]
         xs = [k for k, row in enumerate(rows) if "steps" in row]
-        style = {"linestyle": "--", "color": "black"} if label == "best known" else {"marker": "o"}
+        style = {"linestyle": "--", "color": "black"} if label == "best known" else {"marker": "o", "color": colors[n % 20]}
         left.plot(xs, [rows[k]["bound_ratio_mean"] for k in xs], label=label, **style)
         if label != "best known":
-            right.plot(xs, [100 * rows[k]["target_rate"] for k in xs], label=label, marker="o")
-    for ax, title in ((left, "steps / makespan lower bound (mean)"), (right, "targets completed (%)")):
+            right.plot(xs, [100 * rows[k]["target_rate"] for k in xs], label=label, marker="o", color=colors[n % 20])
+    for ax, title in ((left, "steps / makespan lower bound (mean, up to 3)"), (right, "targets completed (%)")):
         ax.set_xticks(range(len(sizes)), sizes)
         ax.set_xlabel("robots x targets")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     left.axhline(1.0, color="grey", linewidth=0.8)
+    left.set_ylim(0.9, 3.0)  # a policy that leaves targets undone (ratios of 10 and more) runs off the top
     left.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
