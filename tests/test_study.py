@@ -371,8 +371,8 @@ def test_the_claim_cells_read_the_paper_one_factor_at_a_time():
         assert len(changed) <= 1 or cell == "paper_rollout_full", (cell, changed)
 
 
-def test_quick_claim_study_reports_every_cell_threshold_and_rule(tmp_path):
-    out = tmp_path / "claim"
+def test_quick_claim_study_reports_every_cell_threshold_and_rule(quick_study):
+    out = quick_study / "claim"  # where the paper study's report looks for it
     ran = afford_here("study", "claim", "--quick", "--out", str(out), "--no-progress")
     assert ran.returncode == 0, ran.stderr
     res = json.loads((out / "results.json").read_text())
@@ -391,3 +391,17 @@ def test_quick_claim_study_reports_every_cell_threshold_and_rule(tmp_path):
     assert "## Verdict" in report and "met before training" in report and "at 0 env steps" not in report
     for name in res["figures"].values():
         assert (out / name).stat().st_size > 10_000
+    # the paper study's report there now has the claim's verdict and tables
+    paper_report = (quick_study / "report.md").read_text()
+    assert "(`afford study claim`, claim/report.md)" in paper_report and res["verdict"][:80] in paper_report
+    # every call's wall time adds up, an interrupted one's too (calls.json)
+    calls = json.loads((out / "calls.json").read_text())
+    assert len(calls) == 1 and calls[0]["finished"] and 0 < calls[0]["wall_s"] < 600
+    assert "wall time in all (1 call of `afford study claim`" in report
+    calls.insert(0, {"started": "2026-01-01T00:00:00+00:00", "wall_s": 600.0, "finished": False})
+    (out / "calls.json").write_text(json.dumps(calls))
+    again = afford_here("study", "claim", "--quick", "--out", str(out), "--no-progress")
+    assert again.returncode == 0, again.stderr
+    calls = json.loads((out / "calls.json").read_text())
+    assert len(calls) == 3 and json.loads((out / "results.json").read_text())["wall"]["study_wall_s"] >= 600
+    assert "(3 calls of `afford study claim`" in (out / "report.md").read_text()

@@ -232,10 +232,12 @@ def plots(folder: Path, res: dict) -> dict:
     return files
 
 
-def write_report(folder: Path, settings: ClaimSettings, plan: list[ClaimRun]) -> dict:
+def write_report(folder: Path, settings: ClaimSettings, plan: list[ClaimRun], wall: dict | None = None) -> dict:
+    """wall: the study's wall time so far (runner._Wall.so_far())."""
     res = analyse(folder, settings, plan)
     res["figures"] = plots(folder, res)
     res["verdict"] = verdict(res)
+    res["wall"] = wall or {}
     (folder / "results.json").write_text(json.dumps(res, indent=1) + "\n")
     s = settings
     lines = [
@@ -248,6 +250,10 @@ def write_report(folder: Path, settings: ClaimSettings, plan: list[ClaimRun]) ->
         f" {s.eval_episodes} sampled episodes evaluated every {s.eval_every:,} env steps (every update when an update"
         " is longer). Cells: " + "; ".join(f"{c.key}: {c.label}" for c in CELLS) + ".",
         "",
+        *([f"The study took {res['wall']['study_wall_s'] / 60:.1f} minutes of wall time in all"
+           f" ({res['wall']['calls']} call{'s' if res['wall']['calls'] > 1 else ''} of `afford study claim`, each"
+           " resuming the last; calls.json), every run's training and evaluations included.", ""]
+          if res["wall"] else []),  # fmt: skip
         "## Verdict",
         "",
         res["verdict"],

@@ -127,8 +127,13 @@ def write_report(folder: Path, settings: Settings, plan: list[Run]) -> dict:
         "paper": {"crossings": PAPER_CROSSINGS, "hours": PAPER_HOURS, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3},
     }
     (folder / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    (folder / "report.md").write_text(_markdown(settings, results) + _claim_section(folder))
+    rewrite_report(folder, settings, results)
     return results
+
+
+def rewrite_report(folder: Path, settings: Settings, results: dict) -> None:
+    """report.md from the results, with the claim study's tables when FOLDER/claim has them."""
+    (folder / "report.md").write_text(_markdown(settings, results) + _claim_section(folder))
 
 
 def _claim_section(folder: Path) -> str:

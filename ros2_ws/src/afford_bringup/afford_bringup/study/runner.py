@@ -12,6 +12,8 @@ each run's own training time (rollouts and updates, not evaluations) on one core
 
 from __future__ import annotations
 
+import contextlib
+import datetime
 import json
 import multiprocessing
 import time
@@ -84,12 +86,11 @@ def run_study(folder: str | Path, settings: Settings, progress: bool = True) -> 
     plan = runs(settings)
     to_train = [r for r in plan if not _trained_in_full(r, folder)]
     to_test = [r for r in plan if r in to_train or not (folder / "tests" / f"{r.name}.json").exists()]
-    started = time.perf_counter()
-    if to_train or to_test:
-        _work(folder, settings, plan, to_train, to_test, progress)
-    results = write_report(folder, settings, plan)
-    results["study_wall_s_this_call"] = round(time.perf_counter() - started, 1)
-    return results
+    with _timed_call(folder) as wall:
+        if to_train or to_test:
+            _work(folder, settings, plan, to_train, to_test, progress)
+        results = write_report(folder, settings, plan)
+    return {**results, **wall}
 
 
 def _work(folder: Path, settings: Settings, plan: list[Run], to_train: list[Run], to_test: list[Run], progress: bool,
@@ -155,9 +156,66 @@ def run_claim(folder: str | Path, settings, progress: bool = True) -> dict:
     (folder / "settings.json").write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
     plan = claim_runs(settings)
     to_train = [r for r in plan if not _trained_in_full(r, folder)]
-    started = time.perf_counter()
-    if to_train:
-        _work(folder, settings, plan, to_train, [], progress, test=False)
-    results = write_report(folder, settings, plan)
-    results["study_wall_s_this_call"] = round(time.perf_counter() - started, 1)
-    return results
+    with _timed_call(folder) as wall:
+        if to_train:
+            _work(folder, settings, plan, to_train, [], progress, test=False)
+        results = write_report(folder, settings, plan, wall.so_far())
+    _refresh_paper_report(folder)
+    return {**results, **wall}
+
+
+def _refresh_paper_report(folder: Path) -> None:
+    """A claim study in PAPER/claim puts its tables into the paper study's report there
+    (the paper study does so too when it writes its report after the claim's)."""
+    from .plan import Settings
+    from .report import rewrite_report
+
+    paper = folder.parent
+    try:
+        results = json.loads((paper / "results.json").read_text())
+        settings = Settings(**json.loads((paper / "settings.json").read_text()))
+    except (OSError, ValueError, TypeError):
+        return
+    if "table1" in results:
+        rewrite_report(paper, settings, results)
+
+
+CALLS = "calls.json"  # each call's wall seconds: a study resumed over several calls adds them up
+
+
+class _Wall(dict):
+    """This call's wall time, and the study's: every call's, from folder/calls.json."""
+
+    def __init__(self, folder: Path):
+        super().__init__()
+        self.folder, self.started = folder, time.perf_counter()
+        self.at = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        try:
+            self.before = list(json.loads((folder / CALLS).read_text()))
+        except (OSError, ValueError):
+            self.before = []
+
+    def so_far(self) -> dict:
+        """study_wall_s (all calls, this one up to now), its calls and this call's seconds."""
+        now = round(time.perf_counter() - self.started, 1)
+        total = sum(c["wall_s"] for c in self.before) + now
+        return {"study_wall_s": round(total, 1), "calls": len(self.before) + 1, "study_wall_s_this_call": now}
+
+    def record(self, finished: bool) -> None:
+        self.update(self.so_far())
+        calls = self.before + [{"started": self.at, "wall_s": self["study_wall_s_this_call"], "finished": finished}]
+        tmp = self.folder / (CALLS + ".tmp")
+        tmp.write_text(json.dumps(calls, indent=1) + "\n")
+        tmp.replace(self.folder / CALLS)
+
+
+@contextlib.contextmanager
+def _timed_call(folder: Path):
+    """Time this call of a study (its work and report) and add it to folder/calls.json
+    however it ends (an interrupted call took its minutes too)."""
+    wall, finished = _Wall(folder), False
+    try:
+        yield wall
+        finished = True
+    finally:
+        wall.record(finished)
