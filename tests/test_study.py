@@ -383,7 +383,11 @@ def test_quick_claim_study_reports_every_cell_threshold_and_rule(quick_study):
             assert set(rules) == {"first", "held"}
             for entry in rules.values():
                 for obs in ("baseline", "affordance"):
-                    assert len(entry[obs]["env_steps"]) == cell["seeds"][obs] and set(entry[obs]) >= {"updates", "wall_s"}
+                    assert set(entry[obs]) >= {"updates", "wall_s"}
+                    if entry["ratio"]["env_steps"] != {"undefined": True}:  # (a scaled reward below 0)
+                        assert len(entry[obs]["env_steps"]) == cell["seeds"][obs]
+        if cell["final"]["reward"] <= 0:
+            assert cell["thresholds"]["reward_scaled"]["first"]["ratio"]["env_steps"] == {"undefined": True}
     # quick episodes are capped at 40 steps: 100 steps is met before any training, and said so
     steps = res["cells"]["paper"]["thresholds"]["steps"]["first"]
     assert steps["ratio"]["env_steps"] == {"before_training": True}
@@ -393,7 +397,7 @@ def test_quick_claim_study_reports_every_cell_threshold_and_rule(quick_study):
         assert (out / name).stat().st_size > 10_000
     # the paper study's report there now has the claim's verdict and tables
     paper_report = (quick_study / "report.md").read_text()
-    assert "(`afford study claim`, claim/report.md)" in paper_report and res["verdict"][:80] in paper_report
+    assert "(`afford study claim`, [claim/report.md](claim/report.md))" in paper_report and res["verdict"][:80] in paper_report
     # every call's wall time adds up, an interrupted one's too (calls.json)
     calls = json.loads((out / "calls.json").read_text())
     assert len(calls) == 1 and calls[0]["finished"] and 0 < calls[0]["wall_s"] < 600

@@ -289,7 +289,7 @@ def add_verbs(verbs) -> None:
     )  # fmt: skip
     p.add_argument("which", choices=["paper", "claim", "generalization", "mixed-teams"],
                    help="paper: the paper's results section; claim: does the affordance observation halve the samples"
-                        " (network x observation, then one factor at a time; docs/mappo.md); generalization: actors"
+                        " (network x observation, then one factor at a time; docs/claim.md); generalization: actors"
                         " against the heuristics at every team size; mixed-teams: k MAPPO robots with 5 - k of another"
                         " policy (docs/generalization.md)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="the study's folder (runs, tests, report)")

@@ -31,7 +31,7 @@ class Cell:
 
 CELLS = (
     # the entity network passes the paper's thresholds by about 80,000 env steps, 128-sample
-    # minibatches sooner still; the paper network's 15-step runs need far more (docs/mappo.md)
+    # minibatches sooner still; the paper network's 15-step runs need far more (docs/claim.md)
     Cell("entity", "entity network", "core", {"net": "entity"}, budget=0.5),
     Cell("paper", "paper network", "core", {"net": "paper"}),
     Cell("paper_bonus", "paper network, rewards with the completion bonus", "factor", {"net": "paper", "bonus": True}),

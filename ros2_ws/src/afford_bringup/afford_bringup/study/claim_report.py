@@ -7,11 +7,13 @@ scaled to each cell's final level: the paper's thresholds stand in a proportion 
 final level (Table 2's affordance row: 98.2% of 5 targets, 40.6 steps, reward 49.75), and
 the scaled threshold keeps that proportion to the cell's own final level (the mean of
 the last 5 evaluations of all its runs, both observations), so that a world where
-episodes end in 16 steps is not judged at 6 times its final length. A threshold counts
+episodes end in 16 steps is not judged at 6 times its final length (a cell whose final
+reward is 0 or less has no scaled reward threshold: a proportion of it would lie above it). A threshold counts
 at its first crossing, and held: at the first evaluation from which 5 in a row meet it.
 
 A run that never meets a threshold enters the ratio with its whole training (a lower bound
-of its crossing), and the ratio is then marked censored.
+of its crossing), and the ratio is then marked censored; where no run of either
+observation meets it, there is no ratio (never met).
 """
 
 from __future__ import annotations
@@ -71,12 +73,20 @@ def analyse(folder: Path, settings: ClaimSettings, plan: list[ClaimRun]) -> dict
         for metric, (value, side) in THRESHOLDS.items():
             scaled = final[metric] * value / PAPER_FINAL[metric]
             for name, t in ((metric, value), (f"{metric}_scaled", scaled)):
-                thresholds[name] = {rule: _cell_threshold(by_obs, metric, t, side, hold) for rule, hold in RULES.items()}
+                # a proportion of a final reward of 0 or less is no level on the way up to it
+                undefined = name == "reward_scaled" and final[metric] <= 0
+                thresholds[name] = {rule: _undefined() if undefined else _cell_threshold(by_obs, metric, t, side, hold)
+                                    for rule, hold in RULES.items()}  # fmt: skip
                 for entry in thresholds[name].values():
                     entry["threshold"] = t
         cells[key] = {"label": CELL[key].label, "group": CELL[key].group, "final": final, "thresholds": thresholds,
                       "seeds": {obs: len(by_obs.get(obs, [])) for obs in OBSERVATIONS}}  # fmt: skip
     return {"settings": settings.to_dict(), "runs": [r.name for r in plan], "cells": cells, "paper_ratio": PAPER_RATIO}
+
+
+def _undefined() -> dict:
+    empty = {"reached": 0, **{x: [] for x in AXES}, **{f"{x}_or_total": [] for x in AXES}}
+    return {**{obs: dict(empty) for obs in OBSERVATIONS}, "ratio": {x: {"undefined": True} for x in AXES}}
 
 
 def _cell_threshold(by_obs: dict, metric: str, t: float, side: str, hold: int) -> dict:
@@ -98,6 +108,9 @@ def _cell_threshold(by_obs: dict, metric: str, t: float, side: str, hold: int) -
         if 0 in b["env_steps"] or 0 in a["env_steps"]:  # the untrained actor meets it: not a crossing
             ratio[x] = {"before_training": True}
             continue
+        if b["reached"] == 0 and a["reached"] == 0:  # a ratio of the two trainings' lengths says nothing
+            ratio[x] = {"never": True}
+            continue
         mean, lo, hi = bootstrap_ratio(b[f"{x}_or_total"], a[f"{x}_or_total"])
         censored = b["reached"] < len(b[x]) or a["reached"] < len(a[x])
         ratio[x] = {"mean": mean, "ci": [lo, hi], "censored": censored}
@@ -110,6 +123,10 @@ def verdict_of(ratio: dict | None) -> str:
         return "not measurable"
     if ratio.get("before_training"):
         return "met before training"
+    if ratio.get("never"):
+        return "never met (either observation)"
+    if ratio.get("undefined"):
+        return "not defined (a final reward of 0 or less)"
     lo, hi = ratio["ci"]
     if ratio["censored"]:
         return "censored (a run never met it)"
@@ -126,6 +143,8 @@ def verdict_of(ratio: dict | None) -> str:
 
 def _fmt_runs(entry: dict, x: str) -> str:
     got = [v for v in entry[x] if v is not None]
+    if not entry[x]:
+        return "-"
     if not got:
         return "never"
     text = f"{statistics.fmean(got):,.0f}" if x != "wall_s" else f"{statistics.fmean(got):,.1f}"
@@ -133,7 +152,7 @@ def _fmt_runs(entry: dict, x: str) -> str:
 
 
 def _fmt_ratio(r: dict | None) -> str:
-    if r is None or r.get("before_training"):
+    if r is None or r.get("before_training") or r.get("never") or r.get("undefined"):
         return "-"
     return f"{r['mean']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]" + (" (c)" if r["censored"] else "")
 
@@ -155,7 +174,7 @@ def markdown_tables(res: dict, heading: str = "##") -> list[str]:
                 name = metric + kind
                 for rule in RULES:
                     e = cell["thresholds"][name][rule]
-                    shown = f"{NAMES[metric]}" if not kind else f"{NAMES[metric].split()[-1]} {e['threshold']:.3g}"
+                    shown = f"{NAMES[metric]}" if not kind else f"{metric} {e['threshold']:.3g}"
                     r = e["ratio"]
                     lines.append(
                         f"| {cell['label']} | {shown} | {rule} | {_fmt_runs(e['baseline'], 'env_steps')}"
@@ -213,16 +232,18 @@ def plots(folder: Path, res: dict) -> dict:
             for shift, (rule, marker) in zip((-0.12, 0.12), (("first", "o"), ("held", "s"))):
                 for i, key in enumerate(keys):
                     r = res["cells"][key]["thresholds"][name][rule]["ratio"]["env_steps"]
-                    if r is None or r.get("before_training"):
+                    if r is None or r.get("before_training") or r.get("never") or r.get("undefined"):
                         continue
                     lo, hi = r["ci"]
                     ax.errorbar(i + shift, r["mean"], yerr=[[r["mean"] - lo], [hi - r["mean"]]], fmt=marker,
                                 color="tab:blue" if rule == "first" else "tab:orange", mfc="none" if r["censored"] else None,
                                 label=f"{rule} crossing" if i == 0 else None, capsize=3)  # fmt: skip
-            ax.set_xticks(range(len(keys)), [res["cells"][k]["label"].replace(", ", ",\n") for k in keys], fontsize=7)
+            ax.set_xticks(range(len(keys)), keys, fontsize=8)
+            ax.set_xlim(-0.6, len(keys) - 0.4)
             ax.set_ylabel("baseline / affordance env steps")
-            title = NAMES[metric] if not kind else f"{NAMES[metric].split()[-1]}, scaled to each cell's final level"
-            ax.set_title(f"Speed-up of the affordance observation: {title} (95% bootstrap interval; open: censored)")
+            title = NAMES[metric] if not kind else f"{metric}, scaled to each cell's final level"
+            ax.set_title(f"Affordance speed-up to {title}\n(95% bootstrap interval; open: censored; missing: met"
+                         " before training or never met)", fontsize=10)  # fmt: skip
             ax.legend(fontsize=7)
             ax.grid(alpha=0.3, axis="y")
             fig.tight_layout()

@@ -148,7 +148,8 @@ def _claim_section(folder: Path) -> str:
             f"{folder.name}/claim` tests the speed-up on the paper's network and readings; its tables appear here"
             " once it has run.\n"
         )
-    lines = ["", "## The claim on the paper's own terms (`afford study claim`, claim/report.md)", "", claim["verdict"], ""]
+    lines = ["", "## The claim on the paper's own terms (`afford study claim`, [claim/report.md](claim/report.md))", "",
+             claim["verdict"], ""]  # fmt: skip
     return "\n".join(lines + markdown_tables(claim, heading="###"))
 
 
