@@ -64,3 +64,18 @@ def test_a_private_reader_gets_each_message_with_its_publishers_gid(ros_env):
             node.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_only_the_private_reader_imports_below_rclpys_public_api():
+    """No module but private_reader.py imports a private module of rclpy or rosbags (a
+    name with a leading underscore, or rclpy.impl): a new one must be listed in
+    docs/architecture.md with its reason and get a test here."""
+    repo = Path(__file__).resolve().parents[1]
+    private = re.compile(r"^\s*(?:from|import)\s+((?:rclpy|rosbags)(?:\.\w+)*)", re.M)
+    found = {}
+    for package in ("sim_node", "policies", "afford_nodes", "ros2_ws/src/afford_bringup"):
+        for path in (repo / package).rglob("*.py"):
+            for module in private.findall(path.read_text()):
+                if module.startswith("rclpy.impl") or any(part.startswith("_") for part in module.split(".")):
+                    found.setdefault(str(path.relative_to(repo)), set()).add(module)
+    assert found == {"sim_node/sim_node/private_reader.py": {"rclpy.impl.implementation_singleton"}}, found

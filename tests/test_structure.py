@@ -292,3 +292,15 @@ print("heavy:", heavy)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "heavy: []" in out.stdout, out.stdout
+
+
+def test_tick_breakdown_times_methods_that_exist():
+    """bench/tick_breakdown.py patches methods by name: each must still be there."""
+    import importlib
+
+    from afford_bringup.bench.tick_breakdown import TIMED
+
+    for module, cls, attr in TIMED:
+        owner = importlib.import_module(module)
+        owner = getattr(owner, cls) if cls else owner
+        assert callable(getattr(owner, attr, None)), (module, cls, attr)

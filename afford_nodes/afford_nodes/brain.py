@@ -72,12 +72,15 @@ class Brain:
         build: Callable[[str, dict], Policy] = make_policy,
         tables: Callable[[tuple], TeamTable] | None = None,
         log=None,
+        report: Callable[[int, str], None] | None = None,
     ):
         """`settings`: every setting of the robot (settings.robot_options, `policy` among
         them); `build(name, values)` makes a policy (a container's shared_policies);
         `tables(hearing)` the team table that robots hearing alike share (a container's
-        hub), for a robot with no injected link fault; `log`: info/warning/error lines."""
+        hub), for a robot with no injected link fault; `log`: info/warning/error lines;
+        `report(tick, text)`: told of each policy that fails (the node's /diagnostics)."""
         self.name, self.capability, self.log = name, capability, log or _Quiet()
+        self._report = report
         self.settings = dict(settings)
         self._build = build
         self.policy_name, self.policy = settings["policy"], self._make(settings["policy"], {})
@@ -292,6 +295,8 @@ class Brain:
         text = f"policy {failed} raised {_one_line(exc)} at tick {tick}; falling back to {self.policy_name}"
         self.events.append((tick, text))
         self.log.error(text)
+        if self._report is not None:
+            self._report(tick, text)
         return text
 
     # ------------------------------------------------------------------ settings

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import String
 
-from policies.exchange import Exchange
+from policies.exchange import Exchange, exchange_topic
 from sim_node import ros_io
 from sim_node.topics import EXCHANGE_QOS, Topic
 
@@ -136,3 +136,21 @@ class ExchangeLink:
         self.exchange, self._then, self.tick, self.inbox = None, None, -1, {}
         self._timer.cancel()
 
+
+
+class ExchangeLinks:
+    """A robot node's links, one per topic its policies have talked on (kept for a swap back)."""
+
+    def __init__(self, node, robot: str):
+        self.node, self.robot = node, robot
+        self.links: dict[str, ExchangeLink] = {}
+
+    def of(self, policy) -> ExchangeLink | None:
+        return self.links.get(exchange_topic(policy) or "")
+
+    def ensure(self, brain) -> None:
+        """The link of `brain`'s policy, if it talks; it restarts with each episode."""
+        topic = exchange_topic(brain.policy)
+        if topic and topic not in self.links:
+            link = self.links[topic] = ExchangeLink(self.node, self.robot, topic, type(brain.policy).check_payload)
+            brain.on_new_episode.append(link.reset)

@@ -10,6 +10,7 @@ import re
 
 from policies.options import DELTA_OPTION, RHO_OPTION, Option, non_negative, positive
 from policies.registry import POLICY_NAMES, builtin_options, options_of
+from sim_node.errors import ConfigError
 from sim_node.links import LINK_SETTINGS
 from sim_node.scenario import ROBOT_NAME
 from sim_node.settings import POSE_RELIABILITY
@@ -56,3 +57,15 @@ def robot_options(policy: str | None = None) -> dict[str, Option]:
     if policy is not None:
         out.update({o.name: o for o in options_of(policy) if o.name not in out})
     return out
+
+
+def declare(declare_options, namespace: str) -> dict:
+    """A robot node's settings, declared by declare_options(options) -> values (its ROS
+    parameters): who it is, its policy, then what a robot of that policy takes (a user's
+    class: its options too). Its name is its namespace's, or robot_name outside one."""
+    values = declare_options([*IDENTITY, POLICY])
+    values.update(declare_options([o for o in robot_options(values["policy"]).values() if o.name != "policy"]))
+    values["robot_name"] = namespace.strip("/") or values["robot_name"]
+    if not values["robot_name"]:
+        raise ConfigError("run the robot node in a namespace (-r __ns:=/robot_0) or set robot_name")
+    return values

@@ -41,7 +41,7 @@ from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32
 
-from sim_node import messages, ros_io, topics
+from sim_node import diagnostics, messages, ros_io, topics
 
 from .decisions import decide, prepare
 from .graph import published_descriptions, publishing_robots
@@ -78,10 +78,8 @@ class TeamHub:
         self._acting: list = []  # robots the fan-out under way made ready to decide
         # its robots' reports (a policy that failed): one writer a process
         self.diagnostics = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.path(), ros_io.writer_qos(topics.DIAGNOSTICS))
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._graph_timer = self.node.create_timer(graph_period_s, self.refresh, clock=steady)
-        self._settle_timer = self.node.create_timer(SETTLE_S, self._settle, clock=steady, autostart=False)
-        self._settling = False  # the settle timer runs
+        self._graph_timer = self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._settle_alarm = ros_io.Alarm(self.node, SETTLE_S, self._settle)
 
     def team_table(self, hearing: tuple) -> TeamTable:
         """The team table of this process's robots that hear alike (`hearing`: the settings
@@ -111,7 +109,11 @@ class TeamHub:
             self.node.get_logger().info(f"{self.over} decisions not taken: they would have answered a tick that was over")
         self._newest.destroy()
         self.node.destroy_timer(self._graph_timer)
-        self.node.destroy_timer(self._settle_timer)
+        self._settle_alarm.destroy(self.node)
+
+    def say_failed(self, robot: str, tick: int, text: str) -> None:
+        """Robot `robot`'s policy failed at `tick`: an ERROR status on /diagnostics."""
+        self.diagnostics.publish(DiagnosticArray(status=[diagnostics.policy_failed(robot, tick, text)]))
 
     # ------------------------------------------------------------------ teammates
 
@@ -205,16 +207,14 @@ class TeamHub:
     def _settle_soon(self) -> None:
         if len(self._robots) == 1:
             self._settle()  # (one robot: nothing to gather)
-        elif not self._settling:  # (a flag: the timer's own check costs more, on every message)
-            self._settling = True
-            self._settle_timer.reset()
+        else:
+            self._settle_alarm.start()
 
     def _settle(self) -> None:
         """The robots whose teammates' poses came: those it makes ready decide together. The
         events executor queues a timer's callback behind the messages that came before it
         fired, so one check follows a burst of poses, not each of them."""
-        self._settle_timer.cancel()
-        self._settling = False
+        self._settle_alarm.stop()
         self._together(lambda: [robot.try_act() for robot in tuple(self._robots)])
 
     def due(self, robot) -> None:
@@ -233,7 +233,7 @@ class TeamHub:
             deliver()
         finally:
             self._fanning_out -= 1
-        if not self._fanning_out and self._acting and not self._settling:
+        if not self._fanning_out and self._acting and not self._settle_alarm.running:
             self._decide_due()
 
     def _decide_due(self) -> None:
@@ -244,7 +244,7 @@ class TeamHub:
         plain = []
         for p in pending:
             robot = self._robot_of[id(p.brain)]
-            link = robot.exchange_link()
+            link = robot.links.of(p.brain.policy)
             exchange = None if link is None else p.brain.start_exchange(p, link.talking())
             if exchange is None:
                 plain.append(p)

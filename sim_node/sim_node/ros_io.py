@@ -109,6 +109,36 @@ class RateLimitedWarnings:
 _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number with a decimal point (1.0, not 1)", str: "a string"}
 
 
+class Alarm:
+    """A steady-clock timer that calls `callback` once, `period_s` after start(); start()
+    while it runs changes nothing. (`running` is a flag: rclpy's own check costs more, and
+    it is asked on every message.)"""
+
+    def __init__(self, node, period_s: float, callback):
+        from rclpy.clock import Clock, ClockType
+
+        self.running = False
+        self._callback = callback
+        self._timer = node.create_timer(period_s, self._ring, clock=Clock(clock_type=ClockType.STEADY_TIME), autostart=False)
+
+    def start(self) -> None:
+        if not self.running:
+            self.running = True
+            self._timer.reset()
+
+    def stop(self) -> None:
+        if self.running:
+            self.running = False
+            self._timer.cancel()
+
+    def _ring(self) -> None:
+        self.stop()
+        self._callback()
+
+    def destroy(self, node) -> None:
+        node.destroy_timer(self._timer)
+
+
 def count_publishers(node, topic: str) -> int:
     """Publishers of a fully qualified topic name; linear in the graph's writers: what can
     ask its own subscription's matched count instead should."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
 from .format import BagReader, message_class
@@ -62,7 +61,7 @@ class Replayer(Node):
                 time.sleep(min(wait, 0.1))
             try:
                 self.publishers_by_topic[m.topic].publish(m.data)
-            except RCLError:
+            except RuntimeError:  # rclpy's RCLError, raised by a context shut down
                 if rclpy.ok():
                     raise
                 return k  # SIGINT shut the context down between the check and the publish
@@ -76,7 +75,7 @@ class Replayer(Node):
                 return
             try:
                 pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
-            except RCLError:
+            except RuntimeError:  # rclpy's RCLError, raised by a context shut down
                 if rclpy.ok():
                     raise
                 return

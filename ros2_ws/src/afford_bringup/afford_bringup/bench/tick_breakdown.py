@@ -25,7 +25,7 @@ TIMED = {  # (module, class or None, attribute) -> label
     ("afford_nodes.team_hub", "TeamHub", "_fan_out"): "hub fan-out (own poses, targets, capabilities)",
     ("afford_nodes.team_hub", "_PoseTakers", "__call__"): "teammates' poses into the robots' tables",
     ("afford_nodes.team_hub", "TeamHub", "_settle"): "readiness asked once a burst of poses is in",
-    ("afford_nodes.robot_node", "RobotNode", "_on_targets"): "targets read",
+    ("afford_nodes.brain", "Brain", "hear_targets"): "targets read",
     ("sim_node.sim_node", "SimNode", "_advance"): "simulator: world step and publishing",
     ("sim_node.sim_node", "SimNode", "_on_command"): "simulator: commands taken",
 }
