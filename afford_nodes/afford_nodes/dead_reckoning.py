@@ -195,9 +195,9 @@ def _visits_near(reaches: list[torch.Tensor], capabilities: list[float], require
 def weigh(motions: list[OwnMotion]) -> None:
     """Weigh the poses the motions have not weighed yet against every latency hypothesis:
     the oldest of each together, one integrate per world's dynamics for all of them, and
-    their errors decayed and summed as one array (a few torch calls per motion were 1.2 ms
-    a tick for a container's 25 robots). A motion listed twice is weighed once (a hub
-    behind its executor can hold one robot ready for two ticks)."""
+    their errors decayed and summed as one array (per-motion torch calls add up over a
+    container's robots). A motion listed twice is weighed once (a hub behind its executor
+    can hold one robot ready for two ticks)."""
     hypotheses = MAX_LAG + 1
     motions = list({id(m): m for m in motions}.values())
     while True:

@@ -1,14 +1,13 @@
 """Who is in the ROS graph, looked up once per process and period.
 
 Nodes composed in one process share its DDS participant and so one graph: the same
-answer for every robot node of a container. Listing the graph's topics costs about 4 ms
-with 50 robots, so 50 composed robots looking every 0.2 s would spend the whole of a
-core on it; here the first node to ask in a period looks, and the others take its answer.
+answer for every robot node of a container. Listing the graph's topics is costly in a
+large team, so the first node to ask in a period looks, and the others take its answer.
 
 While the answer does not change, the wait before the next look doubles, up to the
 quiet period; a change brings it back to the short period. One process per robot makes N
-processes list a graph of O(N^2) endpoints: at 30 robot processes the looks every 0.2 s
-halved the lockstep tick rate (3.6 against 6.3 ticks/s with every 1 s, docs/scale.md).
+processes list a graph of O(N^2) endpoints, which frequent looks make a large part of
+a tick (docs/scale.md).
 A teammate that comes or goes in a quiet graph is seen up to 1 + QUIET_SPREAD quiet
 periods later.
 """
@@ -36,9 +35,8 @@ class _Look:
 
 _looked: dict[tuple, _Look] = {}  # by (id(context), the robots looked for)
 
-# A look at 100 robots takes a container 7 to 10 ms; the containers of one team, started
-# together, looked in the same tick every quiet period, all their looks' work in one tick
-# (docs/scale.md). Each quiet wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods.
+# Containers started together would look in the same tick every quiet period; each
+# quiet wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods to spread their looks.
 QUIET_SPREAD = 0.5
 _spread = random.Random()
 

@@ -67,11 +67,8 @@ class Members(tuple):
 class TeamTable:
     """The teammates' poses, capabilities and evidence as one process hears them: one for
     each robot on its own, and one that the robot nodes of a container share when they hear
-    alike (team_hub.TeamHub.team_table). A container's 25 robots of a 100-robot team took
-    every teammate's pose into 25 models, weighed the evidence 25 times and listed the
-    team 25 times a tick (4.5 to 4.9 ms of a container's tick with the views, 1.0 to 1.2
-    shared, measured): a pose is now set once, the evidence weighed once per targets
-    message and what changed, the team listed once.
+    alike (team_hub.TeamHub.team_table): a pose is set once, the evidence weighed once per
+    targets message and what changed, the team listed once, not once per robot.
     Every robot still sees only the teammates it discovered (TeamModel), never itself."""
 
     def __init__(self):

@@ -61,8 +61,8 @@ def action_of(vx: float, vy: float) -> int:
 def euclidean(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.Tensor:
     """Straight-line distances [B, N, M] of positions [B, N, 2] to targets [B, M, 2]. One
     hypot of the two coordinate differences: the same numbers as the norm of the
-    difference vectors to within an ulp, and 7x faster (a norm over a last dimension of 2
-    runs a reduction per element; [25, 100, 200]: 1.4 ms against 10.7 on one thread)."""
+    difference vectors to within an ulp, and several times faster (a norm over a last
+    dimension of 2 runs a reduction per element)."""
     dx = positions[..., 0].unsqueeze(-1) - target_positions[..., 0].unsqueeze(-2)
     dy = positions[..., 1].unsqueeze(-1) - target_positions[..., 1].unsqueeze(-2)
     return torch.hypot(dx, dy)

@@ -3,9 +3,8 @@
 glibc serves an allocation above its mmap threshold (128 KiB at first, raised to the size
 of a freed mmapped block, but only up to what it has seen freed) with a fresh mmap, and
 gives it back on free; heap memory above the trim threshold goes back to the system too.
-Algorithm 1 for a container's 25 robots in a 100-robot team allocates about ten 2 MB
-tensors a tick, each then faulted in page by page: 7.0 ms a call where the same arithmetic
-in reused memory takes 3.2 (docs/scale.md). Here blocks up to 64 MiB come from the heap
+Algorithm 1 for a container's robots allocates several MB-sized tensors a tick, each then
+faulted in page by page, twice the arithmetic's own time (docs/scale.md). Here blocks up to 64 MiB come from the heap
 and up to 64 MiB of freed heap is kept: a process's resident memory grows by at most the
 peak of its freed tensors, and one with small tensors (a robot alone in its process) is
 unchanged. The `afford` command and every node process set it (an eager PPO update's
@@ -43,9 +42,8 @@ def keep_freed_memory(env=os.environ) -> bool:
 
 def freeze_startup_objects() -> None:
     """Python's full (generation 2) collections scan every object the collector tracks: in a
-    node process that is rclpy's, numpy's and torch's, some 170,000 (measured: one stalled
-    a 100-robot process 172 ms in the middle of a 60-tick episode, more than a tick at
-    10 Hz for every robot in it). Called once the nodes are built: what exists
+    node process that is rclpy's, numpy's and torch's, and one such scan mid-episode can
+    outlast a 10 Hz tick. Called once the nodes are built: what exists
     then is moved out of the collector's reach for good (gc.freeze), so later collections
     scan only what came after. (Garbage found now is collected first; a cycle of the frozen
     objects that becomes garbage later is never freed: the nodes and imports, which live

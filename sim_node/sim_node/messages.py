@@ -163,8 +163,8 @@ _FRAME_BYTES = FRAME.encode() + b"\x00"
 
 def read_pose_cdr(data: bytes) -> tuple[int, float, float] | None:
     """read_pose of a serialized PoseStamped (a raw subscription's bytes) without building
-    the message: a robot of a 50-robot team reads 2,500 poses a second, and rclpy's message
-    objects cost about 25 us each. Reads the usual layout (little-endian plain CDR, frame
+    the message: a robot of a large team reads N poses a tick, and an rclpy message object
+    costs more than the read. Reads the usual layout (little-endian plain CDR, frame
     "world"); None for anything else, which the caller deserializes and gives read_pose
     (so every error is read_pose's)."""
     if data[:2] != _CDR_LE or len(data) < 16:
@@ -189,9 +189,8 @@ _POSE_BODY = struct.Struct(f"<iII{len(_FRAME_BYTES)}s{(-(12 + len(_FRAME_BYTES))
 
 def pose_cdr(tick: int, x: float, y: float) -> bytes:
     """make_pose(tick, x, y) serialized (little-endian plain CDR), built without the
-    message: the simulator publishes N of them a tick, and an rclpy message object and its
-    conversion cost about 16 us each (tested: serialize_message's bytes but for the CDR
-    padding, which rclpy leaves uninitialized)."""
+    message: the simulator publishes N of them a tick (tested: serialize_message's bytes but
+    for the CDR padding, which rclpy leaves uninitialized)."""
     sec, nanosec = divmod(int(tick) * TICK_NS, 1_000_000_000)
     return _CDR_HEAD + _POSE_BODY.pack(sec, nanosec, len(_FRAME_BYTES), _FRAME_BYTES, x, y, 0.0, 0.0, 0.0, 0.0, 1.0)
 

@@ -9,10 +9,9 @@ what lets the simulator take a robot's commands only from the publisher it match
 the same topic is the doorbell: its callback, in the executor, takes whatever the
 reader holds. The middleware fills the two readers one after the other, so a doorbell
 can ring before the reader has its copy: the subscription counts the rings it owes a
-message and a timer takes until it has them. (One retry 2 ms later was not enough on a
-loaded machine: a lockstep command then waited in the reader for the next tick's
-doorbell, after the deadline. A guard condition rung by rcl's on-new-message callback
-would be neater, but rclpy's events executor does not run guard conditions.)
+message and a timer takes until it has them (a single retry can come too early on a
+loaded machine). A guard condition rung by rcl's on-new-message callback would be neater,
+but rclpy's events executor does not run guard conditions.
 """
 
 from __future__ import annotations
@@ -99,9 +98,8 @@ class SenderSubscription:
 
     def publisher_count(self) -> int:
         """Publishers matched with it (QoS-compatible ones: those whose messages can come);
-        its own count, not a lookup in the graph (which is linear in the graph's writers:
-        about 0.2 ms each at 100 robots on 4 hosts, 9% of the simulator's time asked for
-        every robot each second)."""
+        its own count, not a lookup in the graph (which is linear in the graph's writers,
+        and asked for every robot each second)."""
         return self._doorbell.get_publisher_count()
 
     def destroy(self) -> None:

@@ -98,7 +98,7 @@ class SimNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._start_timer = self.create_timer(0.05, self._check_team_ready, clock=steady)
         # Every robot's cmd_vel publishers are checked once a second, a tenth of them every
-        # 0.1 s: all at once was a burst in one tick every second (docs/scale.md).
+        # 0.1 s, so that no one tick carries the whole check.
         self._checking = 0  # the tenth of the robots checked next
         self.create_timer(COMMANDERS_PERIOD_S / COMMANDERS_SLICES, self._check_commanders, clock=steady)
         period = p["deadline_s"] if self._lockstep else 1.0 / p["rate_hz"]
@@ -155,16 +155,16 @@ class SimNode(Node):
             messages.targets_to_cloud(tick, w.target_positions[0], w.requirements[0], w.visited[0], w.visited_by[0])
         )
         for i, (x, y) in enumerate(w.positions[0].tolist()):
-            self._pub_pose[i].publish(messages.pose_cdr(tick, x, y))  # (serialized here: 16 us less each)
+            self._pub_pose[i].publish(messages.pose_cdr(tick, x, y))  # (serialized in place: cheaper than a message object)
         viewers = self._pub_markers.get_subscription_count() if self._markers_on else 0
-        if viewers:  # only for someone who looks (16 ms a tick at 50 robots)
+        if viewers:  # only for someone who looks (costly in a large team)
             self._pub_markers.publish(world_markers(w, self._names, stamp))
         s.deliveries += viewers + sum(p.get_subscription_count() for p in (self._pub_clock, self._pub_targets, *self._pub_pose))
         if s.published():
             self._step_soon.reset()  # (not from here: no recursion, tick after tick)
         elif self._lockstep and not s.done:
             self._tick_timer.reset()
-        self._say_robot_events()  # those of the tick before, once this tick is out (a log line is 0.4 ms)
+        self._say_robot_events()  # those of the tick before, once this tick is out (logging is slow)
 
     def _on_command(self, i: int, data: bytes, sender: bytes) -> None:
         s, name = self.stepping, self._names[i]

@@ -40,7 +40,7 @@ class Stepping:
         self.scenario = scenario
         self.world = make_world([scenario])
         n = len(self.names)
-        # a tick's commands, in numpy: a torch element write costs 10 us, 200 a tick at 100 robots
+        # a tick's commands, in numpy: a torch element write costs far more, once per robot
         self.commands = np.zeros((1, n, 2), dtype=np.float32)
         self.answered = [False] * n
         self.awaited = [True] * n
