@@ -182,34 +182,38 @@ def _robot_pid(domain: str, robot: str) -> int | None:
 
 
 def test_live_policy_swap_and_a_robot_dying(tmp_path, ros_env):
-    """While a realtime team runs: `afford policy` swaps robot_0's policy through its
-    parameter service (and refuses an unknown name), and robot_4 is killed outright;
-    the run still ends cleanly, robot_4's silence counted as missed ticks. 40 targets and
-    150 ticks at 5 Hz: the run outlasts the three `afford policy` calls on a loaded machine
-    (with 20 targets it was over before the third in CI)."""
+    """While a realtime team runs: robot_4 is killed outright, and `afford policy` swaps
+    robot_0's policy through its parameter service (and refuses an unknown name); the run
+    still ends cleanly, robot_4's silence counted as missed ticks. robot_4 is the most
+    capable robot of seed 5 and two targets need it, so once it is dead the episode plays
+    all its ticks: the calls cannot come after its end on a loaded machine."""
+    from test_faults import _tick_watch
+
     config = write_config(
         tmp_path,
         {
-            "scenario": {"robots": 5, "targets": 40, "seed": 4, "max_steps": 150},
+            "scenario": {"robots": 5, "targets": 40, "seed": 5, "max_steps": 150},
             "stepping": {"mode": "realtime", "rate_hz": 5},
         },
     )
     run_dir = tmp_path / "run"
+    watch = _tick_watch(ros_env, 1)
     team = subprocess.Popen(
         [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--json", str(tmp_path / "r.json"),
          "--run-dir", str(run_dir)],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
     )
     try:
+        assert int(watch.communicate(timeout=120)[0].strip()) >= 1
+        pid = _robot_pid(ros_env["ROS_DOMAIN_ID"], "robot_4")
+        assert pid is not None
+        subprocess.run(["kill", "-9", str(pid)], check=True)
         swap = afford("policy", "robot_0", "greedy", "--timeout", "30", env=ros_env, timeout=60)
         assert swap.returncode == 0, swap.stderr
         assert "robot_0: policy is now greedy" in swap.stdout
         refused = afford("policy", "robot_0", "nonsense", "--timeout", "30", env=ros_env, timeout=60)
         assert refused.returncode == 2
         assert "unknown policy 'nonsense'" in refused.stderr and "Traceback" not in refused.stderr
-        pid = _robot_pid(ros_env["ROS_DOMAIN_ID"], "robot_4")
-        assert pid is not None
-        subprocess.run(["kill", "-9", str(pid)], check=True)
         refused = afford("policy", "robot_0", "no_such_module:Planner", "--timeout", "30", env=ros_env, timeout=60)
         assert refused.returncode == 2 and "cannot import no_such_module" in refused.stderr
         out, err = team.communicate(timeout=120)
