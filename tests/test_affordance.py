@@ -290,6 +290,11 @@ def test_a_hundred_teammates_factors_stay_in_float32_range(case, monkeypatch):
     out = affordance(*f32, visited)
     assert torch.isfinite(out).all() and torch.equal(out > 0, able)
     torch.testing.assert_close(out.double(), exact, rtol=1e-4, atol=1e-5)
+    # Compiled (the training world, afford bench env), the product is taken in float64 instead:
+    # one graph, the same vectors (the eager backend traces the compiled path without codegen).
+    compiled = torch.compile(affordance, backend="eager", fullgraph=True, dynamic=False)(*f32, visited)
+    assert compiled.dtype == torch.float32 and torch.isfinite(compiled).all() and torch.equal(compiled > 0, able)
+    torch.testing.assert_close(compiled.double(), exact, rtol=1e-4, atol=1e-5)
 
     monkeypatch.setattr(algorithm_1, "_out_of_range", lambda alpha, open_: torch.zeros_like(open_[..., :1]))  # the plain product
     plain = affordance(*f32, visited)

@@ -10,7 +10,8 @@ import torch
 def test_the_world_step_and_observation_compile_as_one_graph():
     """fullgraph=True fails on any graph break (a branch on the data, an .item()), which
     would leave the compiled world near eager speed. The eager backend traces without
-    generating code, so this is quick; the values equal the eager ones."""
+    generating code, so this is quick; the values equal the eager ones within float32
+    rounding (compiled, distances and Algorithm 1's product are computed otherwise)."""
     from afford_bringup.bench.env import _observe_and_step
     from policies.mappo_config import TrainConfig
     from policies.mappo_train import TrainingWorlds
@@ -24,4 +25,4 @@ def test_the_world_step_and_observation_compile_as_one_graph():
     ref_obs, ref_done = _observe_and_step(worlds(), actions)
     assert torch.equal(done, ref_done)
     for field in dataclasses.fields(ref_obs):
-        torch.testing.assert_close(getattr(obs, field.name), getattr(ref_obs, field.name), rtol=0, atol=0)
+        torch.testing.assert_close(getattr(obs, field.name), getattr(ref_obs, field.name), rtol=1e-5, atol=1e-6)

@@ -87,6 +87,8 @@ def affordance_rows(
     beta_e = own_capabilities.unsqueeze(-1) / req  # [B, K, M]
     able_e = own_capabilities.unsqueeze(-1) >= req
     base = beta_e / own_distances.clamp(min=delta)  # lines 11-15
+    if torch.compiler.is_compiling():
+        return _compiled_rows(base, beta_e, able_e, own_visited, beta, able, distances, itself, rho)
 
     # Teammate m's effect on ego i for target j, as [B, i, m, M]: (d_m / rho) * (beta_i / beta_m)
     # where beta_m > beta_i, else (d_m / rho) * (1 + (beta_i - beta_m)); 1 for a teammate not
@@ -109,14 +111,28 @@ def affordance_rows(
     open_ = able_e & ~own_visited
     alpha = torch.where(open_, alpha, torch.zeros_like(alpha))
     redo = _out_of_range(alpha, open_)
-    # Compiled, both ways are taken and the rows chosen (a branch on the data would split
-    # the compiled graph); eagerly, the log sums only when some row needs them.
-    if torch.compiler.is_compiling() or bool(redo.any()):  # those rows: the factors multiplied as a sum of their logs
+    if bool(redo.any()):  # those rows: the factors multiplied as a sum of their logs
         logs = torch.where(open_, base.log() + factor.log_().sum(dim=2), -torch.inf)
         top = logs.amax(dim=-1, keepdim=True)
         alpha = torch.where(redo, torch.where(top > -torch.inf, (logs - top).exp(), 0.0), alpha)  # its largest: 1
     total = alpha.sum(dim=-1, keepdim=True)
     return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha)
+
+
+def _compiled_rows(base, beta_e, able_e, own_visited, beta, able, distances, itself, rho) -> torch.Tensor:
+    """affordance_rows under torch.compile: inductor fuses torch.where into its loops (the
+    bool-mask kernels are slow eagerly only), and the teammates' factors are multiplied in
+    float64, whose range holds a product of hundreds of them, instead of a data-dependent
+    log-sum branch (a graph would compute the logs of every factor on every call). The
+    same vectors as eagerly within float32 rounding (tests/test_affordance.py)."""
+    beta_i, beta_m, d_m = beta_e.unsqueeze(2), beta.unsqueeze(1), distances.unsqueeze(1)
+    scale = d_m / rho
+    factor = torch.where(beta_m > beta_i, scale * (beta_i / beta_m), scale * (1.0 + (beta_i - beta_m)))
+    near = (d_m < rho) & able.unsqueeze(1) & ~itself
+    alpha = base.double() * torch.where(near, factor, 1.0).double().prod(dim=2)
+    alpha = torch.where(able_e & ~own_visited, alpha, 0.0)
+    total = alpha.sum(dim=-1, keepdim=True)
+    return torch.where(total > 0, alpha / torch.where(total > 0, total, 1.0), alpha).to(base.dtype)
 
 
 def _out_of_range(alpha: torch.Tensor, open_: torch.Tensor) -> torch.Tensor:

@@ -62,9 +62,13 @@ def euclidean(positions: torch.Tensor, target_positions: torch.Tensor) -> torch.
     """Straight-line distances [B, N, M] of positions [B, N, 2] to targets [B, M, 2]. One
     hypot of the two coordinate differences: the same numbers as the norm of the
     difference vectors to within an ulp, and several times faster (a norm over a last
-    dimension of 2 runs a reduction per element)."""
+    dimension of 2 runs a reduction per element). Compiled, the square root of the sum of
+    squares instead: inductor fuses it into its loops, while hypot there is a scalar call
+    per element (the same numbers within an ulp)."""
     dx = positions[..., 0].unsqueeze(-1) - target_positions[..., 0].unsqueeze(-2)
     dy = positions[..., 1].unsqueeze(-1) - target_positions[..., 1].unsqueeze(-2)
+    if torch.compiler.is_compiling():
+        return (dx * dx + dy * dy).sqrt()
     return torch.hypot(dx, dy)
 
 
