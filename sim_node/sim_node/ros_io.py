@@ -283,8 +283,7 @@ def run_nodes(label: str, make_nodes, done=lambda nodes: False, args=None) -> in
         if not rclpy.ok():
             # A signal stopped the node (the launcher's SIGINT, or SIGTERM when the launcher
             # died). Destroying its entities can block for good on one still in use by an
-            # executor thread (seen: a robot orphaned by a killed launcher, stuck for 30 min
-            # in Subscription.destroy); the default SIGALRM ends the process then.
+            # executor thread; the default SIGALRM ends the process then.
             signal.alarm(SHUTDOWN_GRACE_S)
         for node in reversed(nodes):
             node.destroy_node()
