@@ -49,19 +49,23 @@ def test_a_hubs_round_gives_every_robot_the_same_graph_answer():
 def test_quiet_graph_looks_are_spread_so_that_processes_do_not_look_together():
     """While the answer does not change the wait grows to the quiet period, and from there
     each wait is drawn from [1, 1 + QUIET_SPREAD] quiet periods: the containers of a team,
-    started together, no longer look in the same tick every second."""
+    started together, do not look in the same tick every second."""
     from afford_nodes import graph
 
     class Node(_GraphOf):
         context = object()
         publishers = {"/robot_1/capability": 1}
+        looks: list = []
 
-    node, listed, t, waits = Node(), frozenset({"robot_1"}), 5000.0, []
-    for _ in range(40):
-        graph.publishing_robots(node, 0.2, 1.0, listed, now=t)
-        look = graph._looked[(id(node.context), listed)]
-        waits.append(look.wait_s)
-        t = look.when + look.wait_s + 0.001
+        def count_publishers(self, topic):  # one call per look: the team is one listed robot
+            self.looks.append(now)
+            return super().count_publishers(topic)
+
+    node, listed, now = Node(), frozenset({"robot_1"}), 5000.0
+    while len(Node.looks) < 41:  # the clock in steps of 1 ms; when did it look?
+        graph.publishing_robots(node, 0.2, 1.0, listed, now=now)
+        now += 0.001
+    waits = [round(b - a, 3) for a, b in zip(Node.looks, Node.looks[1:])]
     quiet = waits[5:]
-    assert waits[:4] == [0.1, 0.2, 0.4, 0.8] and all(1.0 <= w <= 1.0 + graph.QUIET_SPREAD for w in quiet)
+    assert waits[:4] == [0.1, 0.2, 0.4, 0.8] and all(1.0 <= w <= 1.0 + graph.QUIET_SPREAD + 0.001 for w in quiet), waits
     assert max(quiet) - min(quiet) > 0.1  # drawn, not one fixed period
