@@ -1,30 +1,19 @@
 """The ears of a process's robot nodes: one subscription per topic, the teammates looked
 for in the graph, and the decisions that fall due taken together (decisions.py).
 
-Each robot hears every teammate, so a process that hosts K robots of an N-robot team would
-hold K x 2N subscriptions and take K x N pose messages a tick. A hub holds one subscription
-per topic for all the robot nodes of its process and hands each message to every robot
-that asked for it, in the order they asked; a robot alone in its process has a hub on its
-own node (the same code, one robot). A container's hub has a node of its own,
-/afford/team_hub_<pid>; the robots still hear only what the contract gives them.
+A process hosting K robots of an N-robot team would otherwise hold K x 2N subscriptions
+and take K x N poses a tick. The hub holds one per topic and hands each message to every
+robot that asked for it, in the order they asked; a robot alone in its process has a hub
+on its own node, a container's hub a node of its own (/afford/team_hub_<pid>).
 
-A teammate's pose (for robots with no injected link fault: their brain's radio would
-delay or drop each robot's copy on its own) is read once and set straight into the team
-table those robots share (teammates.TeamTable, one for the robots that hear alike), and
-whether that makes robots ready is asked once the messages queued with it are in
-(`_settle`): one readiness check a burst, not one a pose and robot. The decisions a
-message brings due (in lockstep the last pose of a tick completes most views at once)
-are taken together at the end of its fan-out or of that check (decisions.py). A decision
-that would answer a tick older than the newest one that has reached the process is not
-taken (newest_tick.py): a process that fell behind catches up instead of answering every
-tick that is over.
-
-The hub looks for teammates for all its robots at once (one graph look, then every
-robot's team in the same callback), so when the hub subscribes to a teammate every robot
-of the process has taken it into its team: the simulator's start check, which counts a
-robot as listening to its teammates when the hub of its process (the same DDS
-participant) subscribes to them, then holds for each of its robots, and a lockstep
-episode starts with every robot knowing the whole team, as with a node per process.
+A teammate's pose is read once and set into the team table that robots hearing alike
+share (teammates.TeamTable; a robot with an injected link fault takes its own copy), and
+readiness is asked once the burst of poses queued with it is in (`_settle`). The robots a
+message makes ready decide together at the end of its fan-out; a decision for a tick older
+than the newest that reached the process is not taken (newest_tick.py), so a process that
+fell behind catches up. Teammates are looked for for all robots in one graph round, so the
+simulator's start check, which counts a robot as listening once its process's hub
+subscribes, holds for every robot of the process.
 """
 
 from __future__ import annotations
