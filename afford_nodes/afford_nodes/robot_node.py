@@ -47,8 +47,8 @@ class RobotNode(Node):
                                      for t, topic in ((Float32, topics.CAPABILITY), (TwistStamped, topics.CMD_VEL),
                                                       (Float32MultiArray, topics.AFFORDANCE)))  # fmt: skip
 
-        def listen(msg_type, topic, read, qos, raw=False):
-            self.hub.subscribe(self, msg_type, topic, self._heard(topic, read), qos, raw)
+        def listen(msg_type, topic, take, qos, raw=False):
+            self.hub.subscribe(self, msg_type, topic, self.heard(topic, take), qos, raw)
 
         pose_qos = ros_io.reader_qos(topics.pose_topic(settings["pose_reliability"]))
         listen(PoseStamped, topics.POSE.path(name), lambda d: brain.hear_own_pose(*ros_io.read_raw_pose_once(d)), pose_qos, True)
@@ -59,8 +59,8 @@ class RobotNode(Node):
         # Listed teammates' capabilities from the start: a discovery-server client learns of
         # a publisher only through a subscription of its own (graph.py).
         for mate in sorted((brain.roster or set()) - {name}):
-            self.hub.subscribe(self, Float32, topics.CAPABILITY.path(mate), partial(self.on_mate_capability, mate),
-                               ros_io.reader_qos(topics.CAPABILITY))  # fmt: skip
+            listen(Float32, topics.CAPABILITY.path(mate), lambda m, n=mate: brain.hear_mate_capability(n, messages.read_capability(m)),
+                   ros_io.reader_qos(topics.CAPABILITY))  # fmt: skip
         cap.publish(messages.make_capability(settings["capability"]))
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -75,7 +75,7 @@ class RobotNode(Node):
             self.hub.close()
         super().destroy_node()
 
-    def _heard(self, topic: str, take):
+    def heard(self, topic: str, take):
         """A subscription's callback: take(msg) into the brain, then decide if that made it
         ready; a message that breaks the contract is dropped and said."""
 
@@ -87,13 +87,6 @@ class RobotNode(Node):
             self.try_act()
 
         return callback
-
-    def on_mate_capability(self, name: str, msg: Float32) -> None:
-        self._heard(topics.CAPABILITY.path(name), lambda m: self.brain.hear_mate_capability(name, messages.read_capability(m)))(msg)
-
-    def on_mate_pose(self, name: str, data: bytes) -> None:
-        """A teammate's pose this robot takes on its own (its link has an injected fault)."""
-        self._heard(topics.POSE.path(name), lambda d: self.brain.hear_mate_pose(name, *ros_io.read_raw_pose_once(d)))(data)
 
     def dropped(self, topic: str, reason: str) -> None:
         self._warn.drop(topic, reason)  # at most every few seconds a topic

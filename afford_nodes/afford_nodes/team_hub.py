@@ -130,15 +130,16 @@ class TeamHub:
 
     def subscribe_capability(self, robot, name: str):
         """Robot node `robot` hears teammate `name`'s capability; returns what unsubscribes it."""
-        return self._subscribe(
-            Float32, topics.CAPABILITY.path(name), lambda msg, n=name: robot.on_mate_capability(n, msg),
-            ros_io.reader_qos(topics.CAPABILITY),
-        )  # fmt: skip
+        topic = topics.CAPABILITY.path(name)
+        take = lambda msg: robot.brain.hear_mate_capability(name, messages.read_capability(msg))
+        return self._subscribe(Float32, topic, robot.heard(topic, take), ros_io.reader_qos(topics.CAPABILITY))
 
     def _hear_mate_pose(self, robot, name: str):
         qos = ros_io.reader_qos(topics.pose_topic(robot.brain.settings["pose_reliability"]))
         if robot.brain.radio.active:  # its own copy of each pose, through its brain's radio
-            return self._subscribe(PoseStamped, topics.POSE.path(name), lambda data, n=name: robot.on_mate_pose(n, data), qos, raw=True)
+            topic = topics.POSE.path(name)
+            take = lambda data: robot.brain.hear_mate_pose(name, *ros_io.read_raw_pose_once(data))
+            return self._subscribe(PoseStamped, topic, robot.heard(topic, take), qos, raw=True)
         key = (topics.POSE.path(name), _qos_key(qos))
         takers = self._poses.get(key)
         if takers is None:
