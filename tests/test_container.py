@@ -154,3 +154,28 @@ def test_the_newest_tick_is_what_reached_the_process_ahead_of_its_executor(ros_e
             node.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_the_newest_tick_is_not_told_the_time_by_a_cloud_the_robots_drop():
+    """The garbage saboteur's one-target cloud stamped with the last episode's tick 16,
+    arriving after the simulator's tick 0 of the next episode, must not make tick 0 look
+    over (it did: two robots skipped tick 0 of a lockstep episode and missed it)."""
+    import numpy as np
+
+    from afford_nodes.newest_tick import Run
+    from sim_node import messages
+
+    def targets(tick, m=3, x=0.5):
+        return messages.Targets(tick, np.full((m, 2), x, np.float32), np.full(m, 0.4, np.float32), np.zeros(m, bool), np.full(m, -1))
+
+    run = Run()
+    for tick in range(17):
+        run.add(targets(tick))
+    run.add(targets(16, m=1))  # a saboteur's, within the episode: dropped
+    assert (run.tick, run.episodes) == (16, 0)
+    run.add(targets(0, x=-0.5))  # the next episode
+    run.add(targets(16, m=1))  # the saboteur's, stamped with the old episode's tick
+    run.add(targets(16))  # the old episode's last cloud, come late
+    assert (run.tick, run.episodes) == (0, 1)
+    run.add(targets(1, x=-0.5))
+    assert (run.tick, run.episodes) == (1, 1)

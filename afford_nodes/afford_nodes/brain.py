@@ -111,14 +111,8 @@ class Brain:
     def hear_targets(self, targets: messages.Targets, at: float | None = None) -> None:
         """The world's targets of a tick (messages.MessageError when they break the
         contract: within an episode targets stay put and ticks do not go back)."""
-        last = self.targets
-        if last is not None and not targets.tick == 0 < last.tick:
-            if targets.tick < last.tick:
-                raise messages.MessageError(f"tick {targets.tick} is older than tick {last.tick} of this episode")
-            if len(targets.requirements) != len(last.requirements):
-                raise messages.MessageError(f"{len(targets.requirements)} targets, but this episode has {len(last.requirements)}")
-            if not ((targets.positions == last.positions).all() and (targets.requirements == last.requirements).all()):
-                raise messages.MessageError("target positions or requirements changed within the episode")
+        if (problem := messages.episode_problem(self.targets, targets)) is not None:
+            raise messages.MessageError(problem)
         self.targets, self.targets_at = targets, time.monotonic() if at is None else at
         self._look_due = targets.tick == 0  # a new episode: the graph may have changed
         if targets.tick < self.now:  # ticks start again: a new episode

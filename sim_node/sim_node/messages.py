@@ -105,6 +105,20 @@ def targets_to_cloud(tick: int, positions, requirements, visited, visited_by) ->
     return msg
 
 
+def episode_problem(last: Targets | None, targets: Targets) -> str | None:
+    """Why `targets` cannot follow `last` (None if it can): within an episode targets stay
+    put and ticks do not go back; a tick 0 after a later one starts a new episode."""
+    if last is None or targets.tick == 0 < last.tick:
+        return None
+    if targets.tick < last.tick:
+        return f"tick {targets.tick} is older than tick {last.tick} of this episode"
+    if len(targets.requirements) != len(last.requirements):
+        return f"{len(targets.requirements)} targets, but this episode has {len(last.requirements)}"
+    if not ((targets.positions == last.positions).all() and (targets.requirements == last.requirements).all()):
+        return "target positions or requirements changed within the episode"
+    return None
+
+
 def cloud_to_targets(msg) -> Targets:
     """Validate a targets cloud (an rclpy message or a bag's decoded one)."""
     tick = stamp_tick(msg.header.stamp)
