@@ -406,14 +406,13 @@ def test_foxglove_live_view(tmp_path, ros_env):
         assert channels["/clock"]["schemaName"] == "rosgraph_msgs/msg/Clock"
         client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/clock"]["id"]}]})
         ticks = []
-        while len(ticks) < 3:
+        while len(ticks) < 3 or not ticks[-3] < ticks[-2] < ticks[-1]:  # (not across an episode's end)
             opcode, payload = client.frame()
             if opcode == 2 and payload[0] == 0x01:
                 sub_id, _log_time = struct.unpack_from("<IQ", payload, 1)
                 assert sub_id == 7
                 msg = deserialize_message(payload[13:], Clock)
                 ticks.append(msg.clock.sec * 10 + msg.clock.nanosec // 100_000_000)
-        assert ticks == sorted(ticks) and len(set(ticks)) == 3
         team.send_signal(signal.SIGINT)
         out, err = team.communicate(timeout=60)
     except ConnectionError:
