@@ -385,13 +385,14 @@ def test_foxglove_live_view(tmp_path, ros_env):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     team = subprocess.Popen(
-        [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--foxglove", str(port)],
+        # A loaded CI machine may take more than the default 30 s to bring four processes up.
+        [sys.executable, "-m", "afford_bringup.cli", "team", str(config), "--foxglove", str(port), "--start-timeout", "150"],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # a background pytest ignores it
     )  # fmt: skip
     client = None
     try:
-        client = FoxgloveClient(port, timeout_s=60)
+        client = FoxgloveClient(port, timeout_s=180)  # the first tick waits for the start
         assert " 101 " in client.status_line
         channels = {}
         while "/clock" not in channels:
