@@ -416,12 +416,12 @@ def test_foxglove_live_view(tmp_path, ros_env):
                 ticks.append(msg.clock.sec * 10 + msg.clock.nanosec // 100_000_000)
         team.send_signal(signal.SIGINT)
         out, err = team.communicate(timeout=60)
-    except ConnectionError:
+    except (ConnectionError, TimeoutError) as exc:
         running = team.poll() is None
         team.kill()
         out, err = team.communicate(timeout=60)
         how = "was still running (killed now)" if running else f"had exited {team.returncode}"
-        raise AssertionError(f"the server closed the connection; afford team {how}: {err[-3000:]}") from None
+        raise AssertionError(f"{exc!r} from the server; afford team {how}: {err[-3000:]}") from None
     finally:
         if client is not None:
             client.close()
