@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -279,6 +280,7 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
     parts = [k for k in per if k.startswith("actor ") and "forward" not in k]
     assert len(parts) == 4 and sum(per[k] for k in parts) == pytest.approx(per["actor forward+backward"], abs=1e-3)
     assert res["paper"]["eager"]["env_steps_per_s"] > 0
+    assert not re.search(r"-\d+\.\d ms", ran.stdout), ran.stdout  # no part of the profile printed below 0
 
 
 def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():

@@ -392,10 +392,12 @@ def run(args) -> dict:
         print(f"  {part:<48} {per[part] * 1000:>7.1f} ms")
     print("  the actor's forward+backward in parts:")
     for part, seconds in per.items():
-        if part.startswith("actor ") and "forward" not in part:
+        if part.startswith("actor ") and "forward" not in part and seconds >= 0:
             print(f"    {part.removeprefix('actor '):<46} {seconds * 1000:>7.1f} ms")
     if per["actor rest (ego encoder, concatenation, heads)"] < 0:
-        print("  (the parts add up to more than the whole: the machine's speed changed while they were timed; run again)")
+        # At small batches a backward's fixed cost is most of a part's time, and the whole pays it once.
+        print("    rest (ego encoder, concatenation, heads)       no more than the parts' own overhead"
+              " (each part is timed with a backward of its own)")  # fmt: skip
     for op in out["profile"]["top_update_ops"]:
         print(f"  {op['op']:<34} {op['self_s']:>7.3f} s self in one update ({op['calls']} calls)")
     gflops = _matmul_gflops(out["profile"]["rows_per_minibatch"])
