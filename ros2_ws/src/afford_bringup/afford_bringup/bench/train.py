@@ -391,12 +391,15 @@ def run(args) -> dict:
     for part in ("actor forward+backward", "critic forward+backward"):
         print(f"  {part:<48} {per[part] * 1000:>7.1f} ms")
     print("  the actor's forward+backward in parts:")
+    rest = "actor rest (ego encoder, concatenation, heads)"
     for part, seconds in per.items():
-        if part.startswith("actor ") and "forward" not in part and seconds >= 0:
+        if part.startswith("actor ") and "forward" not in part and part != rest:
             print(f"    {part.removeprefix('actor '):<46} {seconds * 1000:>7.1f} ms")
-    if per["actor rest (ego encoder, concatenation, heads)"] < 0:
+    if per[rest] * 1000 >= 0.05:
+        print(f"    {rest.removeprefix('actor '):<46} {per[rest] * 1000:>7.1f} ms")
+    else:
         # At small batches a backward's fixed cost is most of a part's time, and the whole pays it once.
-        print("    rest (ego encoder, concatenation, heads)       no more than the parts' own overhead"
+        print(f"    {rest.removeprefix('actor '):<46} no more than the parts' own overhead"
               " (each part is timed with a backward of its own)")  # fmt: skip
     for op in out["profile"]["top_update_ops"]:
         print(f"  {op['op']:<34} {op['self_s']:>7.3f} s self in one update ({op['calls']} calls)")
