@@ -240,28 +240,25 @@ def charts(data: dict, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_ylabel("completion gap (points)")
             ax.legend(fontsize=6)
             ax.set_title(f"{a} against the others")
-        if "optimality" in extra:
-            ax = axes[k0 + 1 + len(gaps)]
-            present = [p for p in planners if p in data["optimality"]]
-            o = [data["optimality"][p] for p in present]
+        def gap_panel(ax, gaps_of: dict) -> list[dict]:
+            present = [p for p in planners if p in gaps_of]
+            o = [gaps_of[p] for p in present]
             ax.bar(
                 np.arange(len(present)), [100 * x["mean"] for x in o], 0.6, yerr=[100 * (x["ci95"] or 0.0) for x in o],
                 color=[colours[planners.index(p)] for p in present], capsize=3,
             )  # fmt: skip
             ax.set_xticks(np.arange(len(present)), [short(p) for p in present], fontsize=7, rotation=20)
             ax.set_ylabel("makespan over the optimum (%)")
+            return o
+
+        if "optimality" in extra:
+            ax = axes[k0 + 1 + len(gaps)]
+            gap_panel(ax, data["optimality"])
             sizes = s.get("optimality_sizes") or OPTIMALITY
             ax.set_title(f"gap to the optimum ({len(sizes)} sizes, {min(n for n, _ in sizes)}-{max(n for n, _ in sizes)} robots)")
         if "common" in extra:
             ax = axes[k0 + 1 + len(gaps)]
-            present = [p for p in planners if p in common]
-            o = [common[p] for p in present]
-            ax.bar(
-                np.arange(len(present)), [100 * x["mean"] for x in o], 0.6, yerr=[100 * (x["ci95"] or 0.0) for x in o],
-                color=[colours[planners.index(p)] for p in present], capsize=3,
-            )  # fmt: skip
-            ax.set_xticks(np.arange(len(present)), [short(p) for p in present], fontsize=7, rotation=20)
-            ax.set_ylabel("makespan over the optimum (%)")
+            o = gap_panel(ax, common)
             ax.set_title(f"gap to the optimum ({o[0]['n']} episodes all finished)")
         seeds = s["seeds"]
         fig.suptitle(f"afford bench planners: {world}, {seeds} seed{'s' if seeds != 1 else ''} per configuration")
