@@ -110,6 +110,53 @@ def test_teammates_and_discovery_are_checked(tmp_path):
     assert not list((tmp_path / "run").glob("*.log"))  # refused before anything started
 
 
+def test_a_containers_robots_on_sim_time_share_one_clock_reader(ros_env):
+    """Robots of one container on sim time follow /clock through their hub's one
+    subscription (not one a robot: a delivery each a tick); one turned off sim time is on
+    wall time again, the others keep /clock."""
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from afford_nodes.robot_node import RobotNode
+    from afford_nodes.team_hub import TeamHub
+
+    rclpy.init(args=[])
+    try:
+        hub = TeamHub()
+        sim_time = [Parameter("use_sim_time", value=True)]
+        robots = [RobotNode(hub=hub, namespace=f"/robot_{k}", parameter_overrides=sim_time) for k in range(3)]
+        sim = rclpy.create_node("fake_sim")
+        pub = sim.create_publisher(Clock, "/clock", 10)
+        executor = SingleThreadedExecutor()
+        for node in [hub.node, *robots, sim]:
+            executor.add_node(node)
+
+        def clock_reaches(sec, who):
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                pub.publish(Clock(clock=Time(sec=sec)))
+                executor.spin_once(timeout_sec=0.05)
+                if all(r.get_clock().now().nanoseconds == sec * 10**9 for r in who):
+                    return True
+            return False
+
+        try:
+            readers = [n for n in [hub.node, *robots] for s in n.subscriptions if s.topic_name == "/clock"]
+            assert readers == [hub.node]
+            assert clock_reaches(42, robots)
+            robots[0].set_parameters([Parameter("use_sim_time", value=False)])
+            assert clock_reaches(43, robots[1:])
+            assert robots[0].get_clock().now().nanoseconds > 10**18  # wall time (2001 on)
+        finally:
+            for node in [sim, *robots, hub.node]:
+                node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_the_newest_tick_is_what_reached_the_process_ahead_of_its_executor(ros_env):
     """A container's private targets reader (newest_tick.py) has tick 5 while nobody spins
     (its executor would still hand the robots tick 3): tick 3 is over, tick 5 is not.

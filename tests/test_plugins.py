@@ -214,6 +214,30 @@ def test_a_plugin_that_raises_takes_no_robot_down_and_the_run_says_so(tmp_path, 
     assert "exited" not in result and "Traceback" not in (tmp_path / "run" / "robot_0.log").read_text()
 
 
+def test_a_robots_policy_parameter_names_the_policy_it_fell_back_to(ros_env):
+    """After a fallback the node's `policy` parameter says what the robot runs (what
+    `afford policy` and a parameter client read), and a later live swap still works."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from afford_nodes.robot_node import RobotNode
+
+    rclpy.init(args=[])
+    try:
+        node = RobotNode(namespace="/robot_0", parameter_overrides=[Parameter("policy", value="greedy")])
+        try:
+            assert node.set_parameters([Parameter("policy", value="affordance")])[0].successful
+            for fallback in ("greedy", "stay"):  # the one before it, then standing still
+                node.brain.policy_failed(ZeroDivisionError("no targets"), 4)
+                assert (node.brain.policy_name, node.get_parameter("policy").value) == (fallback, fallback)
+            assert node.set_parameters([Parameter("policy", value="affordance")])[0].successful
+            assert (node.brain.policy_name, node.get_parameter("policy").value) == ("affordance", "affordance")
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_a_plugin_that_raises_in_process_is_one_line_saying_what_and_where(tmp_path, examples_on_path):
     """`afford solve` and `afford eval` with a user's policy that raises: one line naming the
     policy, the exception and the line of the user's module (no traceback), exit 2."""

@@ -1,10 +1,9 @@
 """The robot node: one decentralized robot, a ROS shell around its brain (brain.py).
 
-It hears its own pose, the targets, the world's description topics and its teammates'
-poses and capabilities through its process's team hub (team_hub.py), and publishes its
-capability (latched) and, for each tick its brain decides, the command and the affordance.
-Parameters come from one schema (settings.py); `policy` and the live options change
-through the parameter services (`afford policy ROBOT NAME`), tried by the brain first.
+It hears its pose, the targets, the world's descriptions and its teammates through its
+process's team hub, and publishes its capability (latched) and, each tick its brain
+decides, the command and the affordance. `policy` and the live options change through
+the parameter services (`afford policy ROBOT NAME`), tried by the brain first.
 """
 
 from __future__ import annotations
@@ -18,6 +17,7 @@ import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32, Float32MultiArray
 
@@ -39,8 +39,8 @@ class RobotNode(Node):
         self.robot = name = settings["robot_name"]
         self.hub, self._own_hub = hub or TeamHub(self, settings["graph_period_s"]), hub is None
         self.brain = brain = Brain(name, settings["capability"], settings, self.hub.policies.get, self.hub.team_table,
-                                   self.get_logger(), report=partial(self.hub.say_failed, name))  # fmt: skip
-        self.links = ExchangeLinks(self, name)
+                                   self.get_logger(), report=self._fell_back)  # fmt: skip
+        self.links, self._following = ExchangeLinks(self, name), False
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
         self._wait = ros_io.Alarm(self, settings["teammate_wait_s"], self._on_wait_over)
         cap, self._cmd, self._aff = (self.create_publisher(t, topic.path(name), ros_io.writer_qos(topic))
@@ -76,7 +76,7 @@ class RobotNode(Node):
         super().destroy_node()
 
     def heard(self, topic: str, take):
-        """A subscription's callback: take(msg) into the brain, then decide if that made it
+        """A subscription's callback: take(msg) into the brain, then act if that made it
         ready; a message that breaks the contract is dropped and said."""
 
         def callback(msg) -> None:
@@ -113,11 +113,23 @@ class RobotNode(Node):
             self._aff.publish(Float32MultiArray(data=array.array("f", answer.affordance().to(torch.float32).numpy().tobytes())))
         self._cmd.publish(messages.command_cdr(answer.tick, *self.brain.command(answer.tick, answer.action)))
 
+    def _fell_back(self, tick: int, text: str) -> None:
+        """Its brain fell back from a policy that raised: said on /diagnostics, and the
+        `policy` parameter names the policy it runs now."""
+        self.hub.say_failed(self.robot, tick, text)
+        self._following = True  # the brain has it already: no swap to check or apply
+        try:
+            self.set_parameters([Parameter("policy", value=self.brain.policy_name)])
+        finally:
+            self._following = False
+
     def _check_parameters(self, params) -> SetParametersResult:
-        reason = self.brain.check({p.name: p.value for p in params})
+        reason = None if self._following else self.brain.check({p.name: p.value for p in params})
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _apply_parameters(self, params) -> None:
+        if self._following:
+            return
         if said := self.brain.apply({p.name: p.value for p in params}):
             self.links.ensure(self.brain)
             self.get_logger().info(said)

@@ -27,6 +27,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
+from rclpy.time_source import TimeSource
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32
 
@@ -69,6 +70,7 @@ class TeamHub:
         self.diagnostics = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.path(), ros_io.writer_qos(topics.DIAGNOSTICS))
         self._graph_timer = self.node.create_timer(graph_period_s, self.refresh, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._settle_alarm = ros_io.Alarm(self.node, SETTLE_S, self._settle)
+        self._clock: TimeSource | None = None  # a container's one /clock reader, for its robots on sim time
 
     def team_table(self, hearing: tuple) -> TeamTable:
         """The team table of this process's robots that hear alike (`hearing`: the settings
@@ -81,7 +83,21 @@ class TeamHub:
         """A robot node of this process: its teammates are looked for with the others'."""
         self._robots.append(robot)
         self._robot_of[id(robot.brain)] = robot
+        self._share_clock(robot)
         self.refresh()
+
+    def _share_clock(self, robot) -> None:
+        """A container's robot on sim time reads /clock through the hub's time source: one
+        delivery a tick for the process instead of one a robot (its parameter still says
+        use_sim_time; turning it off later takes its clock back to wall time)."""
+        if robot is self.node or not robot.get_parameter("use_sim_time").value:
+            return
+        if self._clock is None:
+            self._clock = TimeSource(node=self.node)
+            self._clock.ros_time_is_active = True
+        for sub in [s for s in robot.subscriptions if s.topic_name == "/clock"]:
+            robot.destroy_subscription(sub)  # the one rclpy's time source made for this robot
+        self._clock.attach_clock(robot.get_clock())
 
     def leave(self, robot) -> None:
         if robot in self._robots:
