@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.serialization import deserialize_message
 
 from .private_reader import PrivateReader
@@ -71,7 +72,10 @@ class SenderSubscription:
         self._reader = PrivateReader(node, msg_type, topic, qos)
         self._node, self._type, self._callback, self._raw = node, msg_type, callback, raw
         self.rings = Rings()
-        self._retry = node.create_timer(self.RETRY_S, self._on_retry, autostart=False)
+        # a steady clock of its own: the retry is wall time, and the events executor warns
+        # of a clock with many timers (one per robot on the simulator's)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._retry = node.create_timer(self.RETRY_S, self._on_retry, clock=steady, autostart=False)
         self._doorbell = node.create_subscription(msg_type, topic, self._on_doorbell, qos, raw=True)
 
     def _on_doorbell(self, _raw) -> None:
