@@ -282,29 +282,22 @@ def _relocate(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     return True
 
 
-def _swap(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
+def _best_pair_move(sol: Solution, work: Work, focus: set[int] | None, pairs) -> bool:
+    """Apply the best improving rewrite of two routes: pairs(a, b, ra, rb) yields the
+    candidate routes (na, nb) of robots a < b."""
     p = sol.p
     base = sol.cost()
     best = None
-    n = p.n
-    for a in range(n):
-        for b in range(a + 1, n):
+    for a in range(p.n):
+        for b in range(a + 1, p.n):
             if focus is not None and a not in focus and b not in focus:
                 continue
-            ra, rb = sol.routes[a], sol.routes[b]
-            for x, j in enumerate(ra):
-                if not p.eligible[b][j]:
-                    continue
-                for y, k in enumerate(rb):
-                    if not p.eligible[a][k]:
-                        continue
-                    na = ra[:x] + [k] + ra[x + 1 :]
-                    nb = rb[:y] + [j] + rb[y + 1 :]
-                    ca, cb = p.route_cost(a, na), p.route_cost(b, nb)
-                    work.spend(len(ra) + len(rb))
-                    cost = sol.cost_with(a, ca[0], ca[1], b, cb[0], cb[1])
-                    if less(cost, base) and (best is None or less(cost, best[0])):
-                        best = (cost, a, na, b, nb)
+            for na, nb in pairs(a, b, sol.routes[a], sol.routes[b]):
+                ca, cb = p.route_cost(a, na), p.route_cost(b, nb)
+                work.spend(len(na) + len(nb))
+                cost = sol.cost_with(a, ca[0], ca[1], b, cb[0], cb[1])
+                if less(cost, base) and (best is None or less(cost, best[0])):
+                    best = (cost, a, na, b, nb)
         if not work.left:
             break
     if best is None:
@@ -316,6 +309,20 @@ def _swap(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     if focus is not None:
         focus.update((a, b))
     return True
+
+
+def _swap(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
+    """Two routes exchange one target each, in place."""
+    el = sol.p.eligible
+
+    def pairs(a, b, ra, rb):
+        for x, j in enumerate(ra):
+            if el[b][j]:
+                for y, k in enumerate(rb):
+                    if el[a][k]:
+                        yield ra[:x] + [k] + ra[x + 1 :], rb[:y] + [j] + rb[y + 1 :]
+
+    return _best_pair_move(sol, work, focus, pairs)
 
 
 def _two_opt(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
@@ -342,44 +349,18 @@ def _two_opt(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
 
 def _cross(sol: Solution, work: Work, focus: set[int] | None = None) -> bool:
     """Two routes exchange their tails (2-opt*): a[:x] + b[y:] and b[:y] + a[x:]."""
-    p = sol.p
-    base = sol.cost()
-    best = None
-    n = p.n
-    el = p.eligible
-    for a in range(n):
-        for b in range(a + 1, n):
-            if focus is not None and a not in focus and b not in focus:
-                continue
-            ra, rb = sol.routes[a], sol.routes[b]
-            if not ra and not rb:
-                continue
-            # tails a[x:] that b can take, b[y:] that a can take
-            ok_a = [all(el[b][j] for j in ra[x:]) for x in range(len(ra) + 1)]
-            ok_b = [all(el[a][j] for j in rb[y:]) for y in range(len(rb) + 1)]
-            for x in range(len(ra) + 1):
-                if not ok_a[x]:
-                    continue
-                for y in range(len(rb) + 1):
-                    if not ok_b[y] or (x == len(ra) and y == len(rb)) or (x == 0 and y == 0):
-                        continue
-                    na, nb = ra[:x] + rb[y:], rb[:y] + ra[x:]
-                    ca, cb = p.route_cost(a, na), p.route_cost(b, nb)
-                    work.spend(len(na) + len(nb))
-                    cost = sol.cost_with(a, ca[0], ca[1], b, cb[0], cb[1])
-                    if less(cost, base) and (best is None or less(cost, best[0])):
-                        best = (cost, a, na, b, nb)
-        if not work.left:
-            break
-    if best is None:
-        return False
-    _, a, na, b, nb = best
-    sol.routes[a], sol.routes[b] = na, nb
-    sol.refresh(a)
-    sol.refresh(b)
-    if focus is not None:
-        focus.update((a, b))
-    return True
+    el = sol.p.eligible
+
+    def pairs(a, b, ra, rb):
+        # tails a[x:] that b can take, b[y:] that a can take
+        ok_a = [all(el[b][j] for j in ra[x:]) for x in range(len(ra) + 1)]
+        ok_b = [all(el[a][j] for j in rb[y:]) for y in range(len(rb) + 1)]
+        for x in (x for x in range(len(ra) + 1) if ok_a[x]):
+            for y in (y for y in range(len(rb) + 1) if ok_b[y]):
+                if (x, y) != (len(ra), len(rb)) and (x, y) != (0, 0):
+                    yield ra[:x] + rb[y:], rb[:y] + ra[x:]
+
+    return _best_pair_move(sol, work, focus, pairs)
 
 
 MOVES = (_relocate, _swap, _two_opt, _cross)
