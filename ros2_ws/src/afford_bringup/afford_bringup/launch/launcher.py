@@ -161,8 +161,8 @@ def _run_processes(
     by_host = [[n for n in names if host_of.get(n, 0) == k] for k in range(hosts.k if hosts else 1)]
     groups = [g for on in by_host for g in config.process_groups(on)]  # one robot process each
     # One process per robot: forked from a fork server (shared imports, fast start). A
-    # container per few robots gains nothing from it (a server's imports cost what the
-    # container's own would: 30 robots on 4 hosts were at tick 0 in 14 s forked, 8 s not).
+    # container per few robots gains nothing from it: a server's imports cost what the
+    # container's own would (docs/scale.md).
     fork = None if config.robots_per_process == 1 else False
     env = {**ros_environment(list(config.python_path), processes=1 + len(groups)), **(dds_env or {})}
     procs = NodeProcesses(run_dir, verbose, env, fork=fork)
