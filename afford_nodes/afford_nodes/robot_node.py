@@ -1,10 +1,6 @@
-"""The robot node: one decentralized robot, a ROS shell around its brain (brain.py).
-
-It hears its pose, the targets, the world's descriptions and its teammates through its
-process's team hub, and publishes its capability (latched) and, each tick its brain
-decides, the command and the affordance. `policy` and the live options change through
-the parameter services (`afford policy ROBOT NAME`), tried by the brain first.
-"""
+"""The robot node: one decentralized robot, a ROS shell around its brain (brain.py). It
+hears the world and its teammates through its process's team hub and publishes its
+capability (latched), and each tick its brain decides, the command and the affordance."""
 
 from __future__ import annotations
 
@@ -15,9 +11,7 @@ from functools import partial
 
 import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32, Float32MultiArray
 
@@ -28,6 +22,7 @@ from . import settings as robot_settings
 from .brain import LOOK, WAIT, Brain
 from .exchange_link import ExchangeLinks
 from .graph import discovery_server_warning, published_descriptions
+from .live_settings import LiveSettings
 from .team_hub import TeamHub
 
 
@@ -40,7 +35,7 @@ class RobotNode(Node):
         self.hub, self._own_hub = hub or TeamHub(self, settings["graph_period_s"]), hub is None
         self.brain = brain = Brain(name, settings["capability"], settings, self.hub.policies.get, self.hub.team_table,
                                    self.get_logger(), report=self._fell_back)  # fmt: skip
-        self.links, self._following = ExchangeLinks(self, name), False
+        self.links = ExchangeLinks(self, name)
         self._warn = ros_io.RateLimitedWarnings(self.get_logger())
         self._wait = ros_io.Alarm(self, settings["teammate_wait_s"], self._on_wait_over)
         cap, self._cmd, self._aff = (self.create_publisher(t, topic.path(name), ros_io.writer_qos(topic))
@@ -62,8 +57,7 @@ class RobotNode(Node):
             listen(Float32, topics.CAPABILITY.path(mate), lambda m, n=mate: brain.hear_mate_capability(n, messages.read_capability(m)),
                    ros_io.reader_qos(topics.CAPABILITY))  # fmt: skip
         cap.publish(messages.make_capability(settings["capability"]))
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.live = LiveSettings(self, brain, applied=lambda: self.links.ensure(brain))  # `afford policy ROBOT NAME`
         if (said := discovery_server_warning(os.environ, listed=brain.roster is not None)) is not None:
             self.get_logger().warning(said)
         self.links.ensure(brain)
@@ -117,22 +111,7 @@ class RobotNode(Node):
         """Its brain fell back from a policy that raised: said on /diagnostics, and the
         `policy` parameter names the policy it runs now."""
         self.hub.say_failed(self.robot, tick, text)
-        self._following = True  # the brain has it already: no swap to check or apply
-        try:
-            self.set_parameters([Parameter("policy", value=self.brain.policy_name)])
-        finally:
-            self._following = False
-
-    def _check_parameters(self, params) -> SetParametersResult:
-        reason = None if self._following else self.brain.check({p.name: p.value for p in params})
-        return SetParametersResult(successful=reason is None, reason=reason or "")
-
-    def _apply_parameters(self, params) -> None:
-        if self._following:
-            return
-        if said := self.brain.apply({p.name: p.value for p in params}):
-            self.links.ensure(self.brain)
-            self.get_logger().info(said)
+        self.live.follow("policy", self.brain.policy_name)
 
 
 def main(args=None) -> int:
