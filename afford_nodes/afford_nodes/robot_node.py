@@ -4,12 +4,10 @@ capability (latched), and each tick its brain decides, the command and the affor
 
 from __future__ import annotations
 
-import array
 import os
 import sys
 from functools import partial
 
-import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -103,8 +101,8 @@ class RobotNode(Node):
 
     def answer(self, answer) -> None:
         """Publish a decision (decisions.Answer); the affordance only for someone who listens."""
-        if self._aff.get_subscription_count():  # (float32 bytes: the message's list check costs more)
-            self._aff.publish(Float32MultiArray(data=array.array("f", answer.affordance().to(torch.float32).numpy().tobytes())))
+        if self._aff.get_subscription_count():
+            self._aff.publish(messages.make_affordance(answer.affordance().numpy()))
         self._cmd.publish(messages.command_cdr(answer.tick, *self.brain.command(answer.tick, answer.action)))
 
     def _fell_back(self, tick: int, text: str) -> None:

@@ -8,6 +8,7 @@ drop the message and keep their last valid state.
 
 from __future__ import annotations
 
+import array
 import importlib
 import math
 import struct
@@ -18,7 +19,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import PointCloud2, PointField
-from std_msgs.msg import Float32
+from std_msgs.msg import Float32, Float32MultiArray
 
 from .dynamics import TICK_NS
 from .grid import GridMap
@@ -241,6 +242,11 @@ def read_command_cdr(data: bytes) -> tuple[int, float, float] | None:
 
 def make_capability(value: float) -> Float32:
     return Float32(data=float(value))
+
+
+def make_affordance(values: np.ndarray) -> Float32MultiArray:
+    """One value per target; given as float32 bytes (the message's list check costs more)."""
+    return Float32MultiArray(data=array.array("f", np.asarray(values, np.float32).tobytes()))
 
 
 def read_capability(msg) -> float:
