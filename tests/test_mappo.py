@@ -189,6 +189,22 @@ def test_the_compiled_update_takes_the_eager_step():
     _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("compile", [False, True])
+def test_an_update_on_two_threads_takes_the_one_thread_step(compile):
+    """--threads 2 runs a minibatch's pieces on two threads (one torch thread each) and sums
+    their gradients in piece order: the losses, gradients and step of the one-thread
+    update, within float rounding, compiled or eager, over several updates (the first
+    runs each new piece shape on the calling thread, the next ones on the pool)."""
+    config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=2, eval_episodes=1, seed=4, compile=False)
+    runs = {}
+    for threads in (1, 2):  # one after the other: a trainer seeds torch's global generator, its rollouts draw from it
+        trainer = Trainer(replace(config, threads=threads), compile=compile)
+        runs[threads] = [_one_update(trainer, 37) for _ in range(2)]
+        assert trainer.workers == threads
+    for one, two in zip(runs[1], runs[2]):
+        _assert_same_update(one, two, loss_rel=1e-5, atol=1e-5)
+
+
 def test_value_norm_tracks_mean_and_std():
     vn = ValueNorm(beta=0.9)
     g = torch.Generator().manual_seed(0)
@@ -510,6 +526,33 @@ def test_eval_on_a_folder_of_scenarios(tmp_path):
     empty.mkdir()
     proc = _afford("eval", "--policy", "greedy", "--scenarios", str(empty))
     assert proc.returncode == 2 and "no scenario JSON files" in proc.stderr
+
+
+@pytest.mark.parametrize("inputs", [42, 51])  # the actor's vector, the critic's
+def test_the_paper_network_is_the_mlp_of_the_vector_and_the_attention_context(inputs):
+    """PaperNet folds the value projection into the first layer (two linear maps in a row)
+    and forms that layer's input gradient only for the attention's columns: its output and
+    every parameter's gradient are those of mlp([x, value(attention)]) written plainly."""
+    from policies.mappo_net import PaperNet
+    from policies.observations import FlatObservation, PaperLayout
+
+    torch.manual_seed(1)
+    lay = PaperLayout(5, 5, affordance=True)
+    net = PaperNet(lay, inputs, 5).double()
+    x = torch.randn(50, inputs, dtype=torch.float64)
+
+    def plain(x):
+        mates = torch.cat([x[:, lay.mate_positions].reshape(-1, 4, 2), x[:, lay.mate_capabilities].unsqueeze(-1)], -1)
+        q, k, v = net.query(x[:, lay.ego]), net.key(mates), net.value(mates)
+        weights = (torch.einsum("rh,rkh->rk", q, k) / 8.0).softmax(-1)
+        return net.mlp(torch.cat([x, torch.einsum("rk,rkh->rh", weights, v)], -1))
+
+    got, want = net(FlatObservation(x)), plain(x)
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+    w = torch.randn_like(want)
+    for a, b in zip(torch.autograd.grad((got * w).sum(), list(net.parameters())),
+                    torch.autograd.grad((want * w).sum(), list(net.parameters()))):  # fmt: skip
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
 def test_the_paper_networks_attention_is_softmax_of_query_dot_key_over_values():

@@ -50,6 +50,26 @@ class NarrowInputLinear(nn.Linear):
         return _NarrowInputLinear.apply(x, self.weight, self.bias)
 
 
+class _FirstLayer(torch.autograd.Function):
+    """[x, p] @ w^T + b for an input x that needs no gradient (the observation) beside a
+    narrow p that does: the input gradient is formed for p's columns only, and the weight
+    gradient as (x^T g)^T, as _NarrowInputLinear's."""
+
+    @staticmethod
+    def forward(ctx, x, p, weight, bias):
+        inputs = torch.cat([x, p], dim=-1)
+        ctx.save_for_backward(inputs, weight)
+        ctx.p_columns = p.shape[-1]
+        return nn.functional.linear(inputs, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad):
+        inputs, weight = ctx.saved_tensors
+        grad_x = grad @ weight[:, : -ctx.p_columns] if ctx.needs_input_grad[0] else None
+        grad_p = grad @ weight[:, -ctx.p_columns :] if ctx.needs_input_grad[1] else None
+        return grad_x, grad_p, (inputs.t() @ grad).t(), grad.sum(0)
+
+
 class EntityAttention(nn.Module):
     def __init__(self, entity_features: int, hidden: int):
         super().__init__()
@@ -109,25 +129,34 @@ class PaperNet(nn.Module):
 
     def forward(self, obs: FlatObservation) -> torch.Tensor:
         x, lay = obs.x, self.layout
-        if lay.mates:
-            mates = torch.cat([x[:, lay.mate_positions].reshape(-1, lay.mates, 2),
-                               x[:, lay.mate_capabilities].unsqueeze(-1)], dim=-1)  # [R, N-1, 3]  # fmt: skip
-            context = self.attend(x[:, lay.ego], mates)
-        else:
-            context = x.new_zeros(x.shape[0], self.query.out_features)
-        return self.mlp(torch.cat([x, context], dim=-1))
+        first = self.mlp[0]
+        wx, wc = first.weight[:, : x.shape[-1]], first.weight[:, x.shape[-1] :]
+        if not lay.mates:  # no teammates: the context is zero
+            return self.mlp[1:](_NarrowInputLinear.apply(x, wx, first.bias))
+        mates = torch.cat([x[:, lay.mate_positions].reshape(-1, lay.mates, 2),
+                           x[:, lay.mate_capabilities].unsqueeze(-1)], dim=-1)  # [R, N-1, 3]  # fmt: skip
+        # The context value(pooled) feeds the first layer straight: two linear maps in a row
+        # are one, so the layer sees [x, pooled] (3 columns, not 64) through W_c W_v, W_c b_v.
+        pooled = self.pool(x[:, lay.ego], mates)
+        weight = torch.cat([wx, wc @ self.value.weight], dim=1)
+        bias = first.bias + wc @ self.value.bias
+        return self.mlp[1:](_FirstLayer.apply(x, pooled, weight, bias))
 
     def attend(self, ego: torch.Tensor, mates: torch.Tensor) -> torch.Tensor:
+        """The teammate context [R, H]: value(pool(ego, mates))."""
+        return self.value(self.pool(ego, mates))
+
+    def pool(self, ego: torch.Tensor, mates: torch.Tensor) -> torch.Tensor:
         """Scaled dot-product attention: sum_k softmax_k(q . key_k / sqrt(H)) value_k with
-        q = query(ego), key_k = key(m_k), value_k = value(m_k), all linear. Formed on the
-        teammates' 3 features instead of [R, K, H] products (the same numbers, a fraction of
-        the work): q . (W_k m + b_k) = m . (W_k^T q) + b_k . q, and the weights sum to 1, so
-        sum_k w_k value(m_k) = value(sum_k w_k m_k)."""
+        q = query(ego), key_k = key(m_k), value_k = value(m_k), all linear, but formed on
+        the teammates' 3 features instead of [R, K, H] products (the same numbers, a
+        fraction of the work): q . (W_k m + b_k) = m . (W_k^T q) + b_k . q, and the weights
+        sum to 1, so sum_k w_k value(m_k) = value(sum_k w_k m_k). Returns sum_k w_k m_k."""
         wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
         u = ego @ (wk.t() @ wq).t() + wk.t() @ bq  # [R, 3]
         c = ego @ (wq.t() @ bk) + bq @ bk  # [R]
         scores = ((mates * u.unsqueeze(1)).sum(-1) + c.unsqueeze(-1)) * self.scale  # [R, K]
-        return self.value((scores.softmax(-1).unsqueeze(-1) * mates).sum(1))
+        return (scores.softmax(-1).unsqueeze(-1) * mates).sum(1)
 
 
 def init_output(layer: nn.Linear, gain: float) -> None:

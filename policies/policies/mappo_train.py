@@ -21,6 +21,7 @@ import os
 import shutil
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -48,6 +49,8 @@ TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defa
 # as before. Measured (compiled, 9,600 rows, `afford bench train`): 2,400 rows is the
 # fastest of 9,600 / 4,800 / 2,400 / 1,200 / 600, on one thread and on two.
 UPDATE_PIECE_ROWS = 2400
+# The cores a run of `threads` 0 uses: torch's own choice, read before any trainer sets it.
+CORES = torch.get_num_threads()
 
 
 class ValueNorm(nn.Module):
@@ -138,6 +141,12 @@ def compiles(config: TrainConfig) -> bool:
 
 
 @functools.cache
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """Threads of one torch thread each for the update's pieces (one pool per size, shared)."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="afford-update", initializer=torch.set_num_threads, initargs=(1,))
+
+
+@functools.cache
 def _say_once(text: str) -> None:
     print(text, file=sys.stderr)
 
@@ -146,8 +155,12 @@ class Trainer:
     def __init__(self, config: TrainConfig, resume: dict | None = None, compile: bool | None = None):
         """compile: None, where it pays (compiles()); True or False: so (a benchmark's peers)."""
         self.config = config.validate()
-        if config.threads:
-            torch.set_num_threads(config.threads)
+        # The update's pieces run on `workers` threads of one torch thread each, and so does
+        # all else: ops on two torch threads wait at every op for both cores, and where
+        # another process holds one (any busy machine) an update took 10-40x as long.
+        self.workers = config.threads or CORES
+        self.torch_threads = 1 if self.workers > 1 else self.workers  # (a benchmark's peer sets its own)
+        torch.set_num_threads(self.torch_threads)
         torch.manual_seed(config.seed)
         self.gen = torch.Generator().manual_seed(config.seed)
         self.actor = ckpt.make_actor(config)
@@ -182,6 +195,7 @@ class Trainer:
         # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The rollout
         # and evaluation, whose batch shapes vary, stay eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
+        self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._piece_losses = self._losses_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
@@ -220,6 +234,7 @@ class Trainer:
     @torch.no_grad()
     def collect(self) -> Rollout:
         c = self.config
+        torch.set_num_threads(self.torch_threads)
         self.worlds = self._worlds_of_update(self.updates)
         e, n, t_len = self.worlds.config.envs, self.worlds.config.robots, c.rollout
         obs_list, state_list = [], []
@@ -270,28 +285,43 @@ class Trainer:
 
     def update(self, batch: Rollout) -> dict:
         c = self.config
+        torch.set_num_threads(self.torch_threads)
         total = batch.actions.numel()
         adv = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)
         size = total // c.minibatches
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
         count = 0
         params = list(self.actor.parameters()) + list(self.critic.parameters())
+
+        def piece_gradient(rows, piece):
+            # each piece's share of the minibatch's mean losses, and its gradient
+            part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
+            share = len(piece) / len(rows)
+            policy, value, entropy = (x * share for x in self._losses(batch, adv, part))
+            grads = torch.autograd.grad(policy - c.entropy * entropy + c.value_coef * value, params, allow_unused=True)
+            return grads, (policy.item(), value.item(), entropy.item())
+
         for _ in range(c.epochs):
             # one minibatch is the whole batch: its losses are means, so the order of its rows
             # does not matter, and in their own order its pieces are views, not copies
             order = torch.randperm(total, generator=self.gen) if c.minibatches > 1 else torch.arange(total)
             for k in range(c.minibatches):
                 rows = order[k * size : (k + 1) * size]
-                self.optimizer.zero_grad(set_to_none=True)
-                for piece in rows.tensor_split(-(-len(rows) // self.piece_rows)):
-                    # each piece's share of the minibatch's mean losses, its gradient added in
-                    part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
-                    share = len(piece) / len(rows)
-                    policy, value, entropy = (x * share for x in self._losses(batch, adv, part))
-                    (policy - c.entropy * entropy + c.value_coef * value).backward()
-                    stats["policy_loss"] += policy.item()
-                    stats["value_loss"] += value.item()
-                    stats["entropy"] += entropy.item()
+                pieces = rows.tensor_split(min(len(rows), max(self.workers, -(-len(rows) // self.piece_rows))))
+                work = functools.partial(piece_gradient, rows)
+                lengths = {len(p) for p in pieces}
+                if self.workers > 1 and lengths <= self._seen_lengths:
+                    results = list(_pool(self.workers).map(work, pieces))
+                else:  # a new shape compiles: on this thread, once
+                    results = [work(p) for p in pieces]
+                    self._seen_lengths |= lengths
+                # summed in piece order, as one backward per piece would accumulate them
+                for p, *grads in zip(params, *(r[0] for r in results)):
+                    grads = [g for g in grads if g is not None]
+                    p.grad = functools.reduce(torch.Tensor.add_, grads[1:], grads[0]) if grads else None
+                for _, losses in results:
+                    for key, x in zip(stats, losses):
+                        stats[key] += x
                 nn.utils.clip_grad_norm_(params, c.max_grad_norm)
                 self.optimizer.step()
                 count += 1

@@ -6,18 +6,20 @@ machine puts on it.
 Measured in one run, so the ratios mean something on a noisy machine:
 - `before`: the recipe before the study (50-step rollouts, 4 minibatches, eager);
 - `eager` and `compiled` (torch.compile of the update: both networks and the losses in one
-  graph), two torch threads;
-- `one_thread`: one compiled run of one torch thread (what each of the study's runs is)
+  graph), the update's pieces on two threads of one torch thread each (the default);
+  `compiled` is interleaved with its peer of before, the update on two torch threads;
+- `one_thread`: one compiled run of one thread (what each of the study's runs is)
   against the same with nn.Linear's own backward in the entity and ego encoders (the
   network before NarrowInputLinear) and against the same with each minibatch's gradient
   taken at once instead of in cache-sized pieces (mappo_train.UPDATE_PIECE_ROWS), their
-  iterations interleaved; `compiled` is interleaved with its whole-minibatch peer too;
+  iterations interleaved;
 - `side_by_side`: what `afford study` does, one one-thread run per core at once (the
   total env steps per second of all of them);
 - `mlp_peer`: the same PPO iteration with a plain 2 x 64 MLP actor and critic over the
   flattened observation (the network of BenchMARL's and MAPPO's MPE baselines), eager;
 - `paper`: the paper network (`--net paper`: the flat observation, attention over the
-  teammates, two 64-unit layers), eager and compiled;
+  teammates, two 64-unit layers), eager and compiled, and compiled with the update on two
+  torch threads (before);
 - `benchmarl` (with `--peer benchmarl`): BenchMARL's MAPPO on VMAS simple_spread, 5 agents,
   2 x 64 MLPs, the same iteration shape (bench/benchmarl_peer.py), and the ratio of our
   paper network's env steps per second to it;
@@ -58,7 +60,8 @@ def _config(args, **extra):
     from policies.mappo_config import TrainConfig
 
     small = {"envs": 8} if args.quick else {}
-    return TrainConfig(variant=args.variant, seed=0, **small, **{"compile": False, **extra}).validate()
+    base = {"compile": False, "threads": min(2, os.cpu_count() or 1)}
+    return TrainConfig(variant=args.variant, seed=0, **small, **{**base, **extra}).validate()
 
 
 def _iterations(trainer, iterations: int) -> dict:
@@ -89,11 +92,20 @@ def _interleaved(trainers: dict, iterations: int) -> dict:
 
 
 def _whole_minibatch(args):
-    """A compiled trainer that takes each minibatch's gradient at once, not in pieces."""
+    """A compiled one-thread trainer that takes each minibatch's gradient at once, not in pieces."""
     from policies.mappo_train import Trainer
 
-    trainer = Trainer(_config(args, compile=True))
+    trainer = Trainer(_config(args, compile=True, threads=1))
     trainer.piece_rows = trainer.config.envs * trainer.config.rollout * trainer.config.robots
+    return trainer
+
+
+def _on_torch_threads(args, **extra):
+    """A trainer as before: one thread runs the update's pieces, each op on two torch threads."""
+    from policies.mappo_train import Trainer
+
+    trainer = Trainer(_config(args, threads=1, **extra))
+    trainer.torch_threads = 2
     return trainer
 
 
@@ -123,7 +135,7 @@ def _one_run(args_tuple) -> dict:
     args, compiled = args_tuple
     args = Namespace(**args)
     start = time.perf_counter()
-    trainer = Trainer(_config(args, compile=compiled))
+    trainer = Trainer(_config(args, compile=compiled, threads=1))
     figures = _iterations(trainer, args.iterations)
     figures["wall_s"] = time.perf_counter() - start
     return figures
@@ -242,7 +254,7 @@ def _profile(args) -> dict:
 
     from policies.mappo_train import Trainer
 
-    trainer = Trainer(_config(args))
+    trainer = Trainer(_config(args, threads=1))  # (the profiler sees the calling thread's ops only)
     batch = trainer.collect()
     a, c = trainer.actor, trainer.critic
 
@@ -276,7 +288,34 @@ def _profile(args) -> dict:
     ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:8]
     top = [{"op": e.key, "self_s": round(e.self_cpu_time_total / 1e6, 3), "calls": e.count} for e in ops]
     return {"per_minibatch_s": {k: round(v, 4) for k, v in parts.items()}, "rows_per_minibatch": rows,
-            "flops_per_sample_pass": flops_per_sample, "top_update_ops": top}  # fmt: skip
+            "flops_per_sample_pass": flops_per_sample, "top_update_ops": top,
+            "iterations": {net: _iteration_profile(args, net) for net in ("entity", "paper")}}  # fmt: skip
+
+
+def _iteration_profile(args, net: str) -> dict:
+    """One compiled one-thread iteration of `net` under torch.profiler (after two warm-ups):
+    the rollout's and the update's seconds, the update's matrix products (mm, addmm, bmm)
+    and the rest."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from policies.mappo_train import Trainer
+
+    trainer = Trainer(_config(args, net=net, compile=not args.quick, threads=1))
+    for _ in range(2):
+        trainer.update(trainer.collect())
+    start = time.perf_counter()
+    batch = trainer.collect()
+    seconds = {"rollout_s": time.perf_counter() - start}
+    prof = profile(activities=[ProfilerActivity.CPU])
+    with _no_stderr():
+        prof.start()
+    start = time.perf_counter()
+    trainer.update(batch)
+    seconds["update_s"] = time.perf_counter() - start
+    with _no_stderr():
+        prof.stop()
+    matmul = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in ("aten::mm", "aten::addmm", "aten::bmm"))
+    return {**seconds, "update_matmul_s": matmul / 1e6}
 
 
 @contextlib.contextmanager
@@ -307,8 +346,11 @@ def _timed_in_turn(fns: dict, repeat: int = 7) -> dict:
 
 
 def _matmul_gflops(rows: int) -> float:
+    """The matrix-multiply rate of [rows, 192] @ [192, 64] on as many torch threads as the
+    bench's runs use cores (two)."""
     import torch
 
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
     x, w = torch.randn(rows, 192), torch.randn(192, 64)
     for _ in range(3):
         x @ w
@@ -336,19 +378,17 @@ def run(args) -> dict:
     print(f"eager       {out['eager']['env_steps_per_s']:>8.0f} env steps/s  (rollout {out['eager']['rollout_s']:.2f} s,"
           f" update {out['eager']['update_s']:.2f} s per {out['eager']['env_steps_per_iteration']} env steps)")  # fmt: skip
     if not args.quick:
-        compiled = _interleaved({"ours": Trainer(_config(args, compile=True)), "whole": _whole_minibatch(args)}, args.iterations)
-        out["compiled"], out["compiled_whole_minibatch"] = compiled["ours"], compiled["whole"]
-        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s  (each minibatch's gradient at once,"
-              f" interleaved: {compiled['whole']['env_steps_per_s']:.0f})")  # fmt: skip
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
+        compiled = _interleaved({"ours": Trainer(_config(args, compile=True)),
+                                 "torch_threads": _on_torch_threads(args, compile=True)}, args.iterations)  # fmt: skip
+        out["compiled"], out["compiled_on_torch_threads"] = compiled["ours"], compiled["torch_threads"]
+        print(f"compiled    {out['compiled']['env_steps_per_s']:>8.0f} env steps/s  (the update on two torch threads as"
+              f" before, interleaved: {compiled['torch_threads']['env_steps_per_s']:.0f})")  # fmt: skip
         out["one_thread"] = _interleaved(
-            {"ours": Trainer(_config(args, compile=True)),
-             "nn_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True))),
+            {"ours": Trainer(_config(args, compile=True, threads=1)),
+             "nn_linear": _with_autograd_linear(lambda: Trainer(_config(args, compile=True, threads=1))),
              "whole_minibatch": _whole_minibatch(args)},
             args.iterations + 2,
         )  # fmt: skip
-        torch.set_num_threads(threads)
         ours, peer, whole = (out["one_thread"][k] for k in ("ours", "nn_linear", "whole_minibatch"))
         print(f"one thread  {ours['env_steps_per_s']:>8.0f} env steps/s  (update {ours['update_s']:.2f} s; with nn.Linear's"
               f" backward in the encoders {peer['env_steps_per_s']:.0f}, update {peer['update_s']:.2f} s; each minibatch's"
@@ -361,6 +401,7 @@ def run(args) -> dict:
     paper = {"eager": Trainer(_config(args, net="paper"))}
     if not args.quick:
         paper["compiled"] = Trainer(_config(args, net="paper", compile=True))
+        paper["compiled on two torch threads"] = _on_torch_threads(args, net="paper", compile=True)
     out["paper"] = _interleaved(paper, args.iterations)
     print("paper net   " + ", ".join(f"{r['env_steps_per_s']:.0f} env steps/s {k}" for k, r in out["paper"].items())
           + "  (--net paper: the flat observation, attention over teammates, two 64-unit layers)")  # fmt: skip
@@ -374,7 +415,7 @@ def run(args) -> dict:
         else:
             out["benchmarl"] = benchmarl_peer.run(config.envs, config.rollout, config.epochs, config.minibatches, config.lr,
                                                   args.iterations)  # fmt: skip
-            best = max(r["env_steps_per_s"] for r in out["paper"].values())
+            best = max(out["paper"][k]["env_steps_per_s"] for k in ("eager", "compiled") if k in out["paper"])
             out["benchmarl"]["paper_over_benchmarl"] = best / out["benchmarl"]["env_steps_per_s"]
             print(f"BenchMARL   {out['benchmarl']['env_steps_per_s']:>8.0f} env steps/s  (MAPPO, VMAS simple_spread, 5 agents,"
                   f" 2 x 64 MLPs, {config.envs} envs x {config.rollout} steps, {config.epochs} epochs, {config.minibatches}"
@@ -403,6 +444,10 @@ def run(args) -> dict:
               " (each part is timed with a backward of its own)")  # fmt: skip
     for op in out["profile"]["top_update_ops"]:
         print(f"  {op['op']:<34} {op['self_s']:>7.3f} s self in one update ({op['calls']} calls)")
+    for net, r in out["profile"]["iterations"].items():
+        print(f"one {'eager' if args.quick else 'compiled'} one-thread iteration of the {net} network: rollout {r['rollout_s'] * 1000:.0f} ms, update"
+              f" {r['update_s'] * 1000:.0f} ms, of which matrix products {r['update_matmul_s'] * 1000:.0f} ms"
+              " (torch.profiler, self time of mm/addmm/bmm)")  # fmt: skip
     gflops = _matmul_gflops(out["profile"]["rows_per_minibatch"])
     per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
     out["bound"] = {
