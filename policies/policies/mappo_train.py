@@ -192,11 +192,12 @@ class Trainer:
         self.size_eval = {s: self._eval_scenarios(s) for s in config.team_sizes} if config.sizes else {}
         # The update's losses, compiled: both networks and the losses in one graph (fewer
         # calls, the losses' elementwise work fused; interleaved against the two networks
-        # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The rollout
-        # and evaluation, whose batch shapes vary, stay eager.
+        # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The
+        # evaluation, whose batch shapes vary, stays eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._piece_losses = self._losses_of
+        self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
@@ -243,21 +244,22 @@ class Trainer:
         values = torch.zeros(t_len + 1, e * n)
         rewards = torch.zeros(t_len, e * n)
         dones = torch.zeros(t_len, e * n)
+        actor, critic = self._rollout_net(self.actor), self._rollout_net(self.critic)
         for t in range(t_len):
             world = self.worlds.world
             obs, state = self._observe(world)
-            dist = torch.distributions.Categorical(logits=self.actor(obs))
+            dist = torch.distributions.Categorical(logits=actor(obs))
             a = dist.sample()
             obs_list.append(obs)
             state_list.append(state)
             actions[t], logp[t] = a, dist.log_prob(a)
-            values[t] = self.critic(state).squeeze(-1)
+            values[t] = critic(state).squeeze(-1)
             step = world.step(a.view(e, n))
             rewards[t] = step.rewards.reshape(-1)
             dones[t] = step.done.repeat_interleave(n).float()
             self.worlds.refill(step.done)
         _, state = self._observe(self.worlds.world)
-        values[t_len] = self.critic(state).squeeze(-1)
+        values[t_len] = critic(state).squeeze(-1)
         self.env_steps += t_len * e
 
         # GAE in return space: denormalise the critic's predictions first.
@@ -280,6 +282,16 @@ class Trainer:
             returns=self.value_norm.normalize(returns).reshape(-1),
             advantages=adv.reshape(-1),
         )
+
+    def _rollout_net(self, net: nn.Module) -> nn.Module:
+        """`net`, compiled where the update is (one graph per team size): the rollout's
+        attention then runs fused, as the update's does."""
+        if not self.compiled:
+            return net
+        cached = self._compiled_nets.get(id(net))
+        if cached is None or cached[0] is not net:
+            cached = self._compiled_nets[id(net)] = (net, torch.compile(net, dynamic=False))
+        return cached[1]
 
     # ------------------------------------------------------------------ update
 
