@@ -189,20 +189,49 @@ def test_the_compiled_update_takes_the_eager_step():
     _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("net", ["entity", "paper"])
+def test_an_update_takes_adams_steps_on_the_whole_minibatchs_loss(net):
+    """The update (pieces, gradients summed and handed to fused Adam) against PPO written
+    plainly: each epoch one backward of the whole batch's losses, the norm clipped, Adam's
+    step. Several epochs, so a gradient Adam misreads (a transposed one, say) shows."""
+    config = TrainConfig(net=net, envs=16, rollout=15, epochs=3, eval_episodes=1, seed=6, compile=False, threads=2)
+    trainer, plain = Trainer(config), Trainer(config)
+    batch = trainer.collect()
+    trainer.piece_rows = 400
+    trainer.update(batch)
+    params = list(plain.actor.parameters()) + list(plain.critic.parameters())
+    adv = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)
+    b, every = batch, slice(None)
+    for _ in range(config.epochs):
+        plain.optimizer.zero_grad()
+        policy, value, entropy = plain._losses_of(b.obs.index(every), b.state.index(every), b.actions, b.logp, adv,
+                                                  b.values, b.returns)  # fmt: skip
+        (policy - config.entropy * entropy + config.value_coef * value).backward()
+        torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+        plain.optimizer.step()
+    for got, want in zip(list(trainer.actor.parameters()) + list(trainer.critic.parameters()), params):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+
+
 @pytest.mark.parametrize("compile", [False, True])
-def test_an_update_on_two_threads_takes_the_one_thread_step(compile):
+def test_an_update_on_two_threads_takes_the_one_thread_step(compile, monkeypatch):
     """--threads 2 runs a minibatch's pieces on two threads (one torch thread each) and sums
     their gradients in piece order: the losses, gradients and step of the one-thread
     update, within float rounding, compiled or eager, over several updates (the first
     runs each new piece shape on the calling thread, the next ones on the pool)."""
-    config = TrainConfig(envs=8, rollout=5, epochs=2, minibatches=2, eval_episodes=1, seed=4, compile=False)
+    config = TrainConfig(envs=16, rollout=15, epochs=2, eval_episodes=1, seed=4, compile=False)  # 1,200 rows: two threads' worth
+    from policies import mappo_train
+
+    pooled, pool = [], mappo_train._pool
+    monkeypatch.setattr(mappo_train, "_pool", lambda n: pooled.append(n) or pool(n))
     runs = {}
     for threads in (1, 2):  # one after the other: a trainer seeds torch's global generator, its rollouts draw from it
         trainer = Trainer(replace(config, threads=threads), compile=compile)
-        runs[threads] = [_one_update(trainer, 37) for _ in range(2)]
+        runs[threads] = [_one_update(trainer, 400) for _ in range(2)]
         assert trainer.workers == threads
     for one, two in zip(runs[1], runs[2]):
         _assert_same_update(one, two, loss_rel=1e-5, atol=1e-5)
+    assert pooled and set(pooled) == {2}  # the two-thread run's later minibatches ran on the pool
 
 
 def test_value_norm_tracks_mean_and_std():

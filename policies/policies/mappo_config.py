@@ -131,7 +131,8 @@ TRAIN_OPTIONS = (
                 " paper's 'global reward' read as step bonus plus completion bonus)", identity=True),  # fmt: skip
     TrainOption("eval_every", int, 100_000, "env steps between evaluations", check=_at_least_one),
     TrainOption("eval_episodes", int, 100, "episodes per evaluation", check=_at_least_one),
-    TrainOption("threads", int, 0, "torch threads (0: as many as torch chooses)", check=non_negative),
+    TrainOption("threads", int, 0, "threads the PPO update runs on, each op on one of them (0: as many as torch would use)",
+                check=non_negative),
     TrainOption("world", str, "continuous", "continuous: the clamped arena; mpe: MPE's simple_spread (open arena,"
                 " colliding agents)", choices=WORLDS, identity=True),  # fmt: skip
     TrainOption("critic_features", bool, True, "the entity critic's derived target features (nearest other able robot,"

@@ -49,6 +49,13 @@ TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defa
 # as before. Measured (compiled, 9,600 rows, `afford bench train`): 2,400 rows is the
 # fastest of 9,600 / 4,800 / 2,400 / 1,200 / 600, on one thread and on two.
 UPDATE_PIECE_ROWS = 2400
+# Pieces are spread over the update's threads only from this many rows each: below it the
+# threads mostly take turns at Python's GIL (minibatches of 128 samples ran 1.7x slower).
+THREAD_PIECE_ROWS = 600
+# The compiled graphs in C++ (inductor's cpp_wrapper): its kernels then run without holding
+# Python's GIL, so the update's pieces run at once on its threads (with Python's wrapper,
+# each fused kernel holds the GIL and the threads take turns).
+_COMPILE_OPTIONS = {"cpp_wrapper": True}
 # The cores a run of `threads` 0 uses: torch's own choice, read before any trainer sets it.
 CORES = torch.get_num_threads()
 
@@ -205,7 +212,7 @@ class Trainer:
             # (3-step rollouts). Its key hashes the Function's traced backward, so editing it
             # misses the cache (checked).
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
-            self._piece_losses = torch.compile(self._losses_of, dynamic=False)
+            self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
 
     def _eval_scenarios(self, size: tuple[int, int]) -> list:
         c = self.config
@@ -290,7 +297,7 @@ class Trainer:
             return net
         cached = self._compiled_nets.get(id(net))
         if cached is None or cached[0] is not net:
-            cached = self._compiled_nets[id(net)] = (net, torch.compile(net, dynamic=False))
+            cached = self._compiled_nets[id(net)] = (net, torch.compile(net, dynamic=False, options=_COMPILE_OPTIONS))
         return cached[1]
 
     # ------------------------------------------------------------------ update
@@ -319,18 +326,20 @@ class Trainer:
             order = torch.randperm(total, generator=self.gen) if c.minibatches > 1 else torch.arange(total)
             for k in range(c.minibatches):
                 rows = order[k * size : (k + 1) * size]
-                pieces = rows.tensor_split(min(len(rows), max(self.workers, -(-len(rows) // self.piece_rows))))
+                spread = min(self.workers, len(rows) // THREAD_PIECE_ROWS)
+                pieces = rows.tensor_split(max(spread, -(-len(rows) // self.piece_rows), 1))
                 work = functools.partial(piece_gradient, rows)
                 lengths = {len(p) for p in pieces}
-                if self.workers > 1 and lengths <= self._seen_lengths:
+                if spread > 1 and lengths <= self._seen_lengths:
                     results = list(_pool(self.workers).map(work, pieces))
                 else:  # a new shape compiles: on this thread, once
                     results = [work(p) for p in pieces]
                     self._seen_lengths |= lengths
-                # summed in piece order, as one backward per piece would accumulate them
+                # summed in piece order, as one backward per piece would accumulate them, and laid
+                # out as the parameter (fused Adam reads a transposed gradient as if it were not)
                 for p, *grads in zip(params, *(r[0] for r in results)):
                     grads = [g for g in grads if g is not None]
-                    p.grad = functools.reduce(torch.Tensor.add_, grads[1:], grads[0]) if grads else None
+                    p.grad = functools.reduce(torch.Tensor.add_, grads[1:], grads[0]).contiguous() if grads else None
                 for _, losses in results:
                     for key, x in zip(stats, losses):
                         stats[key] += x

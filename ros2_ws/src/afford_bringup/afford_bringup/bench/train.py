@@ -294,13 +294,21 @@ def _profile(args) -> dict:
 
 def _iteration_profile(args, net: str) -> dict:
     """One compiled one-thread iteration of `net` under torch.profiler (after two warm-ups):
-    the rollout's and the update's seconds, the update's matrix products (mm, addmm, bmm)
-    and the rest."""
+    the rollout's and the update's seconds and the update's matrix products (mm, addmm, bmm)."""
+    from policies import mappo_train
+
+    # with Python's wrapper around the compiled graphs: in C++ their matrix products are not seen
+    options, mappo_train._COMPILE_OPTIONS = mappo_train._COMPILE_OPTIONS, {}
+    try:
+        trainer = mappo_train.Trainer(_config(args, net=net, compile=not args.quick, threads=1))
+        return _profiled_iteration(trainer)
+    finally:
+        mappo_train._COMPILE_OPTIONS = options
+
+
+def _profiled_iteration(trainer) -> dict:
     from torch.profiler import ProfilerActivity, profile
 
-    from policies.mappo_train import Trainer
-
-    trainer = Trainer(_config(args, net=net, compile=not args.quick, threads=1))
     for _ in range(2):
         trainer.update(trainer.collect())
     start = time.perf_counter()
