@@ -26,8 +26,8 @@ HIDDEN = 64
 class _NarrowInputLinear(torch.autograd.Function):
     """x @ w^T + b whose weight gradient is formed as (x^T g)^T: for a layer of few inputs
     (an entity's 4 to 9 features) over tens of thousands of rows, the BLAS product g^T x
-    that autograd's linear asks for runs at 1-2 GFLOP/s on this CPU, 6-8x slower than the
-    same product the other way round (measured: 28% of a one-thread PPO update)."""
+    that autograd's linear asks for runs several times slower on CPU than the same product
+    the other way round (docs/mappo.md)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias):
@@ -89,7 +89,7 @@ class EntityAttention(nn.Module):
         wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
         u = ego @ (wq.t() @ wk) + bq @ wk  # [R, H]
         bias = ego @ (wq.t() @ bk) + bq @ bk  # [R]
-        # Broadcast products, not einsum or bmm: their backward is 2-20x slower on CPU here.
+        # Broadcast products, not einsum or bmm: their backward is slower on CPU.
         scores = ((values * u.unsqueeze(1)).sum(-1) + bias.unsqueeze(-1)) * self.scale
         weights = scores.softmax(dim=-1)
         return (weights.unsqueeze(-1) * values).sum(1)

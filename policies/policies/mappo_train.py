@@ -45,12 +45,11 @@ PROCESS_OPTIONS = ("compile", "threads")  # how a process trains, not what: a re
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
 # A minibatch's gradient is summed over pieces of at most this many rows: the attention's
 # [rows, entities, 64] tensors of a piece stay in cache, where the whole minibatch's are
-# memory-bound. The same gradient (to float rounding) and one optimiser step per minibatch,
-# as before. Measured (compiled, 9,600 rows, `afford bench train`): 2,400 rows is the
-# fastest of 9,600 / 4,800 / 2,400 / 1,200 / 600, on one thread and on two.
+# memory-bound. The same gradient (to float rounding) and one optimiser step per minibatch
+# (the fastest piece size of a sweep, docs/mappo.md).
 UPDATE_PIECE_ROWS = 2400
 # Pieces are spread over the update's threads only from this many rows each: below it the
-# threads mostly take turns at Python's GIL (minibatches of 128 samples ran 1.7x slower).
+# threads mostly take turns at Python's GIL.
 THREAD_PIECE_ROWS = 600
 # The compiled graphs in C++ (inductor's cpp_wrapper): its kernels then run without holding
 # Python's GIL, so the update's pieces run at once on its threads (with Python's wrapper,
@@ -137,8 +136,8 @@ class Rollout:
 def compiles(config: TrainConfig) -> bool:
     """Whether the update of `config` is compiled: where it pays, and a C++ compiler at hand
     (inductor builds its kernels with one; without it the update runs eager, said once).
-    It pays for runs of COMPILE_FROM_STEPS env steps or more: a first compile on a machine
-    takes 13-30 s, which a shorter run does not win back (docs/mappo.md)."""
+    It pays for runs of COMPILE_FROM_STEPS env steps or more: a shorter run does not win
+    back a first compile on a machine (docs/mappo.md)."""
     if not (config.compile and config.total_steps >= COMPILE_FROM_STEPS):
         return False
     if not any(shutil.which(c) for c in (os.environ.get("CXX", "c++"), "g++", "clang++")):
@@ -164,7 +163,7 @@ class Trainer:
         self.config = config.validate()
         # The update's pieces run on `workers` threads of one torch thread each, and so does
         # all else: ops on two torch threads wait at every op for both cores, and where
-        # another process holds one (any busy machine) an update took 10-40x as long.
+        # another process holds one (any busy machine) each op waits for its turn there.
         self.workers = config.threads or CORES
         self.torch_threads = 1 if self.workers > 1 else self.workers  # (a benchmark's peer sets its own)
         torch.set_num_threads(self.torch_threads)
@@ -176,7 +175,7 @@ class Trainer:
         init_output(self.critic.mlp[-1], 1.0)
         self.value_norm = ValueNorm()
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        # fused: one kernel for all parameters instead of ten small ops each (5-14% of an update)
+        # fused: one kernel for all parameters instead of ten small ops each
         self.optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5, fused=True)
         self.env_steps, self.updates, self.wall_s, self.history = 0, 0, 0.0, []
         if resume is not None:
@@ -198,9 +197,8 @@ class Trainer:
         # a mix is also evaluated at each of its sizes (argmax steps and target rate, per size)
         self.size_eval = {s: self._eval_scenarios(s) for s in config.team_sizes} if config.sizes else {}
         # The update's losses, compiled: both networks and the losses in one graph (fewer
-        # calls, the losses' elementwise work fused; interleaved against the two networks
-        # compiled apart, 20% of an update of 15-step rollouts, 8% of 3-step). The
-        # evaluation, whose batch shapes vary, stays eager.
+        # calls, the losses' elementwise work fused; faster than the two networks compiled
+        # apart). The evaluation, whose batch shapes vary, stays eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._piece_losses = self._losses_of
@@ -208,9 +206,8 @@ class Trainer:
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
-            # forward and backward: each process's first update then took 8 s, 2.4 s with it
-            # (3-step rollouts). Its key hashes the Function's traced backward, so editing it
-            # misses the cache (checked).
+            # forward and backward, so each process compiled anew. Its key hashes the
+            # Function's traced backward, so editing it misses the cache (checked).
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
 

@@ -164,10 +164,7 @@ def _mlp_peer(args) -> dict:
 
 # Rollout length of the `learning` row that reaches the thresholds fastest: the paper gives
 # 128 environments and 10 epochs but no rollout length, and shorter rollouts update more
-# often per env step. Swept once (affordance, seed 0, compiled, two threads, wall seconds
-# of training to both thresholds): 15 steps 45.6 s (76,800 env steps), 8 31.8 (40,960),
-# 5 26.9 (39,680), 4 42.6 (27,648, of which 20 s a first compile), 3 29.2 (23,424, 16.6
-# s compiling), 2 24.9 to 31.6 (27,392 in 107 updates); docs/mappo.md.
+# often per env step; 3 was the fastest of a sweep (docs/mappo.md has it).
 SHORT_ROLLOUT = 3
 
 
@@ -355,17 +352,21 @@ def _timed_in_turn(fns: dict, repeat: int = 7) -> dict:
 
 def _matmul_gflops(rows: int) -> float:
     """The matrix-multiply rate of [rows, 192] @ [192, 64] on as many torch threads as the
-    bench's runs use cores (two)."""
+    bench's runs use cores (two): the best of five rounds, since a bound is a peak (a round
+    that another process shares a core with runs at a fraction of it)."""
     import torch
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     x, w = torch.randn(rows, 192), torch.randn(192, 64)
     for _ in range(3):
         x @ w
-    start, repeat = time.perf_counter(), 30
-    for _ in range(repeat):
-        x @ w
-    return 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9
+    best, repeat = 0.0, 30
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(repeat):
+            x @ w
+        best = max(best, 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9)
+    return best
 
 
 def run(args) -> dict:
