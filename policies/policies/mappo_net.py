@@ -8,7 +8,8 @@
 - PaperNet (`paper`): the paper's flat observation at a fixed team size; the ego's
   attributes query its teammates' features (offset and capability, read from the same
   vector) with one scaled dot-product attention head after Pu et al. (linear query, key
-  and value), and the two 64-unit layers see [the whole vector, teammate context].
+  and value), and the two 64-unit layers see [the whole vector, teammate context] (the
+  value projection folded into the first layer: the same maps, less work).
 """
 
 from __future__ import annotations
