@@ -146,9 +146,14 @@ def compiles(config: TrainConfig) -> bool:
     return True
 
 
-@functools.cache
 def _pool(workers: int) -> ThreadPoolExecutor:
-    """Threads of one torch thread each for the update's pieces (one pool per size, shared)."""
+    """Threads of one torch thread each for the update's pieces (one pool per size, shared;
+    a forked child makes its own: it has none of its parent's threads)."""
+    return _pool_of(workers, os.getpid())
+
+
+@functools.cache
+def _pool_of(workers: int, pid: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(workers, thread_name_prefix="afford-update", initializer=torch.set_num_threads, initargs=(1,))
 
 
