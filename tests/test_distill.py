@@ -46,6 +46,31 @@ def test_the_actor_learns_its_teachers_actions(tmp_path):
     assert saved["distilled"][-1]["config"]["teacher"] == "greedy"
 
 
+def test_a_run_stopped_midway_leaves_its_best_actor_so_far(tmp_path, monkeypatch):
+    """The checkpoint is written at every validation: a run killed in iteration 3 of 4 has
+    the actor of its validation at iteration 2 on disk, and says so."""
+    import policies.distill as module
+
+    played, play = [], module.play_labelled
+
+    def stops_in_the_third(*args):
+        played.append(1)
+        if len(played) == 3:
+            raise KeyboardInterrupt
+        return play(*args)
+
+    monkeypatch.setattr(module, "play_labelled", stops_in_the_third)
+    config = DistillConfig(teacher="greedy", sizes=((3, 3),), envs=8, iterations=4, teacher_iterations=1,
+                           steps_per_iteration=5, eval_every=2, eval_episodes=2, keep_best=False)  # fmt: skip
+    out = tmp_path / "stopped.pt"
+    with pytest.raises(KeyboardInterrupt):
+        distill(SHIPPED, out, config, progress=False)
+    saved, init = (torch.load(p, weights_only=True) for p in (out, SHIPPED))
+    record = saved["distilled"][-1]
+    assert record["best_iteration"] == 2 and [r["iteration"] for r in record["history"]] == [0, 2]
+    assert any(not torch.equal(saved["actor"][k], v) for k, v in init["actor"].items())  # the trained actor, not init's
+
+
 def test_bad_teacher_and_options_are_one_line(tmp_path, capsys):
     from afford_bringup.cli import main
 

@@ -71,6 +71,27 @@ def test_lockstep_team_equals_in_process_rollout(mode, tmp_path, ros_env):
     assert len({json.dumps(e["visits"]) for e in expected}) == 3
 
 
+def test_a_rollout_robot_in_a_lockstep_team_equals_in_process(tmp_path, ros_env):
+    """rollout simulates the whole team from its own view (positions, velocities, visits)
+    each tick: its node, given what the simulator publishes, makes the in-process choices."""
+    config = write_config(tmp_path, {
+        "scenario": {"world": "continuous", "robots": 4, "targets": 6, "seed": 9},
+        "stepping": {"mode": "lockstep", "deadline_s": 5.0},
+        "default": {"policy": "affordance", "teammate_wait_s": 4.0},
+        "robots": {"robot_0": {"policy": "rollout", "candidates": 2}, "robot_2": {"policy": "rollout"}},
+    })  # fmt: skip
+    result = run_team(config, tmp_path / "result.json", ros_env)
+    (ref,) = in_process_episodes(config)
+    ros = result  # one episode: the result is the episode
+    assert ros["visits"] == ref["visits"]
+    assert (ros["steps"], ros["makespan"]) == (ref["steps"], ref["makespan"])
+    assert sum(ros["missed_deadlines"].values()) == 0
+    # The rollout robots chose otherwise than the heuristic would have (a shorter episode),
+    # so the test sees their choices.
+    plain = write_config(tmp_path, {**yaml.safe_load(config.read_text()), "robots": {}}, "plain.yaml")
+    assert in_process_episodes(plain)[0]["steps"] > ref["steps"]
+
+
 def test_demo_prints_table_and_matches_solve(tmp_path, ros_env):
     team = afford("team", "ros2_ws/demo.yaml", "--json", str(tmp_path / "team.json"), env=ros_env)
     assert team.returncode == 0, team.stderr

@@ -190,6 +190,13 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
             if s < best[0] or not config.keep_best:
                 best = (s, it, {k: v.clone() for k, v in actor.state_dict().items()})
             say(f"{it}: worst steps/heuristic {s:.4f} (best {best[0]:.4f} at {best[1]}) {row}", flush=True)
+            write(out, init, data, config, history, best, heuristic_steps, states)
+    return write(out, init, data, config, history, best, heuristic_steps, states)
+
+
+def write(out, init, data: dict, config: DistillConfig, history: list, best: tuple, heuristic_steps: dict, states: int) -> dict:
+    """Save the best actor so far (with `init`'s other contents and a `distilled` record)
+    to `out`; called at every validation, so a run stopped early leaves its best actor."""
     record = {
         "init": str(init), "config": config.to_dict(), "history": history, "best_iteration": best[1],
         "best_score": best[0], "heuristic_steps": {f"{s[0]}x{s[1]}": round(v, 3) for s, v in heuristic_steps.items()},
