@@ -71,6 +71,17 @@ def test_a_run_stopped_midway_leaves_its_best_actor_so_far(tmp_path, monkeypatch
     assert any(not torch.equal(saved["actor"][k], v) for k, v in init["actor"].items())  # the trained actor, not init's
 
 
+def test_the_step_size_decays_from_lr_to_lr_end():
+    from policies.distill import step_size
+
+    steady = DistillConfig(lr=5e-4, iterations=10)
+    assert {step_size(steady, it) for it in range(1, 11)} == {5e-4}
+    decays = DistillConfig(lr=5e-4, lr_end=5e-5, iterations=10)
+    sizes = [step_size(decays, it) for it in range(1, 11)]
+    assert sizes[0] == pytest.approx(5e-4) and sizes[-1] == pytest.approx(5e-5)
+    assert all(a > b for a, b in zip(sizes, sizes[1:])) and sizes[4] > 2.75e-4 > sizes[5]  # the cosine's middle
+
+
 def test_bad_teacher_and_options_are_one_line(tmp_path, capsys):
     from afford_bringup.cli import main
 

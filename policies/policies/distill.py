@@ -15,6 +15,7 @@ heuristic there, among those completing at least `min_target_rate` of targets.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -42,6 +43,7 @@ class DistillConfig:
     steps_per_iteration: int = 150  # gradient steps, each on a minibatch of one size's states
     batch: int = 512
     lr: float = 3e-4
+    lr_end: float | None = None  # a cosine decay from lr to this over the iterations (None: lr throughout)
     keep: int = 60_000  # labelled states kept per size (the newest)
     eval_every: int = 6
     eval_episodes: int = 50
@@ -63,6 +65,15 @@ def _teacher(config: DistillConfig):
     from .registry import make_policy
 
     return make_policy(config.teacher, config.teacher_options)
+
+
+def step_size(config: DistillConfig, it: int) -> float:
+    """Adam's step size in iteration `it` (1-based): config.lr, or a cosine from lr in the
+    first to lr_end in the last (a constant step keeps the actor moving among nearby ones)."""
+    if config.lr_end is None or config.iterations < 2:
+        return config.lr
+    frac = (it - 1) / (config.iterations - 1)
+    return config.lr_end + 0.5 * (config.lr - config.lr_end) * (1 + math.cos(math.pi * frac))
 
 
 def play_labelled(world: World, teacher, student, obs_of, share: float, gen: torch.Generator):
@@ -156,6 +167,8 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
             say(f"stopped after {config.minutes} minutes", flush=True)
             break
         size = config.sizes[(it - 1) % len(config.sizes)]
+        for group in optimizer.param_groups:
+            group["lr"] = step_size(config, it)
         share = max(0.0, 1.0 - (it - 1) / config.teacher_iterations) if config.teacher_iterations else 0.0
         pos, cap, tpos, req = sample_continuous(config.envs_of(size[0]), size[0], size[1], gen)
         world = World(pos, cap, tpos, req, max_steps=min(config.max_steps, train_config.max_steps))

@@ -27,7 +27,8 @@ def _distill(args) -> int:
             raise ConfigError(f"--teacher-option: expected NAME=VALUE with NAME one of {', '.join(known) or '(none)'}, got {text!r}")
         options[key] = known[key].parse(value, f"--teacher-option {key}")
     given = {"teacher": args.teacher, "teacher_options": options}
-    for name in ("iterations", "envs", "minutes", "seed", "lr", "teacher_iterations", "steps_per_iteration"):
+    for name in ("iterations", "envs", "minutes", "seed", "lr", "lr_end", "teacher_iterations", "steps_per_iteration",
+                 "keep", "eval_episodes"):
         if getattr(args, name) is not None:
             given[name] = getattr(args, name)
     if args.sizes:
@@ -59,6 +60,9 @@ def add_verb(verbs) -> None:
     p.add_argument("--steps-per-iteration", dest="steps_per_iteration", type=count, help="gradient steps an iteration (default 150)")
     p.add_argument("--envs", type=count, help="environments of 5 robots an iteration (default 64)")
     p.add_argument("--lr", type=positive, help="Adam's step size (default 3e-4)")
+    p.add_argument("--lr-end", dest="lr_end", type=positive, help="decay the step size to this over the iterations (cosine; default none)")
+    p.add_argument("--keep", type=count, help="labelled states kept per size, the newest (default 60000)")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=count, help="validation scenarios per size (default 50)")
     p.add_argument("--minutes", type=positive, help="stop after this long, keeping the best actor so far")
     p.add_argument("--seed", type=int, help="seed of the training scenarios (default 0)")
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress lines")
