@@ -234,6 +234,22 @@ def test_an_update_on_two_threads_takes_the_one_thread_step(compile, monkeypatch
     assert pooled and set(pooled) == {2}  # the two-thread run's later minibatches ran on the pool
 
 
+@pytest.mark.parametrize("net", ["entity", "paper"])
+def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
+    """A compiled trainer compiles the rollout's observation, actor and critic too: the
+    same observations, logits and values as eager, within float rounding."""
+    config = TrainConfig(net=net, envs=16, rollout=4, seed=2, threads=1, eval_episodes=1)
+    eager, compiled = Trainer(config, compile=False), Trainer(config, compile=True)
+    world = eager.worlds.world
+    (obs, state), (c_obs, c_state) = eager._observe(world), compiled._observe(world)
+    for a, b in zip([*vars(obs).values(), *vars(state).values()], [*vars(c_obs).values(), *vars(c_state).values()]):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(compiled._rollout_net(compiled.actor)(obs), eager.actor(obs), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(compiled._rollout_net(compiled.critic)(state), eager.critic(state), rtol=1e-5, atol=1e-5)
+    assert compiled._rollout_net(compiled.actor) is not compiled.actor  # (the compiled module, not the eager one)
+
+
 def test_value_norm_tracks_mean_and_std():
     vn = ValueNorm(beta=0.9)
     g = torch.Generator().manual_seed(0)

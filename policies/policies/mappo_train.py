@@ -208,6 +208,7 @@ class Trainer:
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._piece_losses = self._losses_of
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
+        self._observe_view = self._observe_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
@@ -215,6 +216,7 @@ class Trainer:
             # Function's traced backward, so editing it misses the cache (checked).
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
+            self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
 
     def _eval_scenarios(self, size: tuple[int, int]) -> list:
         c = self.config
@@ -235,9 +237,12 @@ class Trainer:
     # ------------------------------------------------------------------ rollout
 
     def _observe(self, world: World):
-        c, view = self.config, world.view()
+        return self._observe_view(world.view(), world.t)
+
+    def _observe_of(self, view, t: torch.Tensor):
+        c = self.config
         obs = observe_as(c.net, view, c.layout, c.rho, c.delta)
-        elapsed = world.t.float() / c.max_steps
+        elapsed = t.float() / c.max_steps
         state = paper_state(view, obs, elapsed) if c.net == "paper" else critic_state(view, obs, elapsed, c.critic_features)
         return obs.flat(), state.flat()
 
