@@ -142,7 +142,8 @@ except KeyboardInterrupt:
 
     try:
         assert heard()
-        live = {n for n in _shm_in_use(SHM) if n.startswith(("fastrtps_", "sem.fastrtps_"))}
+        # the two processes' own segments (other jobs' on the machine come and go by themselves)
+        live = {n for n in _shm_in_use(SHM, [p.pid for p in procs]) if n.startswith(("fastrtps_", "sem.fastrtps_"))}
         assert any(n.startswith("fastrtps_port") for n in live), live  # they talk through a port segment
         removed = clean_stale_shm(settle_s=0.0)
         # Gone, whoever removed them: another pytest worker's clean may come first.

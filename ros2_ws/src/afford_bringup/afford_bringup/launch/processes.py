@@ -257,11 +257,13 @@ def _older(path: Path, now: float, seconds: float) -> bool:
         return False
 
 
-def _shm_in_use(root: Path) -> set[str]:
-    """Names of the files under `root` that some process maps or holds open."""
+def _shm_in_use(root: Path, pids=None) -> set[str]:
+    """Names of the files under `root` that some process (of `pids`, if given) maps or
+    holds open."""
     prefix = f"{root}/"
     names: set[str] = set()
-    for proc in Path("/proc").iterdir():
+    procs = Path("/proc").iterdir() if pids is None else (Path(f"/proc/{pid}") for pid in pids)
+    for proc in procs:
         if not proc.name.isdigit():
             continue
         try:
