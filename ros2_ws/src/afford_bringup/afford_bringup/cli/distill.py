@@ -12,7 +12,8 @@ from sim_node.errors import ConfigError
 def _distill(args) -> int:
     from dataclasses import replace
 
-    from policies.distill import DistillConfig, distill
+    from policies.distill import distill
+    from policies.distill_config import DistillConfig
     from policies.registry import POLICY_NAMES, options_of
 
     from .size_studies import parse_sizes
@@ -27,8 +28,7 @@ def _distill(args) -> int:
             raise ConfigError(f"--teacher-option: expected NAME=VALUE with NAME one of {', '.join(known) or '(none)'}, got {text!r}")
         options[key] = known[key].parse(value, f"--teacher-option {key}")
     given = {"teacher": args.teacher, "teacher_options": options}
-    for name in ("iterations", "envs", "minutes", "seed", "lr", "lr_end", "teacher_iterations", "steps_per_iteration",
-                 "keep", "eval_episodes"):
+    for name in TUNED:
         if getattr(args, name) is not None:
             given[name] = getattr(args, name)
     if args.sizes:
@@ -43,7 +43,15 @@ def _distill(args) -> int:
     return 0
 
 
+# the DistillConfig fields that are flags of their own (--name-with-dashes), each default from it
+TUNED = ("iterations", "teacher_iterations", "steps_per_iteration", "envs", "lr", "lr_end", "keep", "eval_episodes",
+         "minutes", "seed")  # fmt: skip
+
+
 def add_verb(verbs) -> None:
+    from policies.distill_config import SIZES, DistillConfig
+
+    d = DistillConfig()
     p = verbs.add_parser(
         "distill", help="train a MAPPO actor to act as a teacher policy does (DAgger)",
         description="Imitate a teacher policy (default rollout: the affordance heuristic improved by simulation) with"
@@ -52,18 +60,20 @@ def add_verb(verbs) -> None:
     )  # fmt: skip
     p.add_argument("--init", required=True, metavar="PATH", help="the checkpoint whose actor learns (entity network)")
     p.add_argument("--out", required=True, metavar="PATH", help="the checkpoint to write")
-    p.add_argument("--teacher", default="rollout", help="the policy imitated (default rollout)")
+    p.add_argument("--teacher", default=d.teacher, help=f"the policy imitated (default {d.teacher})")
     p.add_argument("--teacher-option", dest="teacher_option", action="append", metavar="NAME=VALUE", help="a teacher option (repeat)")
-    p.add_argument("--sizes", nargs="+", metavar="NxM", help="robots x targets of the mix (default 3x3 5x5 5x10 10x10 15x15 20x40)")
-    p.add_argument("--iterations", type=count, help="DAgger iterations, one size each in turn (default 60)")
-    p.add_argument("--teacher-iterations", dest="teacher_iterations", type=int, help="first iterations the teacher drives (default 6)")
-    p.add_argument("--steps-per-iteration", dest="steps_per_iteration", type=count, help="gradient steps an iteration (default 150)")
-    p.add_argument("--envs", type=count, help="environments of 5 robots an iteration (default 64)")
-    p.add_argument("--lr", type=positive, help="Adam's step size (default 3e-4)")
+    p.add_argument("--sizes", nargs="+", metavar="NxM", help=f"robots x targets of the mix (default {' '.join(f'{n}x{m}' for n, m in SIZES)})")
+    p.add_argument("--iterations", type=count, help=f"DAgger iterations, one size each in turn (default {d.iterations})")
+    p.add_argument("--teacher-iterations", dest="teacher_iterations", type=int,
+                   help=f"first iterations the teacher drives (default {d.teacher_iterations})")  # fmt: skip
+    p.add_argument("--steps-per-iteration", dest="steps_per_iteration", type=count,
+                   help=f"gradient steps an iteration (default {d.steps_per_iteration})")  # fmt: skip
+    p.add_argument("--envs", type=count, help=f"environments of 5 robots an iteration (default {d.envs})")
+    p.add_argument("--lr", type=positive, help=f"Adam's step size (default {d.lr:g})")
     p.add_argument("--lr-end", dest="lr_end", type=positive, help="decay the step size to this over the iterations (cosine; default none)")
-    p.add_argument("--keep", type=count, help="labelled states kept per size, the newest (default 60000)")
-    p.add_argument("--eval-episodes", dest="eval_episodes", type=count, help="validation scenarios per size (default 50)")
+    p.add_argument("--keep", type=count, help=f"labelled states kept per size, the newest (default {d.keep})")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=count, help=f"validation scenarios per size (default {d.eval_episodes})")
     p.add_argument("--minutes", type=positive, help="stop after this long, keeping the best actor so far")
-    p.add_argument("--seed", type=int, help="seed of the training scenarios (default 0)")
+    p.add_argument("--seed", type=int, help=f"seed of the training scenarios (default {d.seed})")
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress lines")
     p.set_defaults(func=_distill)
