@@ -162,10 +162,8 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
             loss.backward()
             optimizer.step()
         actor.eval()
-        say(
-            f"{it}: {size[0]}x{size[1]}, {new} states, teacher share {share:.2f}, played {t1 - t0:.1f} s, trained {time.perf_counter() - t1:.1f} s",
-            flush=True,
-        )
+        say(f"{it}: {size[0]}x{size[1]}, {new} states, teacher share {share:.2f},"
+            f" played {t1 - t0:.1f} s, trained {time.perf_counter() - t1:.1f} s", flush=True)
         if it % config.eval_every == 0 or it == config.iterations:
             row = {"iteration": it, "states": states, "loss": round(loss.item(), 4),
                    "elapsed_s": round(time.perf_counter() - started, 1), **validate(student, heuristic_steps, scenarios)}  # fmt: skip
