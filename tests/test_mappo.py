@@ -126,16 +126,19 @@ def test_one_network_for_any_team_size(tmp_path):
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-def test_the_encoders_fast_backward_gives_nn_linears_gradients(compiled):
-    """NarrowInputLinear forms its weight gradient the other way round (a faster BLAS
-    product); the gradients of weight, bias and input are nn.Linear's, eager and compiled."""
-    from policies.mappo_net import NarrowInputLinear
+@pytest.mark.parametrize("inputs,outputs", [(9, 64), (192, 64), (64, 5)])
+def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, outputs):
+    """The networks' Linear runs its products through oneDNN (where torch has it) and forms
+    a narrow layer's weight gradient the other way round; its output and the gradients of
+    weight, bias and input are nn.Linear's, eager and compiled."""
+    from policies.mappo_net import Linear
 
     torch.manual_seed(0)
-    fast, ref = NarrowInputLinear(9, 64), torch.nn.Linear(9, 64)
+    fast, ref = Linear(inputs, outputs), torch.nn.Linear(inputs, outputs)
     ref.load_state_dict(fast.state_dict())  # the same parameter names: checkpoints load in either
-    x = torch.randn(300, 5, 9, requires_grad=True)
-    w = torch.randn(300, 5, 64)
+    x = torch.randn(300, 5, inputs, requires_grad=True)
+    w = torch.randn(300, 5, outputs)
+    torch.testing.assert_close(fast(x), ref(x), rtol=1e-5, atol=1e-5)
     grads = []
     for layer in (fast, ref):
         x.grad = None

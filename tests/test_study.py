@@ -292,9 +292,9 @@ def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():
     config = TrainConfig(variant="affordance", envs=4, rollout=3, epochs=1, compile=False).validate()
     peer = _with_autograd_linear(lambda: Trainer(config))
     assert type(peer.actor.targets.encode[0]) is torch.nn.Linear and type(peer.critic.ego[0]) is torch.nn.Linear
-    assert mappo_net.NarrowInputLinear is not torch.nn.Linear  # restored
+    assert mappo_net.Linear is not torch.nn.Linear  # restored
     ours = Trainer(config)
-    assert isinstance(ours.actor.targets.encode[0], mappo_net.NarrowInputLinear)
+    assert isinstance(ours.actor.targets.encode[0], mappo_net.Linear)
     res = _interleaved({"ours": ours, "peer": peer}, 2)
     assert ours.updates == peer.updates == 3 and set(res) == {"ours", "peer"}
     for r in res.values():

@@ -24,59 +24,119 @@ from .observations import FlatObservation, Observation, PaperLayout
 HIDDEN = 64
 
 
-class _NarrowInputLinear(torch.autograd.Function):
-    """x @ w^T + b whose weight gradient is formed as (x^T g)^T: for a layer of few inputs
-    (an entity's 4 to 9 features) over tens of thousands of rows, the BLAS product g^T x
-    that autograd's linear asks for runs several times slower on CPU than the same product
-    the other way round (docs/mappo.md)."""
+# oneDNN's fp32 GEMM (in torch's CPU build) where torch has it: on CPUs where torch's default
+# BLAS takes a narrower vector path (AVX2 on an AVX-512 AMD CPU) it runs at about twice the rate,
+# in the same fp32 arithmetic (docs/mappo.md).
+_ONEDNN = torch.ops.mkldnn._linear_pointwise if torch.backends.mkldnn.is_available() else None
+
+
+_onednn_compiled = False  # whether compiled graphs may call it (allow_onednn_in_compiled_graphs)
+
+
+def allow_onednn_in_compiled_graphs() -> None:
+    """Let graphs compiled from now on call oneDNN's linear as the op it is (an extern
+    kernel, as a GEMM): the compiler lowers it only for frozen weights and refuses a
+    training graph's. Without this, a compiled gemm is torch's own."""
+    global _onednn_compiled
+    if _ONEDNN is None or _onednn_compiled:
+        return
+    try:
+        from torch._inductor import lowering, mkldnn_lowerings  # noqa: F401 (this import registers the lowerings replaced)
+
+        extern = lowering.fallback_handler(_ONEDNN.default, add_to_fallback_set=False)
+        relu = lowering.lowerings[torch.ops.aten.relu.default]
+        sums = {"add": lowering.lowerings[torch.ops.aten.add.Tensor], "sub": lowering.lowerings[torch.ops.aten.sub.Tensor]}
+
+        # The compiler's fusions of a linear with the ReLU or the sum after it are undone: the
+        # kernels beside it fuse them faster than oneDNN's post-ops do.
+        def linear(x, w, b, attr, scalars, algorithm):
+            if attr == "relu":
+                return relu(extern(x, w, b, "none", [], ""))
+            return extern(x, w, b, attr, scalars, algorithm)
+
+        def linear_and_sum(x, other, w, b, attr):
+            return sums[attr](extern(x, w, b, "none", [], ""), other)
+
+        lowering.lowerings[_ONEDNN.default], lowering.lowerings[_ONEDNN.binary] = linear, linear_and_sum
+        # its operands as traced (a transposed view stays one, as oneDNN takes it), not copied
+        lowering.add_layout_constraint(_ONEDNN.default, lowering.constrain_to_fx_strides)
+        _onednn_compiled = True
+    except (ImportError, AttributeError, KeyError):
+        pass
+
+
+def _dense(t: torch.Tensor) -> bool:
+    return t.is_contiguous() or t.t().is_contiguous()
+
+
+def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """a @ w^T (+ bias) for a [m, k], w [n, k], each dense or the transpose of a dense one
+    (oneDNN's fast kernels take no other strides: a column slice is copied first)."""
+    if (_ONEDNN is not None and a.dtype == torch.float32
+            and (_onednn_compiled or not torch.compiler.is_compiling())):  # fmt: skip
+        a, w = (t if _dense(t) else t.contiguous() for t in (a, w))
+        return _ONEDNN(a, w, bias, "none", [], "")
+    return nn.functional.linear(a, w, bias)
+
+
+class _Linear(torch.autograd.Function):
+    """x @ w^T + b (x [..., k]) with its three products through gemm. The weight gradient's
+    product over the rows is formed with its narrow side as the output's rows: for a layer of
+    few inputs (an entity's 4 to 9 features) over tens of thousands of rows, (x^T g)^T runs
+    several times faster than g^T x."""
 
     @staticmethod
     def forward(ctx, x, weight, bias):
         ctx.save_for_backward(x, weight)
-        return nn.functional.linear(x, weight, bias)
+        return gemm(x.reshape(-1, x.shape[-1]), weight, bias).reshape(*x.shape[:-1], weight.shape[0])
 
     @staticmethod
     def backward(ctx, grad):
         x, weight = ctx.saved_tensors
-        g = grad.reshape(-1, grad.shape[-1])
-        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
-        grad_w = (x.reshape(-1, x.shape[-1]).t() @ g).t()
-        return grad_x, grad_w, g.sum(0)
+        g, rows = grad.reshape(-1, grad.shape[-1]), x.reshape(-1, x.shape[-1])
+        grad_x = gemm(g, weight.t()).reshape(x.shape) if ctx.needs_input_grad[0] else None
+        grad_w = gemm(rows.t(), g.t()).t() if rows.shape[-1] < g.shape[-1] else gemm(g.t(), rows.t())
+        return grad_x, grad_w, g.sum(0) if ctx.needs_input_grad[2] else None
 
 
-class NarrowInputLinear(nn.Linear):
-    """nn.Linear (the same parameters, so the same checkpoints) with the fast backward above."""
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    return _Linear.apply(x, weight, bias)
+
+
+class Linear(nn.Linear):
+    """nn.Linear (the same parameters, so the same checkpoints) through gemm, with the
+    backward above."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _NarrowInputLinear.apply(x, self.weight, self.bias)
+        return _Linear.apply(x, self.weight, self.bias)
 
 
 class _FirstLayer(torch.autograd.Function):
     """[x, p] @ w^T + b for an input x that needs no gradient (the observation) beside a
     narrow p that does: the input gradient is formed for p's columns only, and the weight
-    gradient as (x^T g)^T, as _NarrowInputLinear's."""
+    gradient as _Linear's."""
 
     @staticmethod
     def forward(ctx, x, p, weight, bias):
         inputs = torch.cat([x, p], dim=-1)
         ctx.save_for_backward(inputs, weight)
         ctx.p_columns = p.shape[-1]
-        return nn.functional.linear(inputs, weight, bias)
+        return gemm(inputs, weight, bias)
 
     @staticmethod
     def backward(ctx, grad):
         inputs, weight = ctx.saved_tensors
-        grad_x = grad @ weight[:, : -ctx.p_columns] if ctx.needs_input_grad[0] else None
-        grad_p = grad @ weight[:, -ctx.p_columns :] if ctx.needs_input_grad[1] else None
-        return grad_x, grad_p, (inputs.t() @ grad).t(), grad.sum(0)
+        grad_x = gemm(grad, weight[:, : -ctx.p_columns].t()) if ctx.needs_input_grad[0] else None
+        grad_p = gemm(grad, weight[:, -ctx.p_columns :].t()) if ctx.needs_input_grad[1] else None
+        return grad_x, grad_p, gemm(inputs.t(), grad.t()).t(), grad.sum(0)
 
 
 class EntityAttention(nn.Module):
     def __init__(self, entity_features: int, hidden: int):
         super().__init__()
-        self.encode = nn.Sequential(NarrowInputLinear(entity_features, hidden), nn.ReLU())
-        self.query = nn.Linear(hidden, hidden)
-        self.key = nn.Linear(hidden, hidden)
+        self.encode = nn.Sequential(Linear(entity_features, hidden), nn.ReLU())
+        self.query = Linear(hidden, hidden)
+        self.key = Linear(hidden, hidden)
         self.scale = 1.0 / math.sqrt(hidden)
 
     def forward(self, ego: torch.Tensor, entities: torch.Tensor) -> torch.Tensor:
@@ -88,7 +148,7 @@ class EntityAttention(nn.Module):
         # projections into one 64x64 product per row (the same bilinear attention; the
         # product of the weights is formed once per call, and autograd sees through it).
         wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
-        u = ego @ (wq.t() @ wk) + bq @ wk  # [R, H]
+        u = linear(ego, wk.t() @ wq, bq @ wk)  # [R, H]
         bias = ego @ (wq.t() @ bk) + bq @ bk  # [R]
         # Broadcast products, not einsum or bmm: their backward is slower on CPU.
         scores = ((values * u.unsqueeze(1)).sum(-1) + bias.unsqueeze(-1)) * self.scale
@@ -101,11 +161,11 @@ class EntityNet(nn.Module):
 
     def __init__(self, ego_features: int, target_features: int, mate_features: int, out: int, hidden: int = HIDDEN):
         super().__init__()
-        self.ego = nn.Sequential(NarrowInputLinear(ego_features, hidden), nn.ReLU())
+        self.ego = nn.Sequential(Linear(ego_features, hidden), nn.ReLU())
         self.targets = EntityAttention(target_features, hidden)
         self.mates = EntityAttention(mate_features, hidden)
         self.mlp = nn.Sequential(
-            nn.Linear(3 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
+            Linear(3 * hidden, hidden), nn.ReLU(), Linear(hidden, hidden), nn.ReLU(), Linear(hidden, out)
         )
 
     def forward(self, obs: Observation) -> torch.Tensor:
@@ -120,12 +180,12 @@ class PaperNet(nn.Module):
     def __init__(self, layout: PaperLayout, inputs: int, out: int, hidden: int = HIDDEN):
         super().__init__()
         self.layout = layout
-        self.query = nn.Linear(layout.ego.stop - layout.ego.start, hidden)
-        self.key = nn.Linear(3, hidden)
-        self.value = nn.Linear(3, hidden)
+        self.query = Linear(layout.ego.stop - layout.ego.start, hidden)
+        self.key = Linear(3, hidden)
+        self.value = Linear(3, hidden)
         self.scale = 1.0 / math.sqrt(hidden)
         self.mlp = nn.Sequential(
-            nn.Linear(inputs + hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
+            Linear(inputs + hidden, hidden), nn.ReLU(), Linear(hidden, hidden), nn.ReLU(), Linear(hidden, out)
         )
 
     def forward(self, obs: FlatObservation) -> torch.Tensor:
@@ -133,7 +193,7 @@ class PaperNet(nn.Module):
         first = self.mlp[0]
         wx, wc = first.weight[:, : x.shape[-1]], first.weight[:, x.shape[-1] :]
         if not lay.mates:  # no teammates: the context is zero
-            return self.mlp[1:](_NarrowInputLinear.apply(x, wx, first.bias))
+            return self.mlp[1:](linear(x, wx, first.bias))
         mates = torch.cat([x[:, lay.mate_positions].reshape(-1, lay.mates, 2),
                            x[:, lay.mate_capabilities].unsqueeze(-1)], dim=-1)  # [R, N-1, 3]  # fmt: skip
         # The context value(pooled) feeds the first layer straight: two linear maps in a row
@@ -154,7 +214,7 @@ class PaperNet(nn.Module):
         fraction of the work): q . (W_k m + b_k) = m . (W_k^T q) + b_k . q, and the weights
         sum to 1, so sum_k w_k value(m_k) = value(sum_k w_k m_k). Returns sum_k w_k m_k."""
         wq, bq, wk, bk = self.query.weight, self.query.bias, self.key.weight, self.key.bias
-        u = ego @ (wk.t() @ wq).t() + wk.t() @ bq  # [R, 3]
+        u = linear(ego, wk.t() @ wq, wk.t() @ bq)  # [R, 3]
         c = ego @ (wq.t() @ bk) + bq @ bk  # [R]
         scores = ((mates * u.unsqueeze(1)).sum(-1) + c.unsqueeze(-1)) * self.scale  # [R, K]
         return (scores.softmax(-1).unsqueeze(-1) * mates).sum(1)

@@ -36,7 +36,7 @@ from sim_node.world_kinds import KINDS
 
 from . import mappo_checkpoint as ckpt
 from .mappo_config import TrainConfig
-from .mappo_net import init_output
+from .mappo_net import allow_onednn_in_compiled_graphs, init_output
 from .mappo_policy import MappoPolicy
 from .observations import FlatObservation, Observation, critic_state, observe_as, paper_state
 
@@ -215,6 +215,7 @@ class Trainer:
             # forward and backward, so each process compiled anew. Its key hashes the
             # Function's traced backward, so editing it misses the cache (checked).
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
+            allow_onednn_in_compiled_graphs()
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
 

@@ -115,12 +115,12 @@ def _with_autograd_linear(make):
 
     from policies import mappo_net
 
-    fast = mappo_net.NarrowInputLinear
-    mappo_net.NarrowInputLinear = torch.nn.Linear
+    fast = mappo_net.Linear
+    mappo_net.Linear = torch.nn.Linear
     try:
         return make()
     finally:
-        mappo_net.NarrowInputLinear = fast
+        mappo_net.Linear = fast
 
 
 def _one_run(args_tuple) -> dict:
