@@ -207,9 +207,10 @@ def test_an_update_takes_adams_steps_on_the_whole_minibatchs_loss(net):
     b, every = batch, slice(None)
     for _ in range(config.epochs):
         plain.optimizer.zero_grad()
-        policy, value, entropy = plain._losses_of(b.obs.index(every), b.state.index(every), b.actions, b.logp, adv,
-                                                  b.values, b.returns)  # fmt: skip
-        (policy - config.entropy * entropy + config.value_coef * value).backward()
+        loss, (policy, value, entropy) = plain._losses_of(b.obs.index(every), b.state.index(every), b.actions, b.logp,
+                                                          adv, b.values, b.returns, b.actions.numel())  # fmt: skip
+        torch.testing.assert_close(loss, policy - config.entropy * entropy + config.value_coef * value)
+        loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
         plain.optimizer.step()
     for got, want in zip(list(trainer.actor.parameters()) + list(trainer.critic.parameters()), params):
@@ -248,9 +249,30 @@ def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
     for a, b in zip([*vars(obs).values(), *vars(state).values()], [*vars(c_obs).values(), *vars(c_state).values()]):
         torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
     with torch.no_grad():
-        torch.testing.assert_close(compiled._rollout_net(compiled.actor)(obs), eager.actor(obs), rtol=1e-5, atol=1e-5)
+        dist = torch.distributions.Categorical(logits=eager.actor(obs))
+        for got in (eager._policy(obs), compiled._policy(obs)):
+            torch.testing.assert_close(got[0], dist.logits, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(got[1], dist.probs, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(compiled._rollout_net(compiled.critic)(state), eager.critic(state), rtol=1e-5, atol=1e-5)
-    assert compiled._rollout_net(compiled.actor) is not compiled.actor  # (the compiled module, not the eager one)
+    assert compiled._rollout_net(compiled.critic) is not compiled.critic  # (the compiled module, not the eager one)
+
+
+def test_the_rollout_samples_as_categorical_and_values_every_state():
+    """The rollout samples actions as Categorical(logits=actor(obs)).sample() does (the same
+    draws from the same generator state) and takes the critic's values of all its states at
+    once after the steps (in halves on two threads): each is the critic's value of its state."""
+    trainer = Trainer(TrainConfig(envs=64, rollout=4, seed=3, threads=2, eval_episodes=1), compile=False)
+    obs, _ = trainer._observe(trainer.worlds.world)
+    with torch.no_grad():
+        torch.manual_seed(5)
+        want = torch.distributions.Categorical(logits=trainer.actor(obs)).sample()
+        torch.manual_seed(5)
+        got = torch.multinomial(trainer._policy(obs)[1], 1, True).squeeze(-1)
+    assert torch.equal(got, want)
+    batch = trainer.collect()
+    with torch.no_grad():
+        values = trainer.critic(batch.state).squeeze(-1)
+    torch.testing.assert_close(batch.values, values, rtol=1e-5, atol=1e-5)
 
 
 def test_value_norm_tracks_mean_and_std():
@@ -298,8 +320,10 @@ class _Constant(torch.nn.Module):
         super().__init__()
         self.values = list(values)
 
-    def forward(self, obs):
-        return torch.full((obs.ego.shape[0], 1), self.values.pop(0))
+    def forward(self, obs):  # the next values, one a row (the rollout asks about all its states at once)
+        rows = obs.ego.shape[0]
+        out, self.values = torch.tensor(self.values[:rows]).unsqueeze(-1), self.values[rows:]
+        return out
 
 
 class _Identity:

@@ -272,6 +272,7 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
         assert r["env_steps_per_s"] == pytest.approx(r["env_steps_per_iteration"] / (r["rollout_s"] + r["update_s"]))
     b = res["bound"]
     assert b["env_steps_per_s_at_matmul_peak"] == pytest.approx(b["matmul_gflops"] * 1e9 / b["update_flops_per_env_step"])
+    assert b["matmul_gflops"] == max(b["matmul_gflops_by_library"].values())  # the best of the GEMMs at hand
     # FLOPs of one sample's actor and critic passes: far more than the MLPs' alone.
     assert 1e5 < res["profile"]["flops_per_sample_pass"] < 1e7
     assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout

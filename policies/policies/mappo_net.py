@@ -79,11 +79,19 @@ def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> 
     return nn.functional.linear(a, w, bias)
 
 
+def _weight_gradient(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """g^T x for x [R, k], g [R, n]: the product over the rows with its narrow side as the
+    output's rows (for a layer of few inputs, an entity's 4 to 9 features, (x^T g)^T runs
+    several times faster than g^T x), that side's rows transposed first (oneDNN copies a
+    transposed first operand, slowly; compiled, the transpose is a fused kernel)."""
+    if x.shape[-1] < g.shape[-1]:
+        return gemm(x.t().contiguous(), g.t()).t()
+    return gemm(g.t().contiguous(), x.t())
+
+
 class _Linear(torch.autograd.Function):
-    """x @ w^T + b (x [..., k]) with its three products through gemm. The weight gradient's
-    product over the rows is formed with its narrow side as the output's rows: for a layer of
-    few inputs (an entity's 4 to 9 features) over tens of thousands of rows, (x^T g)^T runs
-    several times faster than g^T x."""
+    """x @ w^T + b (x [..., k]) with its three products through gemm (the weight gradient
+    as _weight_gradient's)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias):
@@ -95,7 +103,7 @@ class _Linear(torch.autograd.Function):
         x, weight = ctx.saved_tensors
         g, rows = grad.reshape(-1, grad.shape[-1]), x.reshape(-1, x.shape[-1])
         grad_x = gemm(g, weight.t()).reshape(x.shape) if ctx.needs_input_grad[0] else None
-        grad_w = gemm(rows.t(), g.t()).t() if rows.shape[-1] < g.shape[-1] else gemm(g.t(), rows.t())
+        grad_w = _weight_gradient(rows, g)
         return grad_x, grad_w, g.sum(0) if ctx.needs_input_grad[2] else None
 
 
@@ -128,7 +136,7 @@ class _FirstLayer(torch.autograd.Function):
         inputs, weight = ctx.saved_tensors
         grad_x = gemm(grad, weight[:, : -ctx.p_columns].t()) if ctx.needs_input_grad[0] else None
         grad_p = gemm(grad, weight[:, -ctx.p_columns :].t()) if ctx.needs_input_grad[1] else None
-        return grad_x, grad_p, gemm(inputs.t(), grad.t()).t(), grad.sum(0)
+        return grad_x, grad_p, _weight_gradient(inputs, grad), grad.sum(0)
 
 
 class EntityAttention(nn.Module):

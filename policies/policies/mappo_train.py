@@ -146,6 +146,11 @@ def compiles(config: TrainConfig) -> bool:
     return True
 
 
+def _values(critic: nn.Module, state) -> torch.Tensor:
+    with torch.no_grad():  # (grad mode is per thread)
+        return critic(state).squeeze(-1)
+
+
 def _pool(workers: int) -> ThreadPoolExecutor:
     """Threads of one torch thread each for the update's pieces (one pool per size, shared;
     a forked child makes its own: it has none of its parent's threads)."""
@@ -206,9 +211,11 @@ class Trainer:
         # apart). The evaluation, whose batch shapes vary, stays eager.
         self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
+        self._seen_value_rows: set[int] = set()  # and the rollouts' states the critic valued in halves
         self._piece_losses = self._losses_of
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self._observe_view = self._observe_of
+        self._policy = self._policy_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
@@ -218,6 +225,7 @@ class Trainer:
             allow_onednn_in_compiled_graphs()
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
+            self._policy = torch.compile(self._policy_of, dynamic=False, options=_COMPILE_OPTIONS)
 
     def _eval_scenarios(self, size: tuple[int, int]) -> list:
         c = self.config
@@ -259,22 +267,30 @@ class Trainer:
         values = torch.zeros(t_len + 1, e * n)
         rewards = torch.zeros(t_len, e * n)
         dones = torch.zeros(t_len, e * n)
-        actor, critic = self._rollout_net(self.actor), self._rollout_net(self.critic)
+        critic = self._rollout_net(self.critic)
         for t in range(t_len):
             world = self.worlds.world
             obs, state = self._observe(world)
-            dist = torch.distributions.Categorical(logits=actor(obs))
-            a = dist.sample()
+            log_probs, probs = self._policy(obs)
+            a = torch.multinomial(probs, 1, True).squeeze(-1)  # (Categorical's sample)
             obs_list.append(obs)
             state_list.append(state)
-            actions[t], logp[t] = a, dist.log_prob(a)
-            values[t] = critic(state).squeeze(-1)
+            actions[t], logp[t] = a, log_probs.gather(-1, a.unsqueeze(-1)).squeeze(-1)
             step = world.step(a.view(e, n))
             rewards[t] = step.rewards.reshape(-1)
             dones[t] = step.done.repeat_interleave(n).float()
             self.worlds.refill(step.done)
         _, state = self._observe(self.worlds.world)
-        values[t_len] = critic(state).squeeze(-1)
+        # The critic's values (for GAE only: acting does not wait for them) of all the states
+        # at once, in halves on the update's threads: fewer, larger calls.
+        states, rows = type(state).cat([*state_list, state]), values.numel()
+        halves = [slice(0, rows // 2), slice(rows // 2, rows)]
+        if self.workers > 1 and rows >= 2 * THREAD_PIECE_ROWS and rows in self._seen_value_rows:
+            parts = list(_pool(self.workers).map(lambda h: _values(critic, states.index(h)), halves))
+        else:  # (a new shape compiles: on this thread, once)
+            parts = [_values(critic, states.index(h)) for h in halves]
+            self._seen_value_rows.add(rows)
+        values.copy_(torch.cat(parts).view_as(values))
         self.env_steps += t_len * e
 
         # GAE in return space: denormalise the critic's predictions first.
@@ -290,13 +306,19 @@ class Trainer:
         self.value_norm.update(returns)
         return Rollout(
             obs=type(obs_list[0]).cat(obs_list),
-            state=type(state_list[0]).cat(state_list),
+            state=states.index(slice(0, t_len * e * n)),
             actions=actions.reshape(-1),
             logp=logp.reshape(-1),
             values=values[:-1].reshape(-1),
             returns=self.value_norm.normalize(returns).reshape(-1),
             advantages=adv.reshape(-1),
         )
+
+    def _policy_of(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor's log-probabilities and probabilities, as Categorical(logits=...) forms them."""
+        logits = self.actor(obs)
+        log_probs = logits - logits.logsumexp(-1, keepdim=True)
+        return log_probs, log_probs.softmax(-1)
 
     def _rollout_net(self, net: nn.Module) -> nn.Module:
         """`net`, compiled where the update is (one graph per team size): the rollout's
@@ -323,10 +345,8 @@ class Trainer:
         def piece_gradient(rows, piece):
             # each piece's share of the minibatch's mean losses, and its gradient
             part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
-            share = len(piece) / len(rows)
-            policy, value, entropy = (x * share for x in self._losses(batch, adv, part))
-            grads = torch.autograd.grad(policy - c.entropy * entropy + c.value_coef * value, params, allow_unused=True)
-            return grads, (policy.item(), value.item(), entropy.item())
+            loss, losses = self._losses(batch, adv, part, len(rows))
+            return torch.autograd.grad(loss, params, allow_unused=True), losses.tolist()
 
         for _ in range(c.epochs):
             # one minibatch is the whole batch: its losses are means, so the order of its rows
@@ -357,14 +377,15 @@ class Trainer:
         self.updates += 1
         return {k: v / count for k, v in stats.items()}
 
-    def _losses(self, batch: Rollout, adv: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(policy loss, value loss, entropy) of `rows` (Eq. 5 and 6): means over them."""
+    def _losses(self, batch: Rollout, adv: torch.Tensor, rows, minibatch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss of `rows` as their share of a minibatch of `minibatch` rows, and that share
+        of the minibatch's (policy loss, value loss, entropy) (Eq. 5 and 6: means)."""
         # indexed here, so the compiled losses see tensors of one shape, not each piece's bounds
         b = batch
         return self._piece_losses(b.obs.index(rows), b.state.index(rows), b.actions[rows], b.logp[rows], adv[rows],
-                                  b.values[rows], b.returns[rows])  # fmt: skip
+                                  b.values[rows], b.returns[rows], minibatch)  # fmt: skip
 
-    def _losses_of(self, obs, state, actions, logp, a, old, ret) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _losses_of(self, obs, state, actions, logp, a, old, ret, minibatch: int) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.config
         dist = torch.distributions.Categorical(logits=self.actor(obs))
         ratio = (dist.log_prob(actions) - logp).exp()
@@ -372,7 +393,8 @@ class Trainer:
         value = self.critic(state).squeeze(-1)
         clipped = old + (value - old).clamp(-c.clip, c.clip)
         value_loss = torch.max((value - ret) ** 2, (clipped - ret) ** 2).mean()
-        return policy_loss, value_loss, dist.entropy().mean()
+        losses = torch.stack([policy_loss, value_loss, dist.entropy().mean()]) * (actions.shape[0] / minibatch)
+        return losses[0] - c.entropy * losses[2] + c.value_coef * losses[1], losses.detach()
 
     # ------------------------------------------------------------------ evaluation, saving
 

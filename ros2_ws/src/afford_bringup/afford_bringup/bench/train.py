@@ -39,6 +39,7 @@ Measured in one run, so the ratios mean something on a noisy machine:
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import time
@@ -272,6 +273,7 @@ def _profile(args) -> dict:
     inner = sum(v for k, v in parts.items() if k.startswith("actor ") and "forward" not in k)
     parts["actor rest (ego encoder, concatenation, heads)"] = parts["actor forward+backward"] - inner
     rows = batch.actions.numel()
+    _count_onednn_flops()
     with FlopCounterMode(display=False) as counter:
         fwd_bwd(a, batch.obs)
         fwd_bwd(c, batch.state)
@@ -319,7 +321,8 @@ def _profiled_iteration(trainer) -> dict:
     seconds["update_s"] = time.perf_counter() - start
     with _no_stderr():
         prof.stop()
-    matmul = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in ("aten::mm", "aten::addmm", "aten::bmm"))
+    products = ("aten::mm", "aten::addmm", "aten::bmm", "mkldnn::_linear_pointwise")
+    matmul = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in products)
     return {**seconds, "update_matmul_s": matmul / 1e6}
 
 
@@ -350,23 +353,46 @@ def _timed_in_turn(fns: dict, repeat: int = 7) -> dict:
     return {k: sorted(v)[repeat // 2] for k, v in times.items()}
 
 
-def _matmul_gflops(rows: int) -> float:
+def _matmul_gflops(rows: int) -> dict:
     """The matrix-multiply rate of [rows, 192] @ [192, 64] on as many torch threads as the
-    bench's runs use cores (two): the best of five rounds, since a bound is a peak (a round
-    that another process shares a core with runs at a fraction of it)."""
+    bench's runs use cores (two), through torch's default BLAS and through oneDNN (the
+    networks' gemm; absent where torch has no oneDNN): the best of five rounds each, since a
+    bound is a peak (a round that another process shares a core with runs at a fraction of it)."""
     import torch
+
+    from policies import mappo_net
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     x, w = torch.randn(rows, 192), torch.randn(192, 64)
-    for _ in range(3):
-        x @ w
-    best, repeat = 0.0, 30
-    for _ in range(5):
-        start = time.perf_counter()
-        for _ in range(repeat):
-            x @ w
-        best = max(best, 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9)
-    return best
+    products = {"default_blas": lambda: x @ w}
+    if mappo_net._ONEDNN is not None:
+        products["onednn"] = lambda: mappo_net.gemm(x, w.t())
+    rates = {}
+    for name, product in products.items():
+        for _ in range(3):
+            product()
+        best, repeat = 0.0, 30
+        for _ in range(5):
+            start = time.perf_counter()
+            for _ in range(repeat):
+                product()
+            best = max(best, 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9)
+        rates[name] = best
+    return rates
+
+
+def _count_onednn_flops() -> None:
+    """FlopCounterMode counts oneDNN's linear (the networks' gemm) as the GEMM it is."""
+    import torch
+    from torch.utils import flop_counter
+
+    op = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
+    if op is None or op.default in flop_counter.flop_registry:
+        return
+
+    @flop_counter.register_flop_formula(op)
+    def _flops(a_shape, w_shape, *args, **kwargs) -> int:
+        return 2 * math.prod(a_shape[:-1]) * a_shape[-1] * w_shape[0]
 
 
 def run(args) -> dict:
@@ -456,16 +482,19 @@ def run(args) -> dict:
     for net, r in out["profile"]["iterations"].items():
         print(f"one {'eager' if args.quick else 'compiled'} one-thread iteration of the {net} network: rollout {r['rollout_s'] * 1000:.0f} ms, update"
               f" {r['update_s'] * 1000:.0f} ms, of which matrix products {r['update_matmul_s'] * 1000:.0f} ms"
-              " (torch.profiler, self time of mm/addmm/bmm)")  # fmt: skip
-    gflops = _matmul_gflops(out["profile"]["rows_per_minibatch"])
+              " (torch.profiler, self time of mm/addmm/bmm and oneDNN's linear)")  # fmt: skip
+    rates = _matmul_gflops(out["profile"]["rows_per_minibatch"])
+    gflops = max(rates.values())
     per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
     out["bound"] = {
         "matmul_gflops": gflops,
+        "matmul_gflops_by_library": rates,
         "update_flops_per_env_step": per_env_step,
         "env_steps_per_s_at_matmul_peak": gflops * 1e9 / per_env_step,
     }
+    said = ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in rates.items())
     print(f"bound: {per_env_step / 1e6:.1f} MFLOP of update per env step ({config.epochs} epochs x {config.robots} robots);"
-          f" at this machine's {gflops:.0f} GFLOP/s matrix-multiply rate no implementation of this network passes"
+          f" at this machine's best matrix-multiply rate ({said} GFLOP/s) no implementation of this network passes"
           f" {out['bound']['env_steps_per_s_at_matmul_peak']:.0f} env steps/s")  # fmt: skip
     fastest = max((out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out)
     out["bound"]["entity_share"] = fastest[0] / out["bound"]["env_steps_per_s_at_matmul_peak"]
