@@ -254,6 +254,10 @@ def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
             torch.testing.assert_close(got[0], dist.logits, rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(got[1], dist.probs, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(compiled._rollout_net(compiled.critic)(state), eager.critic(state), rtol=1e-5, atol=1e-5)
+        # a rollout step's observation, state and policy in one graph: the same as the three apart
+        for a, b in zip(compiled._act_view(world.view(), world.t), (obs, state, dist.logits, dist.probs)):
+            for x, y in [(a, b)] if isinstance(a, torch.Tensor) else zip(vars(a).values(), vars(b).values()):
+                torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
     assert compiled._rollout_net(compiled.critic) is not compiled.critic  # (the compiled module, not the eager one)
 
 

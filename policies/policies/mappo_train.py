@@ -216,6 +216,7 @@ class Trainer:
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self._observe_view = self._observe_of
         self._policy = self._policy_of
+        self._act_view = self._act_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
@@ -226,6 +227,7 @@ class Trainer:
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._policy = torch.compile(self._policy_of, dynamic=False, options=_COMPILE_OPTIONS)
+            self._act_view = torch.compile(self._act_of, dynamic=False, options=_COMPILE_OPTIONS)
 
     def _eval_scenarios(self, size: tuple[int, int]) -> list:
         c = self.config
@@ -270,8 +272,7 @@ class Trainer:
         critic = self._rollout_net(self.critic)
         for t in range(t_len):
             world = self.worlds.world
-            obs, state = self._observe(world)
-            log_probs, probs = self._policy(obs)
+            obs, state, log_probs, probs = self._act_view(world.view(), world.t)
             a = torch.multinomial(probs, 1, True).squeeze(-1)  # (Categorical's sample)
             obs_list.append(obs)
             state_list.append(state)
@@ -313,6 +314,11 @@ class Trainer:
             returns=self.value_norm.normalize(returns).reshape(-1),
             advantages=adv.reshape(-1),
         )
+
+    def _act_of(self, view, t: torch.Tensor):
+        """A rollout step's observation, state and policy, in one graph where compiled."""
+        obs, state = self._observe_of(view, t)
+        return obs, state, *self._policy_of(obs)
 
     def _policy_of(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
         """The actor's log-probabilities and probabilities, as Categorical(logits=...) forms them."""
