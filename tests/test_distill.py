@@ -105,3 +105,17 @@ def test_observations_of_a_live_subset_are_the_rows_of_the_whole(size):
     whole, part = observe(view, "affordance"), observe(view.rows(rows), "affordance")
     for a, b in ((whole.ego[rows], part.ego), (whole.targets[rows], part.targets), (whole.mates[rows], part.mates)):
         assert torch.equal(a, b)
+
+
+def test_balance_weighs_each_size_of_the_mix_alike_whatever_its_states():
+    """By default a minibatch comes from a size in proportion to its kept states; with
+    `balance`, in proportion to how often the mix names it, and not before every size of
+    the mix has states."""
+    from policies.distill import draw_weights
+
+    kept = {(3, 3): (None, torch.zeros(100)), (20, 40): (None, torch.zeros(900))}
+    plain = DistillConfig(sizes=((3, 3), (20, 40)))
+    assert draw_weights(plain, kept).tolist() == [100.0, 900.0]
+    balanced = DistillConfig(sizes=((3, 3), (20, 40), (3, 3)), balance=True)
+    assert draw_weights(balanced, kept).tolist() == [2.0, 1.0]
+    assert draw_weights(balanced, {(20, 40): kept[(20, 40)]}) is None

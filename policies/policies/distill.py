@@ -84,6 +84,18 @@ def validate(student, heuristic_steps: dict, scenarios: dict) -> dict:
     return row
 
 
+def draw_weights(config: DistillConfig, kept: dict) -> torch.Tensor | None:
+    """The chance that a gradient step's minibatch comes from each kept size: its share of
+    the kept states, or with `balance` its share of the entries of `config.sizes` (so a
+    3-robot size weighs as much as a 20-robot one), and then only once every size has
+    states (None before: a first iteration on one size alone pulls the others' actions)."""
+    if not config.balance:
+        return torch.tensor([float(len(y)) for _, y in kept.values()])
+    if set(kept) != set(config.sizes):
+        return None
+    return torch.tensor([float(config.sizes.count(size)) for size in kept])
+
+
 def score(row: dict, min_target_rate: float) -> float:
     """The worst size's steps over the heuristic's (inf where a size misses the target rate):
     the goal is to beat the heuristic at every size."""
@@ -128,7 +140,7 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
     kept: dict[tuple[int, int], tuple[Observation, torch.Tensor]] = {}
     history = [{"iteration": 0, "states": 0, **validate(student, heuristic_steps, scenarios)}]
     best = (score(history[0], config.min_target_rate), 0, {k: v.clone() for k, v in actor.state_dict().items()})
-    started, states = time.perf_counter(), 0
+    started, states, loss = time.perf_counter(), 0, torch.tensor(float("nan"))
     say = print if progress else (lambda *a, **k: None)
     say(f"start: {history[0]}", flush=True)
     for it in range(1, config.iterations + 1):
@@ -152,9 +164,9 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
             obs, labels = Observation.cat([old_obs, obs]), torch.cat([old_labels, labels])
         kept[size] = (obs.index(slice(-config.keep, None)), labels[-config.keep :])
         actor.train()
-        weights = torch.tensor([float(len(y)) for _, y in kept.values()])
+        weights = draw_weights(config, kept)
         pools = list(kept.values())
-        for _ in range(config.steps_per_iteration):
+        for _ in range(config.steps_per_iteration if weights is not None else 0):
             o, y = pools[int(torch.multinomial(weights, 1, generator=gen))]
             rows = torch.randint(len(y), (min(config.batch, len(y)),), generator=gen)
             loss = torch.nn.functional.cross_entropy(actor(o.index(rows)), y[rows])

@@ -28,6 +28,8 @@ def _distill(args) -> int:
             raise ConfigError(f"--teacher-option: expected NAME=VALUE with NAME one of {', '.join(known) or '(none)'}, got {text!r}")
         options[key] = known[key].parse(value, f"--teacher-option {key}")
     given = {"teacher": args.teacher, "teacher_options": options}
+    if args.balance:
+        given["balance"] = True
     for name in TUNED:
         if getattr(args, name) is not None:
             given[name] = getattr(args, name)
@@ -45,7 +47,7 @@ def _distill(args) -> int:
 
 # the DistillConfig fields that are flags of their own (--name-with-dashes), each default from it
 TUNED = ("iterations", "teacher_iterations", "steps_per_iteration", "envs", "lr", "lr_end", "keep", "eval_episodes",
-         "minutes", "seed")  # fmt: skip
+         "eval_every", "minutes", "seed")  # fmt: skip
 
 
 def add_verb(verbs) -> None:
@@ -73,6 +75,10 @@ def add_verb(verbs) -> None:
     p.add_argument("--lr-end", dest="lr_end", type=positive, help="decay the step size to this over the iterations (cosine; default none)")
     p.add_argument("--keep", type=count, help=f"labelled states kept per size, the newest (default {d.keep})")
     p.add_argument("--eval-episodes", dest="eval_episodes", type=count, help=f"validation scenarios per size (default {d.eval_episodes})")
+    p.add_argument("--eval-every", dest="eval_every", type=count, help=f"iterations between validations (default {d.eval_every})")
+    p.add_argument("--balance", action="store_true", default=None,
+                   help="each size of --sizes weighs the same in training whatever its robot count (a size named twice, twice);"
+                   " training starts once every size has labelled states")  # fmt: skip
     p.add_argument("--minutes", type=positive, help="stop after this long, keeping the best actor so far")
     p.add_argument("--seed", type=int, help=f"seed of the training scenarios (default {d.seed})")
     p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress lines")
