@@ -119,3 +119,31 @@ def test_balance_weighs_each_size_of_the_mix_alike_whatever_its_states():
     balanced = DistillConfig(sizes=((3, 3), (20, 40), (3, 3)), balance=True)
     assert draw_weights(balanced, kept).tolist() == [2.0, 1.0]
     assert draw_weights(balanced, {(20, 40): kept[(20, 40)]}) is None
+
+
+def test_a_widened_actor_plays_as_before_and_loads_as_a_policy(tmp_path):
+    """--hidden 96 gives a checkpoint of 96-unit actor and critic whose actor's logits are
+    the original's (on teams of several sizes), that `mappo` loads, and that resumes training."""
+    from policies import mappo_checkpoint as ckpt
+    from policies.mappo_config import TrainConfig
+    from policies.mappo_train import Trainer
+
+    config = DistillConfig(teacher="greedy", sizes=((3, 3),), envs=8, iterations=1, teacher_iterations=1,
+                           steps_per_iteration=0, eval_episodes=2, hidden=96)  # fmt: skip
+    out = tmp_path / "wide.pt"
+    distill(SHIPPED, out, config, progress=False)
+    saved, init = ckpt.load(out), ckpt.load(SHIPPED)
+    assert saved["config"]["hidden"] == 96 and saved["actor"]["mlp.2.weight"].shape == (96, 96)
+    narrow, wide = (ckpt.make_actor(TrainConfig.from_dict(d["config"])) for d in (init, saved))
+    narrow.load_state_dict(init["actor"])
+    wide.load_state_dict(saved["actor"])
+    narrow_config = TrainConfig.from_dict(init["config"])
+    for size in ((1, 2), (3, 3), (5, 5), (10, 12)):
+        world = make_world([generate_continuous(*size, seed=77 + k) for k in range(3)])
+        obs = observe(world.view(), narrow_config.layout, narrow_config.rho, narrow_config.delta).flat()
+        assert torch.allclose(narrow(obs), wide(obs), atol=1e-4)
+        assert not torch.allclose(narrow(obs), torch.zeros(()), atol=1e-3)
+    world = make_world([generate_continuous(5, 5, seed=5)])
+    assert torch.equal(make_policy("mappo", {"checkpoint": str(out)}).act(world.view()),
+                       make_policy("mappo", {"checkpoint": SHIPPED}).act(world.view()))  # fmt: skip
+    Trainer(TrainConfig.from_dict(saved["config"]), resume=saved, compile=False)  # the critic and Adam's moments fit

@@ -45,6 +45,21 @@ def step_size(config: DistillConfig, it: int) -> float:
     return config.lr_end + 0.5 * (config.lr - config.lr_end) * (1 + math.cos(math.pi * frac))
 
 
+def widened(data: dict, train_config: TrainConfig, actor, hidden: int, seed: int):
+    """`data` and its actor with `hidden` units, the same function (policies.widen): the
+    critic and Adam's moments widened alike, so the checkpoint still resumes training."""
+    from .widen import widen, widen_adam
+
+    critic = ckpt.make_critic(train_config)
+    critic.load_state_dict(data["critic"])
+    wide_actor, wide_critic = widen(actor, hidden, seed), widen(critic, hidden, seed + 1)
+    old = [*actor.parameters(), *critic.parameters()]
+    new = [*wide_actor.parameters(), *wide_critic.parameters()]
+    grown = {**data, "config": {**data["config"], "hidden": hidden}, "actor": wide_actor.state_dict(),
+             "critic": wide_critic.state_dict(), "optimizer": widen_adam(data["optimizer"], old, new)}  # fmt: skip
+    return grown, wide_actor
+
+
 def play_labelled(world: World, teacher, student, obs_of, share: float, gen: torch.Generator):
     """Play `world` to its end; in each environment the teacher drives with probability
     `share` (drawn once per environment), else the student. Returns the live robots'
@@ -122,6 +137,13 @@ def distill(init: str | Path, out: str | Path, config: DistillConfig, progress: 
         raise ConfigError(f"{init}: a {train_config.net}-network actor; distillation over team sizes needs the entity network")
     actor = ckpt.make_actor(train_config)
     actor.load_state_dict(data["actor"])
+    if config.hidden and config.hidden < train_config.hidden:
+        from sim_node.errors import ConfigError
+
+        raise ConfigError(f"--hidden: {config.hidden} units, fewer than {init}'s {train_config.hidden}")
+    if config.hidden and config.hidden != train_config.hidden:
+        data, actor = widened(data, train_config, actor, config.hidden, config.seed)
+        train_config = TrainConfig.from_dict(data["config"])
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.lr)
     gen = torch.Generator().manual_seed(config.seed)
     teacher = _teacher(config)

@@ -21,6 +21,7 @@ class DistillConfig:
     lr: float = 3e-4
     lr_end: float | None = None  # a cosine decay from lr to this over the iterations (None: lr throughout)
     keep: int = 60_000  # labelled states kept per size (the newest)
+    hidden: int = 0  # widen the actor to this many units first, keeping its function (0: as it is)
     balance: bool = False  # each entry of `sizes` weighs the same in the draw (else each kept state does)
     eval_every: int = 6
     eval_episodes: int = 50

@@ -47,7 +47,7 @@ def _distill(args) -> int:
 
 # the DistillConfig fields that are flags of their own (--name-with-dashes), each default from it
 TUNED = ("iterations", "teacher_iterations", "steps_per_iteration", "envs", "lr", "lr_end", "keep", "eval_episodes",
-         "eval_every", "minutes", "seed")  # fmt: skip
+         "eval_every", "hidden", "minutes", "seed")  # fmt: skip
 
 
 def add_verb(verbs) -> None:
@@ -76,6 +76,8 @@ def add_verb(verbs) -> None:
     p.add_argument("--keep", type=count, help=f"labelled states kept per size, the newest (default {d.keep})")
     p.add_argument("--eval-episodes", dest="eval_episodes", type=count, help=f"validation scenarios per size (default {d.eval_episodes})")
     p.add_argument("--eval-every", dest="eval_every", type=count, help=f"iterations between validations (default {d.eval_every})")
+    p.add_argument("--hidden", type=count,
+                   help="first widen the actor (and critic) to this many units a layer, computing the same function (Net2Net)")
     p.add_argument("--balance", action="store_true", default=None,
                    help="each size of --sizes weighs the same in training whatever its robot count (a size named twice, twice);"
                    " training starts once every size has labelled states")  # fmt: skip
