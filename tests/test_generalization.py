@@ -158,10 +158,13 @@ def test_windows_hold_the_nearest_and_phantoms_that_change_nothing():
 def test_the_study_verb_runs_them_and_refuses_what_is_not_theirs(tmp_path):
     from conftest import afford_here, one_error
 
-    ran = afford_here("study", "generalization", "--quick", "--sizes", "2x3", "--episodes", "3", "--out", str(tmp_path / "g"), "--no-progress")
+    ran = afford_here("study", "generalization", "--quick", "--sizes", "2x3", "--episodes", "3", "--out", str(tmp_path / "g"),
+                      "--no-planners", "--no-progress")  # fmt: skip
     assert ran.returncode == 0, ran.stderr
     res = json.loads((tmp_path / "g" / "results.json").read_text())
     assert [r["size"] for r in res["sizes"]] == ["2x3"] and res["sizes"][0]["episodes"] == 3
+    played = res["sizes"][0]["policies"]
+    assert {"greedy", "affordance"} <= set(played) and "exact" not in played  # (--quick alone plays exact at 2x3)
     one_error(afford_here("study", "paper", "--out", str(tmp_path / "p"), "--actor", "a=b"), "--actor", "study generalization")
     one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--seeds", "2"), "--seeds")
     one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--sizes", "5y5"), "--sizes", "5y5")
@@ -169,6 +172,7 @@ def test_the_study_verb_runs_them_and_refuses_what_is_not_theirs(tmp_path):
     one_error(afford_here("study", "generalization", "--out", str(tmp_path / "x"), "--actor", "a=/no/such.pt"), "no such file")
     one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "x"), "--episodes", "0"), "--episodes")
     one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "x"), "--sizes", "5x5"), "--sizes", "mixed-teams")
+    one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "x"), "--no-planners"), "--no-planners", "mixed-teams")
     (tmp_path / "file").write_text("")
     one_error(afford_here("study", "mixed-teams", "--out", str(tmp_path / "file")), "is a file")
 

@@ -15,6 +15,7 @@ _OWN = {  # flag (dest) -> the studies that take it
     "bound_time_limit": STUDIES,
     "actor": ("generalization",),
     "sizes": ("generalization",),
+    "no_planners": ("generalization",),
     "checkpoint": ("mixed-teams",),
     "partners": ("mixed-teams",),
     "no_ros": ("mixed-teams",),
@@ -33,6 +34,10 @@ def add_flags(p) -> None:
         help="generalization: an actor to play (repeat for several; default the shipped affordance actor)",
     )  # fmt: skip
     p.add_argument("--sizes", nargs="+", metavar="NxM", help="generalization: robots x targets (default 3x3 5x5 5x10 10x10 15x15 20x40)")
+    p.add_argument(
+        "--no-planners", dest="no_planners", action="store_true", default=None,
+        help="generalization: the heuristics and actors only (the planners and rollout take most of its time)",
+    )  # fmt: skip
     p.add_argument("--checkpoint", help="mixed-teams: the affordance actor (default the shipped one)")
     p.add_argument(
         "--partners", nargs="+", choices=list(PARTNER_FLAGS),
@@ -101,6 +106,8 @@ def run(args) -> int:
             given["sizes"] = parse_sizes(args.sizes)
         if args.actor:
             given["actors"] = _actors(args.actor)
+        if args.no_planners:
+            given["planners"] = ()
     else:
         if args.checkpoint:
             if not Path(args.checkpoint).is_file():
