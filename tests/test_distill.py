@@ -12,6 +12,7 @@ from sim_node.scenario import generate_continuous
 from sim_node.world import make_world
 
 SHIPPED = "policies/checkpoints/affordance_mappo.pt"
+PPO = "policies/checkpoints/affordance_mappo_ppo.pt"  # the 64-unit actor the shipped one was distilled from
 
 
 def agreement(policy, teacher, size=(3, 3), count=24, seed=123_000) -> float:
@@ -29,16 +30,16 @@ def agreement(policy, teacher, size=(3, 3), count=24, seed=123_000) -> float:
 
 
 def test_the_actor_learns_its_teachers_actions(tmp_path):
-    """Greedy's actions differ from the affordance actor's; a few iterations of DAgger on
+    """Greedy's actions differ from the PPO affordance actor's; a few iterations of DAgger on
     greedy make the actor agree with greedy far more often, and the checkpoint says how it
     was made. (By default the actor kept is the one closest to beating the affordance
     heuristic on validation; here the last.)"""
     greedy = make_policy("greedy")
-    before = agreement(make_policy("mappo", {"checkpoint": SHIPPED}), greedy)
+    before = agreement(make_policy("mappo", {"checkpoint": PPO}), greedy)
     config = DistillConfig(teacher="greedy", sizes=((3, 3),), envs=48, iterations=4, teacher_iterations=2,
                            steps_per_iteration=60, eval_every=4, eval_episodes=4, lr=1e-3, keep_best=False)  # fmt: skip
     out = tmp_path / "greedy.pt"
-    record = distill(SHIPPED, out, config, progress=False)
+    record = distill(PPO, out, config, progress=False)
     assert record["best_iteration"] == 4 and record["states"] > 0
     after = agreement(make_policy("mappo", {"checkpoint": str(out)}), greedy)
     assert after > before + 0.1, (before, after)
@@ -64,8 +65,8 @@ def test_a_run_stopped_midway_leaves_its_best_actor_so_far(tmp_path, monkeypatch
                            steps_per_iteration=5, eval_every=2, eval_episodes=2, keep_best=False)  # fmt: skip
     out = tmp_path / "stopped.pt"
     with pytest.raises(KeyboardInterrupt):
-        distill(SHIPPED, out, config, progress=False)
-    saved, init = (torch.load(p, weights_only=True) for p in (out, SHIPPED))
+        distill(PPO, out, config, progress=False)
+    saved, init = (torch.load(p, weights_only=True) for p in (out, PPO))
     record = saved["distilled"][-1]
     assert record["best_iteration"] == 2 and [r["iteration"] for r in record["history"]] == [0, 2]
     assert any(not torch.equal(saved["actor"][k], v) for k, v in init["actor"].items())  # the trained actor, not init's
@@ -89,6 +90,7 @@ def test_bad_teacher_and_options_are_one_line(tmp_path, capsys):
         (["--teacher", "mappo"], "--teacher: a built-in policy other than mappo"),
         (["--teacher-option", "effort=3"], "--teacher-option: expected NAME=VALUE with NAME one of candidates, horizon"),
         (["--sizes", "5by5"], "--sizes: expected robots x targets like 5x10"),
+        (["--hidden", "8"], "--hidden: 8 units, fewer than"),
     ):
         assert main(["distill", "--init", SHIPPED, "--out", str(tmp_path / "x.pt"), *argv]) == 2
         assert said in capsys.readouterr().err
@@ -131,8 +133,8 @@ def test_a_widened_actor_plays_as_before_and_loads_as_a_policy(tmp_path):
     config = DistillConfig(teacher="greedy", sizes=((3, 3),), envs=8, iterations=1, teacher_iterations=1,
                            steps_per_iteration=0, eval_episodes=2, hidden=96)  # fmt: skip
     out = tmp_path / "wide.pt"
-    distill(SHIPPED, out, config, progress=False)
-    saved, init = ckpt.load(out), ckpt.load(SHIPPED)
+    distill(PPO, out, config, progress=False)
+    saved, init = ckpt.load(out), ckpt.load(PPO)
     assert saved["config"]["hidden"] == 96 and saved["actor"]["mlp.2.weight"].shape == (96, 96)
     narrow, wide = (ckpt.make_actor(TrainConfig.from_dict(d["config"])) for d in (init, saved))
     narrow.load_state_dict(init["actor"])
@@ -145,5 +147,5 @@ def test_a_widened_actor_plays_as_before_and_loads_as_a_policy(tmp_path):
         assert not torch.allclose(narrow(obs), torch.zeros(()), atol=1e-3)
     world = make_world([generate_continuous(5, 5, seed=5)])
     assert torch.equal(make_policy("mappo", {"checkpoint": str(out)}).act(world.view()),
-                       make_policy("mappo", {"checkpoint": SHIPPED}).act(world.view()))  # fmt: skip
+                       make_policy("mappo", {"checkpoint": PPO}).act(world.view()))  # fmt: skip
     Trainer(TrainConfig.from_dict(saved["config"]), resume=saved, compile=False)  # the critic and Adam's moments fit
