@@ -148,6 +148,9 @@ def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, output
     for got, want in zip(*grads):
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
     assert grads[0][0].abs().sum() > 0
+    empty = torch.zeros(3, 0, inputs, requires_grad=True)  # no entities: an empty product, zero gradients
+    fast(empty).sum().backward()
+    assert fast(empty).shape == (3, 0, outputs) and not fast.weight.grad.isnan().any()
 
 
 def _one_update(trainer, piece_rows: int):

@@ -72,7 +72,7 @@ def _dense(t: torch.Tensor) -> bool:
 def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """a @ w^T (+ bias) for a [m, k], w [n, k], each dense or the transpose of a dense one
     (oneDNN's fast kernels take no other strides: a column slice is copied first)."""
-    if (_ONEDNN is not None and a.dtype == torch.float32
+    if (_ONEDNN is not None and a.dtype == torch.float32 and a.numel() and w.numel()  # (it refuses empty ones)
             and (_onednn_compiled or not torch.compiler.is_compiling())):  # fmt: skip
         a, w = (t if _dense(t) else t.contiguous() for t in (a, w))
         return _ONEDNN(a, w, bias, "none", [], "")
