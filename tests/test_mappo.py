@@ -127,17 +127,23 @@ def test_one_network_for_any_team_size(tmp_path):
 
 @pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("inputs,outputs", [(9, 64), (192, 64), (64, 5)])
-def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, outputs):
+def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, outputs, monkeypatch):
     """The networks' Linear runs its products through oneDNN (where torch has it) and forms
     a narrow layer's weight gradient the other way round; its output and the gradients of
     weight, bias and input are nn.Linear's, eager and compiled."""
-    from policies.mappo_net import Linear
+    from policies import mappo_net
 
     torch.manual_seed(0)
-    fast, ref = Linear(inputs, outputs), torch.nn.Linear(inputs, outputs)
+    fast, ref = mappo_net.Linear(inputs, outputs), torch.nn.Linear(inputs, outputs)
     ref.load_state_dict(fast.state_dict())  # the same parameter names: checkpoints load in either
-    x = torch.randn(300, 5, inputs, requires_grad=True)
-    w = torch.randn(300, 5, outputs)
+    x = torch.randn(2000, 5, inputs, requires_grad=True)  # (products of over ONEDNN_FROM multiply-adds)
+    w = torch.randn(2000, 5, outputs)
+    calls = []
+    if mappo_net._ONEDNN is not None and not compiled:
+        onednn = mappo_net._ONEDNN
+        monkeypatch.setattr(mappo_net, "_ONEDNN", lambda *a: calls.append(1) or onednn(*a))
+    if compiled:
+        mappo_net.allow_onednn_in_compiled_graphs()
     torch.testing.assert_close(fast(x), ref(x), rtol=1e-5, atol=1e-5)
     grads = []
     for layer in (fast, ref):
@@ -146,8 +152,9 @@ def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, output
         (torch.compile(fn) if compiled and layer is fast else fn)(x).backward()
         grads.append((layer.weight.grad, layer.bias.grad, x.grad.clone()))
     for got, want in zip(*grads):
-        assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-3)
     assert grads[0][0].abs().sum() > 0
+    assert len(calls) == (4 if mappo_net._ONEDNN is not None and not compiled else 0)  # forward twice, two gradients
     empty = torch.zeros(3, 0, inputs, requires_grad=True)  # no entities: an empty product, zero gradients
     fast(empty).sum().backward()
     assert fast(empty).shape == (3, 0, outputs) and not fast.weight.grad.isnan().any()

@@ -30,6 +30,9 @@ HIDDEN = 64
 _ONEDNN = torch.ops.mkldnn._linear_pointwise if torch.backends.mkldnn.is_available() else None
 
 
+# Multiply-adds from which a product goes through oneDNN: below, its call costs more than
+# it saves (and it refuses an empty product).
+ONEDNN_FROM = 1 << 20
 _onednn_compiled = False  # whether compiled graphs may call it (allow_onednn_in_compiled_graphs)
 
 
@@ -72,7 +75,7 @@ def _dense(t: torch.Tensor) -> bool:
 def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """a @ w^T (+ bias) for a [m, k], w [n, k], each dense or the transpose of a dense one
     (oneDNN's fast kernels take no other strides: a column slice is copied first)."""
-    if (_ONEDNN is not None and a.dtype == torch.float32 and a.numel() and w.numel()  # (it refuses empty ones)
+    if (_ONEDNN is not None and a.dtype == torch.float32 and a.shape[0] * a.shape[1] * w.shape[0] >= ONEDNN_FROM
             and (_onednn_compiled or not torch.compiler.is_compiling())):  # fmt: skip
         a, w = (t if _dense(t) else t.contiguous() for t in (a, w))
         return _ONEDNN(a, w, bias, "none", [], "")
