@@ -625,7 +625,7 @@ def test_the_paper_network_is_the_mlp_of_the_vector_and_the_attention_context(in
     torch.manual_seed(1)
     lay = PaperLayout(5, 5, affordance=True)
     net = PaperNet(lay, inputs, 5).double()
-    x = torch.randn(50, inputs, dtype=torch.float64)
+    x = torch.randn(500, inputs, dtype=torch.float64)  # (a batch large enough for the folded layer's own backward)
 
     def plain(x):
         mates = torch.cat([x[:, lay.mate_positions].reshape(-1, 4, 2), x[:, lay.mate_capabilities].unsqueeze(-1)], -1)

@@ -111,15 +111,18 @@ class _Linear(torch.autograd.Function):
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    return _Linear.apply(x, weight, bias)
+    """x @ w^T + b: through _Linear from ONEDNN_FROM multiply-adds, else autograd's own linear
+    (for small batches a Python autograd.Function costs more than it saves)."""
+    if x.numel() * weight.shape[0] >= ONEDNN_FROM:
+        return _Linear.apply(x, weight, bias)
+    return nn.functional.linear(x, weight, bias)
 
 
 class Linear(nn.Linear):
-    """nn.Linear (the same parameters, so the same checkpoints) through gemm, with the
-    backward above."""
+    """nn.Linear (the same parameters, so the same checkpoints) through linear above."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _Linear.apply(x, self.weight, self.bias)
+        return linear(x, self.weight, self.bias)
 
 
 class _FirstLayer(torch.autograd.Function):
@@ -212,6 +215,8 @@ class PaperNet(nn.Module):
         pooled = self.pool(x[:, lay.ego], mates)
         weight = torch.cat([wx, wc @ self.value.weight], dim=1)
         bias = first.bias + wc @ self.value.bias
+        if x.numel() * weight.shape[0] < ONEDNN_FROM:  # (as linear's)
+            return self.mlp[1:](nn.functional.linear(torch.cat([x, pooled], dim=-1), weight, bias))
         return self.mlp[1:](_FirstLayer.apply(x, pooled, weight, bias))
 
     def attend(self, ego: torch.Tensor, mates: torch.Tensor) -> torch.Tensor:
