@@ -136,8 +136,8 @@ def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, output
     torch.manual_seed(0)
     fast, ref = mappo_net.Linear(inputs, outputs), torch.nn.Linear(inputs, outputs)
     ref.load_state_dict(fast.state_dict())  # the same parameter names: checkpoints load in either
-    x = torch.randn(2000, 5, inputs, requires_grad=True)  # (products of over ONEDNN_FROM multiply-adds)
-    w = torch.randn(2000, 5, outputs)
+    x = torch.randn(6000, 5, inputs, requires_grad=True)  # (products of over EAGER_FROM multiply-adds)
+    w = torch.randn(6000, 5, outputs)
     calls = []
     if mappo_net._ONEDNN is not None and not compiled:
         onednn = mappo_net._ONEDNN
@@ -625,7 +625,7 @@ def test_the_paper_network_is_the_mlp_of_the_vector_and_the_attention_context(in
     torch.manual_seed(1)
     lay = PaperLayout(5, 5, affordance=True)
     net = PaperNet(lay, inputs, 5).double()
-    x = torch.randn(500, inputs, dtype=torch.float64)  # (a batch large enough for the folded layer's own backward)
+    x = torch.randn(4000, inputs, dtype=torch.float64)  # (a batch large enough for the folded layer's own backward)
 
     def plain(x):
         mates = torch.cat([x[:, lay.mate_positions].reshape(-1, 4, 2), x[:, lay.mate_capabilities].unsqueeze(-1)], -1)

@@ -33,6 +33,7 @@ _ONEDNN = torch.ops.mkldnn._linear_pointwise if torch.backends.mkldnn.is_availab
 # Multiply-adds from which a product goes through oneDNN: below, its call costs more than
 # it saves (and it refuses an empty product).
 ONEDNN_FROM = 1 << 20
+EAGER_FROM = 1 << 23
 _onednn_compiled = False  # whether compiled graphs may call it (allow_onednn_in_compiled_graphs)
 
 
@@ -111,9 +112,9 @@ class _Linear(torch.autograd.Function):
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    """x @ w^T + b: through _Linear from ONEDNN_FROM multiply-adds, else autograd's own linear
-    (for small batches a Python autograd.Function costs more than it saves)."""
-    if x.numel() * weight.shape[0] >= ONEDNN_FROM:
+    """x @ w^T + b: through _Linear from ONEDNN_FROM multiply-adds (eager, from EAGER_FROM:
+    a Python autograd.Function's own cost), else autograd's own linear."""
+    if x.numel() * weight.shape[0] >= (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM):
         return _Linear.apply(x, weight, bias)
     return nn.functional.linear(x, weight, bias)
 
@@ -215,7 +216,7 @@ class PaperNet(nn.Module):
         pooled = self.pool(x[:, lay.ego], mates)
         weight = torch.cat([wx, wc @ self.value.weight], dim=1)
         bias = first.bias + wc @ self.value.bias
-        if x.numel() * weight.shape[0] < ONEDNN_FROM:  # (as linear's)
+        if x.numel() * weight.shape[0] < (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM):  # (as linear's)
             return self.mlp[1:](nn.functional.linear(torch.cat([x, pooled], dim=-1), weight, bias))
         return self.mlp[1:](_FirstLayer.apply(x, pooled, weight, bias))
 
