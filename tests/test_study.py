@@ -276,12 +276,31 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
     # FLOPs of one sample's actor and critic passes: far more than the MLPs' alone.
     assert 1e5 < res["profile"]["flops_per_sample_pass"] < 1e7
     assert math.isfinite(b["matmul_gflops"]) and "env steps/s" in ran.stdout
+    # the floor's products are the update's: the FLOPs the bound counts (to the attention's
+    # weight products, formed once a call), on the bench's cores
+    floor, env_steps = b["products_floor"], res["config"]["envs"] * res["config"]["rollout"]
+    assert floor["flops"] / env_steps == pytest.approx(b["update_flops_per_env_step"], rel=0.02)
+    assert floor["seconds"] == pytest.approx(floor["one_thread_s"] / floor["cores"])
+    assert floor["env_steps_per_s"] == pytest.approx(env_steps / floor["seconds"])
+    assert floor["share_of_bound"] == pytest.approx(floor["env_steps_per_s"] / b["env_steps_per_s_at_matmul_peak"])
     # the actor's parts, timed in turn with it, and what is left of it: the parts of one whole
     per = res["profile"]["per_minibatch_s"]
     parts = [k for k in per if k.startswith("actor ") and "forward" not in k]
     assert len(parts) == 4 and sum(per[k] for k in parts) == pytest.approx(per["actor forward+backward"], abs=1e-3)
     assert res["paper"]["eager"]["env_steps_per_s"] > 0
     assert not re.search(r"-\d+\.\d ms", ran.stdout), ran.stdout  # no part of the profile printed below 0
+
+
+def test_the_floor_records_every_product_of_a_forward_and_backward_and_times_each():
+    from afford_bringup.bench.matmul_bound import products_floor, products_of
+
+    x, w = torch.randn(32, 8, requires_grad=True), torch.randn(4, 8, requires_grad=True)
+    seen = products_of(lambda: torch.nn.functional.linear(x, w, torch.zeros(4)).sum().backward())
+    # the forward, the input gradient and the weight gradient
+    assert seen == {(32, 8, 4): 1, (32, 4, 8): 1, (4, 32, 8): 1}
+    floor = products_floor(seen + seen, cores=2)
+    assert floor["products"] == 6 and floor["shapes"] == 3 and floor["flops"] == 6 * 2 * 32 * 8 * 4
+    assert floor["one_thread_s"] > 0 and floor["seconds"] == floor["one_thread_s"] / 2
 
 
 def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():

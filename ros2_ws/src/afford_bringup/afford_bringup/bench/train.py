@@ -33,13 +33,14 @@ Measured in one run, so the ratios mean something on a noisy machine:
   update's forward and backward) and the top operators of an update;
 - `bound`: FLOPs per env step of the update (counted by torch's FlopCounterMode) against
   the machine's measured matrix-multiply rate: the env steps per second that a perfect
-  implementation of this network and these hyperparameters could not exceed.
+  implementation of this network and these hyperparameters could not exceed; and its
+  products-only floor (bench/matmul_bound.py): the update's own products, each at its
+  best rate alone, and nothing else.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import sys
 import time
@@ -252,6 +253,8 @@ def _profile(args) -> dict:
 
     from policies.mappo_train import Trainer
 
+    from . import matmul_bound
+
     trainer = Trainer(_config(args, threads=1))  # (the profiler sees the calling thread's ops only)
     batch = trainer.collect()
     a, c = trainer.actor, trainer.critic
@@ -273,11 +276,12 @@ def _profile(args) -> dict:
     inner = sum(v for k, v in parts.items() if k.startswith("actor ") and "forward" not in k)
     parts["actor rest (ego encoder, concatenation, heads)"] = parts["actor forward+backward"] - inner
     rows = batch.actions.numel()
-    _count_onednn_flops()
+    matmul_bound.count_onednn_flops()
     with FlopCounterMode(display=False) as counter:
         fwd_bwd(a, batch.obs)
         fwd_bwd(c, batch.state)
     flops_per_sample = counter.get_total_flops() / rows
+    products = matmul_bound.products_of(lambda: trainer.update(batch))
     prof = profile(activities=[ProfilerActivity.CPU])
     with _no_stderr():  # kineto prints a `USDT: ... profiler_start` line at start and stop
         prof.start()
@@ -287,7 +291,7 @@ def _profile(args) -> dict:
     ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:8]
     top = [{"op": e.key, "self_s": round(e.self_cpu_time_total / 1e6, 3), "calls": e.count} for e in ops]
     return {"per_minibatch_s": {k: round(v, 4) for k, v in parts.items()}, "rows_per_minibatch": rows,
-            "flops_per_sample_pass": flops_per_sample, "top_update_ops": top,
+            "flops_per_sample_pass": flops_per_sample, "top_update_ops": top, "update_products": products,
             "iterations": {net: _iteration_profile(args, net) for net in ("entity", "paper")}}  # fmt: skip
 
 
@@ -351,48 +355,6 @@ def _timed_in_turn(fns: dict, repeat: int = 7) -> dict:
             fn()
             times[k].append(time.perf_counter() - start)
     return {k: sorted(v)[repeat // 2] for k, v in times.items()}
-
-
-def _matmul_gflops(rows: int) -> dict:
-    """The matrix-multiply rate of [rows, 192] @ [192, 64] on as many torch threads as the
-    bench's runs use cores (two), through torch's default BLAS and through oneDNN (the
-    networks' gemm; absent where torch has no oneDNN): the best of five rounds each, since a
-    bound is a peak (a round that another process shares a core with runs at a fraction of it)."""
-    import torch
-
-    from policies import mappo_net
-
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
-    x, w = torch.randn(rows, 192), torch.randn(192, 64)
-    products = {"default_blas": lambda: x @ w}
-    if mappo_net._ONEDNN is not None:
-        products["onednn"] = lambda: mappo_net.gemm(x, w.t())
-    rates = {}
-    for name, product in products.items():
-        for _ in range(3):
-            product()
-        best, repeat = 0.0, 30
-        for _ in range(5):
-            start = time.perf_counter()
-            for _ in range(repeat):
-                product()
-            best = max(best, 2 * rows * 192 * 64 * repeat / (time.perf_counter() - start) / 1e9)
-        rates[name] = best
-    return rates
-
-
-def _count_onednn_flops() -> None:
-    """FlopCounterMode counts oneDNN's linear (the networks' gemm) as the GEMM it is."""
-    import torch
-    from torch.utils import flop_counter
-
-    op = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
-    if op is None or op.default in flop_counter.flop_registry:
-        return
-
-    @flop_counter.register_flop_formula(op)
-    def _flops(a_shape, w_shape, *args, **kwargs) -> int:
-        return 2 * math.prod(a_shape[:-1]) * a_shape[-1] * w_shape[0]
 
 
 def run(args) -> dict:
@@ -483,7 +445,9 @@ def run(args) -> dict:
         print(f"one {'eager' if args.quick else 'compiled'} one-thread iteration of the {net} network: rollout {r['rollout_s'] * 1000:.0f} ms, update"
               f" {r['update_s'] * 1000:.0f} ms, of which matrix products {r['update_matmul_s'] * 1000:.0f} ms"
               " (torch.profiler, self time of mm/addmm/bmm and oneDNN's linear)")  # fmt: skip
-    rates = _matmul_gflops(out["profile"]["rows_per_minibatch"])
+    from . import matmul_bound
+
+    rates = matmul_bound.gemm_rates(out["profile"]["rows_per_minibatch"])
     gflops = max(rates.values())
     per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
     out["bound"] = {
@@ -496,6 +460,15 @@ def run(args) -> dict:
     print(f"bound: {per_env_step / 1e6:.1f} MFLOP of update per env step ({config.epochs} epochs x {config.robots} robots);"
           f" at this machine's best matrix-multiply rate ({said} GFLOP/s) no implementation of this network passes"
           f" {out['bound']['env_steps_per_s_at_matmul_peak']:.0f} env steps/s")  # fmt: skip
+    floor = matmul_bound.products_floor(out["profile"].pop("update_products"), min(2, os.cpu_count() or 1))
+    floor["env_steps_per_s"] = config.envs * config.rollout / floor["seconds"]
+    floor["share_of_bound"] = floor["env_steps_per_s"] / out["bound"]["env_steps_per_s_at_matmul_peak"]
+    out["bound"]["products_floor"] = floor
+    in_update = out["profile"]["iterations"]["entity"]["update_matmul_s"]
+    print(f"products-only floor: the update's {floor['products']} matrix products ({floor['shapes']} shapes), each alone at its"
+          f" best one-thread rate (operands in cache, either orientation, either library), split perfectly over"
+          f" {floor['cores']} cores: {floor['env_steps_per_s']:.0f} env steps/s, {100 * floor['share_of_bound']:.0f}% of the"
+          f" bound; in the one-thread update above they take {in_update * 1000:.0f} ms, alone {floor['one_thread_s'] * 1000:.0f} ms")  # fmt: skip
     fastest = max((out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out)
     out["bound"]["entity_share"] = fastest[0] / out["bound"]["env_steps_per_s_at_matmul_peak"]
     print(f"the entity network's {fastest[1]} iteration is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%)")
