@@ -3,6 +3,7 @@ maths, the PettingZoo env, and the shipped checkpoints' behaviour."""
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -160,6 +161,67 @@ def test_the_networks_linear_gives_nn_linears_gradients(compiled, inputs, output
     assert fast(empty).shape == (3, 0, outputs) and not fast.weight.grad.isnan().any()
 
 
+def test_a_narrow_product_of_a_transposed_weight_is_the_product():
+    """gemm makes a narrow weight that is a transposed view dense first (the paper network's
+    folded first layer forms its input gradient so, of a column slice): the same product."""
+    from policies import mappo_net
+
+    torch.manual_seed(0)
+    a, weight = torch.randn(2400, 64), torch.randn(64, 48)
+    w = weight[:, -3:].t()
+    assert not w.is_contiguous() and a.shape[0] * a.shape[1] * w.shape[0] < mappo_net.ONEDNN_FROM
+    torch.testing.assert_close(mappo_net.gemm(a, w), a @ weight[:, -3:], rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(mappo_net.gemm(a, w, torch.ones(3)), a @ weight[:, -3:] + 1, rtol=1e-5, atol=1e-4)
+
+
+def test_the_entity_network_is_the_mlp_of_the_ego_and_both_attentions_written_plainly():
+    """EntityNet folds each attention's query and key projections into one map of the ego's
+    embedding: its output and every parameter's gradient are those of scaled dot-product
+    attention written plainly, and with no teammates the teammate context is zero."""
+    from policies.mappo_net import EntityNet
+    from policies.observations import Observation
+
+    torch.manual_seed(2)
+    net = EntityNet(6, 9, 4, 5).double()
+    rows = 3000  # (products large enough for the networks' own autograd.Function)
+
+    def plain(obs):
+        e = net.ego(obs.ego)
+        context = [e]
+        for attention, entities in ((net.targets, obs.targets), (net.mates, obs.mates)):
+            if entities.shape[1] == 0:
+                context.append(torch.zeros_like(e))
+                continue
+            v = attention.encode(entities)
+            q, k = attention.query(e), attention.key(v)
+            weights = (torch.einsum("rh,rkh->rk", q, k) / 8.0).softmax(-1)
+            context.append(torch.einsum("rk,rkh->rh", weights, v))
+        return net.mlp(torch.cat(context, -1))
+
+    for mates in (4, 0):
+        obs = Observation(*(torch.randn(rows, *shape, dtype=torch.float64) for shape in ((6,), (5, 9), (mates, 4))))
+        got, want = net(obs), plain(obs)
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+        w = torch.randn_like(want)
+        params = [p for name, p in net.named_parameters() if mates or not name.startswith("mates.")]
+        for a, b in zip(torch.autograd.grad((got * w).sum(), params), torch.autograd.grad((want * w).sum(), params)):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_the_compiled_rollout_collects_the_eager_rollout():
+    """A compiled trainer steps its worlds in the rollout's graph and samples there (torch's
+    multinomial from the same generator): the same actions, rewards and episode ends as the
+    eager rollout, and the same log-probabilities, values and returns within float
+    rounding, over steps where environments finish and are replaced."""
+    config = TrainConfig(envs=16, rollout=30, max_steps=12, seed=2, threads=1, eval_episodes=1)
+    eager = Trainer(config, compile=False).collect()  # (each trainer seeds torch's generator anew)
+    compiled = Trainer(config, compile=True).collect()
+    assert torch.equal(compiled.actions, eager.actions)
+    for name in ("logp", "values", "returns", "advantages"):
+        torch.testing.assert_close(getattr(compiled, name), getattr(eager, name), rtol=1e-5, atol=1e-5)
+    assert eager.returns.abs().max() > 0
+
+
 def _one_update(trainer, piece_rows: int):
     """(the update's logged losses, the parameters after it, their gradients) of one update
     of `trainer` over its first rollout, its minibatches summed over pieces of `piece_rows`."""
@@ -264,9 +326,16 @@ def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
             torch.testing.assert_close(got[0], dist.logits, rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(got[1], dist.probs, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(compiled._rollout_net(compiled.critic)(state), eager.critic(state), rtol=1e-5, atol=1e-5)
-        # a rollout step's observation, state and policy in one graph: the same as the three apart
-        for a, b in zip(compiled._act_view(world.view(), world.t), (obs, state, dist.logits, dist.probs)):
-            for x, y in [(a, b)] if isinstance(a, torch.Tensor) else zip(vars(a).values(), vars(b).values()):
+        # a rollout step's observation, state, policy, sample and world step in one graph: the
+        # same as apart (the same draw from the same generator state)
+        torch.manual_seed(7)
+        got = compiled._step(copy.deepcopy(world))
+        torch.manual_seed(7)
+        want = eager._step(copy.deepcopy(world))
+        assert torch.equal(got[2], want[2]) and all(torch.equal(a, b) for a, b in zip(got[4:], want[4:]))
+        torch.testing.assert_close(got[3], dist.log_prob(want[2]), rtol=1e-5, atol=1e-5)
+        for a, b in zip(got[:2], (obs, state)):
+            for x, y in zip(vars(a).values(), vars(b).values()):
                 torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
     assert compiled._rollout_net(compiled.critic) is not compiled.critic  # (the compiled module, not the eager one)
 

@@ -34,6 +34,7 @@ _ONEDNN = torch.ops.mkldnn._linear_pointwise if torch.backends.mkldnn.is_availab
 # it saves (and it refuses an empty product).
 ONEDNN_FROM = 1 << 20
 EAGER_FROM = 1 << 23
+NARROW = 8  # output columns up to which a smaller product's weight is made dense first
 _onednn_compiled = False  # whether compiled graphs may call it (allow_onednn_in_compiled_graphs)
 
 
@@ -80,6 +81,8 @@ def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> 
             and (_onednn_compiled or not torch.compiler.is_compiling())):  # fmt: skip
         a, w = (t if _dense(t) else t.contiguous() for t in (a, w))
         return _ONEDNN(a, w, bias, "none", [], "")
+    if w.shape[0] <= NARROW and not w.is_contiguous():
+        w = w.contiguous()  # (a few rows: torch's BLAS runs a narrow product of a transposed view slowly)
     return nn.functional.linear(a, w, bias)
 
 

@@ -43,10 +43,11 @@ from .observations import FlatObservation, Observation, critic_state, observe_as
 COMPILE_FROM_STEPS = 100_000
 PROCESS_OPTIONS = ("compile", "threads")  # how a process trains, not what: a resumed run takes them anew
 TRAIN_EVAL_SEED_BASE = 900_000  # evaluation during training; `afford eval` defaults elsewhere
-# A minibatch's gradient is summed over pieces of at most this many rows: the attention's
-# [rows, entities, 64] tensors of a piece stay in cache, where the whole minibatch's are
-# memory-bound. The same gradient (to float rounding) and one optimiser step per minibatch
-# (the fastest piece size of a sweep, docs/mappo.md).
+# The entity network's minibatch gradient is summed over pieces of at most this many rows:
+# the attention's [rows, entities, 64] tensors of a piece stay in cache, where the whole
+# minibatch's are memory-bound. The same gradient (to float rounding) and one optimiser step
+# per minibatch (the fastest piece size of a sweep, docs/mappo.md). The paper network has no
+# such tensors: its minibatch is split only for the threads (one piece each runs faster).
 UPDATE_PIECE_ROWS = 2400
 # Pieces are spread over the update's threads only from this many rows each: below it the
 # threads mostly take turns at Python's GIL.
@@ -209,14 +210,15 @@ class Trainer:
         # The update's losses, compiled: both networks and the losses in one graph (fewer
         # calls, the losses' elementwise work fused; faster than the two networks compiled
         # apart). The evaluation, whose batch shapes vary, stays eager.
-        self.piece_rows = UPDATE_PIECE_ROWS  # (afford bench train sets a peer's to a whole minibatch)
+        # (afford bench train sets a peer's to a whole minibatch)
+        self.piece_rows = UPDATE_PIECE_ROWS if config.net == "entity" else sys.maxsize
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._seen_value_rows: set[int] = set()  # and the rollouts' states the critic valued in halves
         self._piece_losses = self._losses_of
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self._observe_view = self._observe_of
         self._policy = self._policy_of
-        self._act_view = self._act_of
+        self._step = self._step_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
             # The encoders' autograd.Function made torch skip its on-disk cache of the traced
@@ -227,7 +229,9 @@ class Trainer:
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._policy = torch.compile(self._policy_of, dynamic=False, options=_COMPILE_OPTIONS)
-            self._act_view = torch.compile(self._act_of, dynamic=False, options=_COMPILE_OPTIONS)
+            # (with Python's wrapper: the rollout runs on one thread, and the C++ one calls the
+            # sample's multinomial through a generic fallback, with a warning at each compile)
+            self._step = torch.compile(self._step_of, dynamic=False)
 
     def _eval_scenarios(self, size: tuple[int, int]) -> list:
         c = self.config
@@ -271,16 +275,10 @@ class Trainer:
         dones = torch.zeros(t_len, e * n)
         critic = self._rollout_net(self.critic)
         for t in range(t_len):
-            world = self.worlds.world
-            obs, state, log_probs, probs = self._act_view(world.view(), world.t)
-            a = torch.multinomial(probs, 1, True).squeeze(-1)  # (Categorical's sample)
+            obs, state, actions[t], logp[t], rewards[t], dones[t], done = self._step(self.worlds.world)
             obs_list.append(obs)
             state_list.append(state)
-            actions[t], logp[t] = a, log_probs.gather(-1, a.unsqueeze(-1)).squeeze(-1)
-            step = world.step(a.view(e, n))
-            rewards[t] = step.rewards.reshape(-1)
-            dones[t] = step.done.repeat_interleave(n).float()
-            self.worlds.refill(step.done)
+            self.worlds.refill(done)
         _, state = self._observe(self.worlds.world)
         # The critic's values (for GAE only: acting does not wait for them) of all the states
         # at once, in halves on the update's threads: fewer, larger calls.
@@ -319,6 +317,18 @@ class Trainer:
         """A rollout step's observation, state and policy, in one graph where compiled."""
         obs, state = self._observe_of(view, t)
         return obs, state, *self._policy_of(obs)
+
+    def _step_of(self, world: World):
+        """A rollout step, in one graph where compiled (World.step is many small ops; the
+        sample is torch's multinomial there too, from the same generator): the observation,
+        state, sampled actions and their log-probabilities, the robots' rewards and dones,
+        and the environments that finished."""
+        obs, state, log_probs, probs = self._act_of(world.view(), world.t)
+        a = torch.multinomial(probs, 1, True).squeeze(-1)  # (Categorical's sample)
+        step = world.step(a.view(world.batch, -1))
+        n = a.shape[0] // world.batch
+        logp = log_probs.gather(-1, a.unsqueeze(-1)).squeeze(-1)
+        return obs, state, a, logp, step.rewards.reshape(-1), step.done.repeat_interleave(n).float(), step.done
 
     def _policy_of(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
         """The actor's log-probabilities and probabilities, as Categorical(logits=...) forms them."""
