@@ -281,6 +281,9 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
     floor, env_steps = b["products_floor"], res["config"]["envs"] * res["config"]["rollout"]
     assert floor["flops"] / env_steps == pytest.approx(b["update_flops_per_env_step"], rel=0.02)
     assert floor["seconds"] == pytest.approx(floor["one_thread_s"] / floor["cores"])
+    # a library's rate: one product on both cores, or one a core (a busy core stalls the former)
+    for library, m in b["matmul_gflops_measured"].items():
+        assert b["matmul_gflops_by_library"][library] == max(m["on_cores"], floor["cores"] * m["one_core"]) > 0
     assert floor["env_steps_per_s"] == pytest.approx(env_steps / floor["seconds"])
     assert floor["share_of_bound"] == pytest.approx(floor["env_steps_per_s"] / b["env_steps_per_s_at_matmul_peak"])
     # the actor's parts, timed in turn with it, and what is left of it: the parts of one whole

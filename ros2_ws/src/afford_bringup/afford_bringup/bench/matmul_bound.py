@@ -13,7 +13,6 @@ nothing else (no rollout, no elementwise work, no autograd) could not pass it.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import Counter
 
@@ -44,20 +43,30 @@ def _best_rate(products: dict, flops: int, rounds: int = 5, repeat: int = 30) ->
     return best, name
 
 
-def gemm_rates(rows: int) -> dict:
-    """The rate of [rows, 192] @ [192, 64] on as many torch threads as the bench's runs use
-    cores (two), through torch's default BLAS and through oneDNN (the networks' gemm; absent
-    where torch has no oneDNN)."""
+def gemm_rates(rows: int, cores: int) -> dict:
+    """{library: rate} of [rows, 192] @ [192, 64] on `cores` cores, through torch's default
+    BLAS and through oneDNN (the networks' gemm; absent where torch has no oneDNN): the
+    better of one product on `cores` torch threads and `cores` times its one-thread rate
+    (the trainer runs a product per core; and one busy core stalls a product split over
+    both, which must not lower a bound). Also {library: {"on_cores": .., "one_core": ..}}."""
     import torch
 
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
     x, w = torch.randn(rows, 192), torch.randn(192, 64)
     products = {"default_blas": lambda: x @ w}
     onednn = _onednn()
     if onednn is not None:
         wt = w.t().contiguous()
         products["onednn"] = lambda: onednn(x, wt, None, "none", [], "")
-    return {name: _best_rate({name: p}, 2 * rows * 192 * 64)[0] for name, p in products.items()}
+    threads, measured = torch.get_num_threads(), {}
+    try:
+        for name, product in products.items():
+            measured[name] = {}
+            for mode, n in (("on_cores", cores), ("one_core", 1)):
+                torch.set_num_threads(n)
+                measured[name][mode] = _best_rate({name: product}, 2 * rows * 192 * 64)[0]
+    finally:
+        torch.set_num_threads(threads)
+    return {name: max(m["on_cores"], cores * m["one_core"]) for name, m in measured.items()}, measured
 
 
 def count_onednn_flops() -> None:

@@ -447,20 +447,23 @@ def run(args) -> dict:
               " (torch.profiler, self time of mm/addmm/bmm and oneDNN's linear)")  # fmt: skip
     from . import matmul_bound
 
-    rates = matmul_bound.gemm_rates(out["profile"]["rows_per_minibatch"])
+    cores = min(2, os.cpu_count() or 1)
+    rates, measured = matmul_bound.gemm_rates(out["profile"]["rows_per_minibatch"], cores)
     gflops = max(rates.values())
     per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
     out["bound"] = {
         "matmul_gflops": gflops,
         "matmul_gflops_by_library": rates,
+        "matmul_gflops_measured": measured,
         "update_flops_per_env_step": per_env_step,
         "env_steps_per_s_at_matmul_peak": gflops * 1e9 / per_env_step,
     }
-    said = ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in rates.items())
+    said = ", ".join(f"{k.replace('_', ' ')} {v:.0f} (one product on {cores} threads {m['on_cores']:.0f}, one thread"
+                     f" {m['one_core']:.0f})" for (k, v), m in zip(rates.items(), measured.values()))  # fmt: skip
     print(f"bound: {per_env_step / 1e6:.1f} MFLOP of update per env step ({config.epochs} epochs x {config.robots} robots);"
           f" at this machine's best matrix-multiply rate ({said} GFLOP/s) no implementation of this network passes"
           f" {out['bound']['env_steps_per_s_at_matmul_peak']:.0f} env steps/s")  # fmt: skip
-    floor = matmul_bound.products_floor(out["profile"].pop("update_products"), min(2, os.cpu_count() or 1))
+    floor = matmul_bound.products_floor(out["profile"].pop("update_products"), cores)
     floor["env_steps_per_s"] = config.envs * config.rollout / floor["seconds"]
     floor["share_of_bound"] = floor["env_steps_per_s"] / out["bound"]["env_steps_per_s_at_matmul_peak"]
     out["bound"]["products_floor"] = floor
