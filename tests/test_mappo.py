@@ -264,12 +264,14 @@ def test_the_compiled_update_takes_the_eager_step():
     _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("net", ["entity", "paper"])
-def test_an_update_takes_adams_steps_on_the_whole_minibatchs_loss(net):
+@pytest.mark.parametrize("net,max_grad_norm", [("entity", 10.0), ("paper", 10.0), ("entity", 0.05)])
+def test_an_update_takes_adams_steps_on_the_whole_minibatchs_loss(net, max_grad_norm):
     """The update (pieces, gradients summed and handed to fused Adam) against PPO written
     plainly: each epoch one backward of the whole batch's losses, the norm clipped, Adam's
-    step. Several epochs, so a gradient Adam misreads (a transposed one, say) shows."""
-    config = TrainConfig(net=net, envs=16, rollout=15, epochs=3, eval_episodes=1, seed=6, compile=False, threads=2)
+    step. Several epochs, so a gradient Adam misreads (a transposed one, say) shows; and a
+    clip that binds at every epoch."""
+    config = TrainConfig(net=net, envs=16, rollout=15, epochs=3, eval_episodes=1, seed=6, compile=False, threads=2,
+                         max_grad_norm=max_grad_norm)  # fmt: skip
     trainer, plain = Trainer(config), Trainer(config)
     batch = trainer.collect()
     trainer.piece_rows = 400
@@ -283,7 +285,8 @@ def test_an_update_takes_adams_steps_on_the_whole_minibatchs_loss(net):
                                                           adv, b.values, b.returns, b.actions.numel())  # fmt: skip
         torch.testing.assert_close(loss, policy - config.entropy * entropy + config.value_coef * value)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+        norm = torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+        assert (norm > config.max_grad_norm) == (max_grad_norm < 1)  # (the clip binds where it should)
         plain.optimizer.step()
     for got, want in zip(list(trainer.actor.parameters()) + list(trainer.critic.parameters()), params):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
