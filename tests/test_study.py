@@ -286,6 +286,7 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
         assert b["matmul_gflops_by_library"][library] == max(m["on_cores"], floor["cores"] * m["one_core"]) > 0
     assert floor["env_steps_per_s"] == pytest.approx(env_steps / floor["seconds"])
     assert floor["share_of_bound"] == pytest.approx(floor["env_steps_per_s"] / b["env_steps_per_s_at_matmul_peak"])
+    assert floor["entity_share"] == pytest.approx(res["eager"]["env_steps_per_s"] / floor["env_steps_per_s"])  # (--quick: eager)
     # the actor's parts, timed in turn with it, and what is left of it: the parts of one whole
     per = res["profile"]["per_minibatch_s"]
     parts = [k for k in per if k.startswith("actor ") and "forward" not in k]

@@ -474,5 +474,7 @@ def run(args) -> dict:
           f" bound; in the one-thread update above they take {in_update * 1000:.0f} ms, alone {floor['one_thread_s'] * 1000:.0f} ms")  # fmt: skip
     fastest = max((out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out)
     out["bound"]["entity_share"] = fastest[0] / out["bound"]["env_steps_per_s_at_matmul_peak"]
-    print(f"the entity network's {fastest[1]} iteration is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%)")
+    floor["entity_share"] = fastest[0] / floor["env_steps_per_s"]
+    print(f"the entity network's {fastest[1]} iteration is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%),"
+          f" {100 * floor['entity_share']:.0f}% of the products-only floor")  # fmt: skip
     return out
