@@ -43,7 +43,7 @@ def _best_rate(products: dict, flops: int, rounds: int = 5, repeat: int = 30) ->
     return best, name
 
 
-def gemm_rates(rows: int, cores: int) -> dict:
+def gemm_rates(rows: int, cores: int) -> tuple[dict, dict]:
     """{library: rate} of [rows, 192] @ [192, 64] on `cores` cores, through torch's default
     BLAS and through oneDNN (the networks' gemm; absent where torch has no oneDNN): the
     better of one product on `cores` torch threads and `cores` times its one-thread rate
