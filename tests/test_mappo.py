@@ -325,9 +325,9 @@ def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
         torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
     with torch.no_grad():
         dist = torch.distributions.Categorical(logits=eager.actor(obs))
-        for got in (eager._policy(obs), compiled._policy(obs)):
-            torch.testing.assert_close(got[0], dist.logits, rtol=1e-5, atol=1e-5)
-            torch.testing.assert_close(got[1], dist.probs, rtol=1e-5, atol=1e-5)
+        got = eager._policy_of(obs)
+        torch.testing.assert_close(got[0], dist.logits, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(got[1], dist.probs, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(compiled._rollout_net(compiled.critic)(state), eager.critic(state), rtol=1e-5, atol=1e-5)
         # a rollout step's observation, state, policy, sample and world step in one graph: the
         # same as apart (the same draw from the same generator state)
@@ -353,7 +353,7 @@ def test_the_rollout_samples_as_categorical_and_values_every_state():
         torch.manual_seed(5)
         want = torch.distributions.Categorical(logits=trainer.actor(obs)).sample()
         torch.manual_seed(5)
-        got = torch.multinomial(trainer._policy(obs)[1], 1, True).squeeze(-1)
+        got = torch.multinomial(trainer._policy_of(obs)[1], 1, True).squeeze(-1)
     assert torch.equal(got, want)
     batch = trainer.collect()
     with torch.no_grad():

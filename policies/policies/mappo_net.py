@@ -114,10 +114,15 @@ class _Linear(torch.autograd.Function):
         return grad_x, grad_w, g.sum(0) if ctx.needs_input_grad[2] else None
 
 
+def _own_backward(multiply_adds: int) -> bool:
+    """Whether a layer of this many multiply-adds takes the autograd.Functions here: from
+    ONEDNN_FROM compiled, from EAGER_FROM eager (a Python autograd.Function's own cost)."""
+    return multiply_adds >= (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM)
+
+
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    """x @ w^T + b: through _Linear from ONEDNN_FROM multiply-adds (eager, from EAGER_FROM:
-    a Python autograd.Function's own cost), else autograd's own linear."""
-    if x.numel() * weight.shape[0] >= (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM):
+    """x @ w^T + b: through _Linear where _own_backward, else autograd's own linear."""
+    if _own_backward(x.numel() * weight.shape[0]):
         return _Linear.apply(x, weight, bias)
     return nn.functional.linear(x, weight, bias)
 
@@ -219,7 +224,7 @@ class PaperNet(nn.Module):
         pooled = self.pool(x[:, lay.ego], mates)
         weight = torch.cat([wx, wc @ self.value.weight], dim=1)
         bias = first.bias + wc @ self.value.bias
-        if x.numel() * weight.shape[0] < (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM):  # (as linear's)
+        if not _own_backward(x.numel() * weight.shape[0]):
             return self.mlp[1:](nn.functional.linear(torch.cat([x, pooled], dim=-1), weight, bias))
         return self.mlp[1:](_FirstLayer.apply(x, pooled, weight, bias))
 

@@ -217,7 +217,6 @@ class Trainer:
         self._piece_losses = self._losses_of
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self._observe_view = self._observe_of
-        self._policy = self._policy_of
         self._step = self._step_of
         self.compiled = compiles(config) if compile is None else compile
         if self.compiled:
@@ -228,7 +227,6 @@ class Trainer:
             allow_onednn_in_compiled_graphs()
             self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
-            self._policy = torch.compile(self._policy_of, dynamic=False, options=_COMPILE_OPTIONS)
             # (with Python's wrapper: the rollout runs on one thread, and the C++ one calls the
             # sample's multinomial through a generic fallback, with a warning at each compile)
             self._step = torch.compile(self._step_of, dynamic=False)
@@ -313,17 +311,13 @@ class Trainer:
             advantages=adv.reshape(-1),
         )
 
-    def _act_of(self, view, t: torch.Tensor):
-        """A rollout step's observation, state and policy, in one graph where compiled."""
-        obs, state = self._observe_of(view, t)
-        return obs, state, *self._policy_of(obs)
-
     def _step_of(self, world: World):
         """A rollout step, in one graph where compiled (World.step is many small ops; the
         sample is torch's multinomial there too, from the same generator): the observation,
         state, sampled actions and their log-probabilities, the robots' rewards and dones,
         and the environments that finished."""
-        obs, state, log_probs, probs = self._act_of(world.view(), world.t)
+        obs, state = self._observe_of(world.view(), world.t)
+        log_probs, probs = self._policy_of(obs)
         a = torch.multinomial(probs, 1, True).squeeze(-1)  # (Categorical's sample)
         step = world.step(a.view(world.batch, -1))
         n = a.shape[0] // world.batch
