@@ -313,6 +313,21 @@ def test_an_update_on_two_threads_takes_the_one_thread_step(compile, monkeypatch
     assert pooled and set(pooled) == {2}  # the two-thread run's later minibatches ran on the pool
 
 
+def test_a_warm_update_takes_its_memory_from_what_the_last_one_freed():
+    """A trainer made from Python keeps the memory its update frees, as the afford command
+    does (sim_node/heap.py): a warm update on two threads page-faults almost never, where
+    glibc's default maps and zeroes megabytes afresh (thousands of faults an update here)."""
+    import resource
+
+    trainer = Trainer(TrainConfig(envs=16, rollout=15, epochs=2, eval_episodes=1, seed=4, compile=False, threads=2))
+    for _ in range(5):  # (the first ones grow the heap to the update's peak)
+        trainer.update(trainer.collect())
+    batch = trainer.collect()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    trainer.update(batch)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before < 200
+
+
 @pytest.mark.parametrize("net", ["entity", "paper"])
 def test_the_compiled_rollout_observes_and_acts_as_the_eager_one(net):
     """A compiled trainer compiles the rollout's observation, actor and critic too: the

@@ -30,6 +30,7 @@ from torch import nn
 
 from sim_node.episode import rollout_batch
 from sim_node.errors import ConfigError
+from sim_node.heap import keep_freed_memory
 from sim_node.scenario import generate_continuous, sample_continuous
 from sim_node.world import World
 from sim_node.world_kinds import KINDS
@@ -172,6 +173,9 @@ class Trainer:
     def __init__(self, config: TrainConfig, resume: dict | None = None, compile: bool | None = None):
         """compile: None, where it pays (compiles()); True or False: so (a benchmark's peers)."""
         self.config = config.validate()
+        # glibc's heap kept, as the afford command keeps it, for a trainer made from Python too:
+        # else each minibatch faults in megabytes of fresh pages, its threads in turn on one mm
+        keep_freed_memory()
         # The update's pieces run on `workers` threads of one torch thread each, and so does
         # all else: ops on two torch threads wait at every op for both cores, and where
         # another process holds one (any busy machine) each op waits for its turn there.
