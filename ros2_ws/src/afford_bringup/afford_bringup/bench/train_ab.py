@@ -9,6 +9,7 @@ too, and the machine's drift falls on both sides alike."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -28,27 +29,32 @@ print(json.dumps(_iterations(trainer, int(sys.argv[2]))))
 
 
 def measure(root: Path, net: str, iterations: int) -> dict:
-    import json
-
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(str(root / p) for p in PACKAGES)}
+    # (as a fresh Python process starts: glibc's settings are what each side's code sets)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    env["PYTHONPATH"] = os.pathsep.join(str(root / p) for p in PACKAGES)
     run = subprocess.run([sys.executable, "-c", _MEASURE, net, str(iterations)], env=env, capture_output=True, text=True)
     if run.returncode:
-        sys.exit(f"afford: error: {root}: the measurement failed: {run.stderr.strip().splitlines()[-1:]}")
+        last = (run.stderr.strip().splitlines() or ["no output"])[-1]
+        print(f"afford: error: {root}: the measurement failed: {last}", file=sys.stderr)
+        sys.exit(2)
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
 def main(argv=None) -> None:
+    from afford_bringup.argtypes import count
+
     here = Path(__file__).resolve().parents[5]
     parser = argparse.ArgumentParser(prog="python -m afford_bringup.bench.train_ab", description=__doc__.split("\n\n")[0])
     parser.add_argument("before", type=Path, help="the checkout measured first in each round")
     parser.add_argument("after", type=Path, nargs="?", default=here, help="the checkout against it (default: this one)")
-    parser.add_argument("--rounds", type=int, default=2, help="before/after pairs per network (default 2)")
+    parser.add_argument("--rounds", type=count, default=2, help="before/after pairs per network (default 2)")
     parser.add_argument("--net", choices=["paper", "entity", "both"], default="both", help="the network(s) (default both)")
-    parser.add_argument("--iterations", type=int, default=10, help="timed iterations per measurement (default 10)")
+    parser.add_argument("--iterations", type=count, default=10, help="timed iterations per measurement (default 10)")
     args = parser.parse_args(argv)
     for root in (args.before, args.after):
         if not (root / "policies" / "policies" / "mappo_train.py").is_file():
-            sys.exit(f"afford: error: {root}: not a checkout of this project (no policies/policies/mappo_train.py)")
+            print(f"afford: error: {root}: not a checkout of this project (no policies/policies/mappo_train.py)", file=sys.stderr)
+            sys.exit(2)
     for net in ("paper", "entity") if args.net == "both" else (args.net,):
         for k in range(args.rounds):
             rows = {side: measure(root, net, args.iterations) for side, root in (("before", args.before), ("after", args.after))}
