@@ -22,7 +22,8 @@ Measured in one run, so the ratios mean something on a noisy machine:
   torch threads (before);
 - `benchmarl` (with `--peer benchmarl`): BenchMARL's MAPPO on VMAS simple_spread, 5 agents,
   2 x 64 MLPs, the same iteration shape (bench/benchmarl_peer.py), and the ratio of our
-  paper network's env steps per second to it;
+  paper network's env steps per second to it, over the paper network timed both before and
+  after it (`paper_after_benchmarl`);
 - `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
   study's recipe (two threads, evaluated on 100 sampled episodes every 1,920 env steps)
   up to STEPS env steps each, and ours again with 3-step rollouts (SHORT_ROLLOUT, the
@@ -412,11 +413,17 @@ def run(args) -> dict:
         else:
             out["benchmarl"] = benchmarl_peer.run(config.envs, config.rollout, config.epochs, config.minibatches, config.lr,
                                                   args.iterations)  # fmt: skip
-            best = max(out["paper"][k]["env_steps_per_s"] for k in ("eager", "compiled") if k in out["paper"])
-            out["benchmarl"]["paper_over_benchmarl"] = best / out["benchmarl"]["env_steps_per_s"]
+            # The paper network timed again after BenchMARL, and the ratio taken over both runs
+            # (their geometric mean): a drift of the machine's speed between them cancels to first order.
+            _, best = max((out["paper"][k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out["paper"])
+            again = _iterations(paper[best], args.iterations)
+            out["paper_after_benchmarl"] = {"configuration": best, **again}
+            around = (out["paper"][best]["env_steps_per_s"] * again["env_steps_per_s"]) ** 0.5
+            out["benchmarl"]["paper_over_benchmarl"] = around / out["benchmarl"]["env_steps_per_s"]
             print(f"BenchMARL   {out['benchmarl']['env_steps_per_s']:>8.0f} env steps/s  (MAPPO, VMAS simple_spread, 5 agents,"
                   f" 2 x 64 MLPs, {config.envs} envs x {config.rollout} steps, {config.epochs} epochs, {config.minibatches}"
-                  f" minibatch(es)); the paper net is {out['benchmarl']['paper_over_benchmarl']:.2f}x it (goal 2x)")  # fmt: skip
+                  f" minibatch(es)); the paper net {best} {out['paper'][best]['env_steps_per_s']:.0f} before it and"
+                  f" {again['env_steps_per_s']:.0f} after: {out['benchmarl']['paper_over_benchmarl']:.2f}x it (goal 2x)")  # fmt: skip
     if args.learning:
         out["learning"] = _learning(args, args.learning)
         for name, r in out["learning"].items():
