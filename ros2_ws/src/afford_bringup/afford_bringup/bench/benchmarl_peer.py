@@ -35,16 +35,30 @@ def _clock():
         class _Clock(Callback):
             def __init__(self):
                 super().__init__()
-                self.arrivals: list[float] = []
+                self.arrivals: list[tuple[float, float]] = []  # (when, seconds `between` took then)
+                self.between = None
 
             def on_batch_collected(self, batch):
-                self.arrivals.append(time.perf_counter())
+                import torch
+
+                arrival = time.perf_counter()
+                if self.between is not None:
+                    threads = torch.get_num_threads()  # (our trainer sets its own)
+                    self.between()
+                    torch.set_num_threads(threads)
+                self.arrivals.append((arrival, time.perf_counter() - arrival))
 
         _Clock.__qualname__ = "_Clock"
     return _Clock()
 
 
-def run(envs: int, rollout: int, epochs: int, minibatches: int, lr: float, iterations: int, agents: int = 5) -> dict:
+def run(envs: int, rollout: int, epochs: int, minibatches: int, lr: float, iterations: int, agents: int = 5,
+        threads: int | None = None, between=None) -> dict:  # fmt: skip
+    """BenchMARL's env steps per second, on `threads` torch threads where given. `between`,
+    where given, runs at each batch's arrival (one iteration of ours: the two then alternate,
+    in the same minutes of a machine whose speed drifts); its seconds are taken out of
+    BenchMARL's gaps."""
+    import torch
     from benchmarl.algorithms import MappoConfig
     from benchmarl.environments import VmasTask
     from benchmarl.experiment import Experiment, ExperimentConfig
@@ -71,9 +85,12 @@ def run(envs: int, rollout: int, epochs: int, minibatches: int, lr: float, itera
             task=task, algorithm_config=MappoConfig.get_from_yaml(), model_config=model, critic_model_config=model,
             seed=0, config=config, callbacks=[clock],
         )  # fmt: skip
+        clock.between = between  # (set after the experiment has pickled its callbacks)
+        if threads is not None:
+            torch.set_num_threads(threads)
         experiment.run()
     arrivals = clock.arrivals
-    gaps = sorted(b - a for a, b in zip(arrivals[1:], arrivals[2:]))  # the first iteration warms up
+    gaps = sorted(b - a - spent for (a, spent), (b, _) in zip(arrivals[1:], arrivals[2:]))  # the first iteration warms up
     seconds = gaps[len(gaps) // 2]
     return {"env_steps_per_s": frames / seconds, "iteration_s": seconds, "env_steps_per_iteration": frames,
             "iterations_timed": len(gaps), "agents": agents}  # fmt: skip

@@ -22,8 +22,8 @@ Measured in one run, so the ratios mean something on a noisy machine:
   torch threads (before);
 - `benchmarl` (with `--peer benchmarl`): BenchMARL's MAPPO on VMAS simple_spread, 5 agents,
   2 x 64 MLPs, the same iteration shape (bench/benchmarl_peer.py), and the ratio of our
-  paper network's env steps per second to it, over the paper network timed both before and
-  after it (`paper_after_benchmarl`);
+  paper network's env steps per second to it, the two interleaved (an iteration of ours at
+  each of BenchMARL's batches; BenchMARL on one torch thread a core, torch's default);
 - `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
   study's recipe (two threads, evaluated on 100 sampled episodes every 1,920 env steps)
   up to STEPS env steps each, and ours again with 3-step rollouts (SHORT_ROLLOUT, the
@@ -363,7 +363,8 @@ def run(args) -> dict:
 
     from policies.mappo_train import Trainer
 
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    cores = min(2, os.cpu_count() or 1)
+    torch.set_num_threads(cores)
     # Its compiled peers (piece and whole-minibatch shapes, nn.Linear's encoders, one and two
     # threads) are more graphs of EntityNet.forward than dynamo's default 8: past that the
     # later ones would run eager and be timed as if compiled.
@@ -411,19 +412,26 @@ def run(args) -> dict:
             out["benchmarl"] = {"skipped": missing}
             print(f"BenchMARL   skipped: {missing}")
         else:
-            out["benchmarl"] = benchmarl_peer.run(config.envs, config.rollout, config.epochs, config.minibatches, config.lr,
-                                                  args.iterations)  # fmt: skip
-            # The paper network timed again after BenchMARL, and the ratio taken over both runs
-            # (their geometric mean): a drift of the machine's speed between them cancels to first order.
+            # The ratio from the two interleaved, an iteration of ours at each of BenchMARL's
+            # batches: a drift of the machine's speed then slows both alike.
             _, best = max((out["paper"][k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out["paper"])
-            again = _iterations(paper[best], args.iterations)
-            out["paper_after_benchmarl"] = {"configuration": best, **again}
-            around = (out["paper"][best]["env_steps_per_s"] * again["env_steps_per_s"]) ** 0.5
-            out["benchmarl"]["paper_over_benchmarl"] = around / out["benchmarl"]["env_steps_per_s"]
+            ours = paper[best]
+            times = []
+
+            def one_of_ours():
+                start = time.perf_counter()
+                ours.update(ours.collect())
+                times.append(time.perf_counter() - start)
+
+            out["benchmarl"] = benchmarl_peer.run(config.envs, config.rollout, config.epochs, config.minibatches, config.lr,
+                                                  args.iterations, threads=cores, between=one_of_ours)  # fmt: skip
+            beside = config.envs * config.rollout / sorted(times)[len(times) // 2]
+            out["benchmarl"].update(threads=cores, paper=best, paper_env_steps_per_s=beside,
+                                    paper_over_benchmarl=beside / out["benchmarl"]["env_steps_per_s"])  # fmt: skip
             print(f"BenchMARL   {out['benchmarl']['env_steps_per_s']:>8.0f} env steps/s  (MAPPO, VMAS simple_spread, 5 agents,"
                   f" 2 x 64 MLPs, {config.envs} envs x {config.rollout} steps, {config.epochs} epochs, {config.minibatches}"
-                  f" minibatch(es)); the paper net {best} {out['paper'][best]['env_steps_per_s']:.0f} before it and"
-                  f" {again['env_steps_per_s']:.0f} after: {out['benchmarl']['paper_over_benchmarl']:.2f}x it (goal 2x)")  # fmt: skip
+                  f" minibatch(es), {cores} torch threads); the paper net {best}, an iteration of it at each of BenchMARL's"
+                  f" batches, {beside:.0f}: {out['benchmarl']['paper_over_benchmarl']:.2f}x it (goal 2x)")  # fmt: skip
     if args.learning:
         out["learning"] = _learning(args, args.learning)
         for name, r in out["learning"].items():
@@ -454,7 +462,6 @@ def run(args) -> dict:
               " (torch.profiler, self time of mm/addmm/bmm and oneDNN's linear)")  # fmt: skip
     from . import matmul_bound
 
-    cores = min(2, os.cpu_count() or 1)
     rates, measured = matmul_bound.gemm_rates(out["profile"]["rows_per_minibatch"], cores)
     gflops = max(rates.values())
     per_env_step = out["profile"]["flops_per_sample_pass"] * config.epochs * config.robots
