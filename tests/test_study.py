@@ -307,6 +307,16 @@ def test_the_floor_records_every_product_of_a_forward_and_backward_and_times_eac
     assert floor["one_thread_s"] > 0 and floor["seconds"] == floor["one_thread_s"] / 2
 
 
+def test_train_ab_refuses_a_folder_that_is_not_a_checkout_in_one_line(tmp_path, capsys):
+    from afford_bringup.bench import train_ab
+
+    with pytest.raises(SystemExit) as exited:
+        train_ab.main([str(tmp_path)])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"afford: error: {tmp_path}: not a checkout of this project") and err.count("\n") == 1
+
+
 def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():
     from afford_bringup.bench.train import _interleaved, _with_autograd_linear
     from policies import mappo_net
