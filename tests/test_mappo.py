@@ -313,19 +313,41 @@ def test_an_update_on_two_threads_takes_the_one_thread_step(compile, monkeypatch
     assert pooled and set(pooled) == {2}  # the two-thread run's later minibatches ran on the pool
 
 
-def test_a_warm_update_takes_its_memory_from_what_the_last_one_freed():
-    """A trainer made from Python keeps the memory its update frees, as the afford command
-    does (sim_node/heap.py): a warm update on two threads page-faults almost never, where
-    glibc's default maps and zeroes megabytes afresh (thousands of faults an update here)."""
-    import resource
-
-    trainer = Trainer(TrainConfig(envs=16, rollout=15, epochs=2, eval_episodes=1, seed=4, compile=False, threads=2))
-    for _ in range(5):  # (the first ones grow the heap to the update's peak)
-        trainer.update(trainer.collect())
+# A warm update's page faults, in a process of its own (no other test's threads fault there).
+_WARM_UPDATE_FAULTS = """
+import resource
+from policies.mappo_config import TrainConfig
+from policies.mappo_train import Trainer
+trainer = Trainer(TrainConfig(envs=16, rollout=15, epochs=2, eval_episodes=1, seed=4, compile=False, threads=2))
+for _ in range(5):  # (the first ones grow the heap to the update's peak)
+    trainer.update(trainer.collect())
+faults = []
+for _ in range(5):  # (their median: which of glibc's arenas a pool thread takes varies)
     batch = trainer.collect()
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     trainer.update(batch)
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before < 200
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(sorted(faults)[2])
+"""
+
+
+def test_a_warm_update_takes_its_memory_from_what_the_last_one_freed():
+    """A trainer made from Python keeps the memory its update frees, as the afford command
+    does (sim_node/heap.py): a warm update page-faults a fraction of what it does with
+    glibc's defaults, which map and zero its large tensors afresh each time."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}  # (glibc reads them at start)
+
+    def faults(**extra) -> int:
+        run = subprocess.run([sys.executable, "-c", _WARM_UPDATE_FAULTS], env={**env, **extra}, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr[-2000:]
+        return int(run.stdout.split()[-1])
+
+    kept, default = faults(), faults(AFFORD_KEEP_FREED_MEMORY="0")
+    assert kept * 4 < default, (kept, default)
 
 
 @pytest.mark.parametrize("net", ["entity", "paper"])
