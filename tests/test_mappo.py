@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -335,10 +338,6 @@ def test_a_warm_update_takes_its_memory_from_what_the_last_one_freed():
     """A trainer made from Python keeps the memory its update frees, as the afford command
     does (sim_node/heap.py): a warm update page-faults a fraction of what it does with
     glibc's defaults, which map and zero its large tensors afresh each time."""
-    import os
-    import subprocess
-    import sys
-
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}  # (glibc reads them at start)
 
     def faults(**extra) -> int:
@@ -636,9 +635,6 @@ def test_compact_play_asks_only_about_unfinished_episodes_and_changes_no_result(
 
 
 def _afford(*args):
-    import subprocess
-    import sys
-
     return subprocess.run(
         [sys.executable, "-m", "afford_bringup.cli", *args], capture_output=True, text=True, timeout=300, cwd=REPO
     )
