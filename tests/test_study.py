@@ -286,7 +286,13 @@ def test_bench_train_reports_figures_and_the_bound(tmp_path, capfd):
         assert b["matmul_gflops_by_library"][library] == max(m["on_cores"], floor["cores"] * m["one_core"]) > 0
     assert floor["env_steps_per_s"] == pytest.approx(env_steps / floor["seconds"])
     assert floor["share_of_bound"] == pytest.approx(floor["env_steps_per_s"] / b["env_steps_per_s_at_matmul_peak"])
-    assert floor["entity_share"] == pytest.approx(res["eager"]["env_steps_per_s"] / floor["env_steps_per_s"])  # (--quick: eager)
+    # each network alone in a process of its own, the fastest entity row the share's (--quick: eager)
+    for net in ("paper", "entity"):
+        r = res["alone"][net]
+        assert r["env_steps_per_iteration"] == env_steps
+        assert r["env_steps_per_s"] == pytest.approx(env_steps / (r["rollout_s"] + r["update_s"]))
+    fastest = max(res["eager"]["env_steps_per_s"], res["alone"]["entity"]["env_steps_per_s"])
+    assert floor["entity_share"] == pytest.approx(fastest / floor["env_steps_per_s"])
     # the actor's parts, timed in turn with it, and what is left of it: the parts of one whole
     per = res["profile"]["per_minibatch_s"]
     parts = [k for k in per if k.startswith("actor ") and "forward" not in k]
@@ -315,6 +321,17 @@ def test_train_ab_refuses_a_folder_that_is_not_a_checkout_in_one_line(tmp_path, 
     assert exited.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith(f"afford: error: {tmp_path}: not a checkout of this project") and err.count("\n") == 1
+
+
+def test_a_failed_measurement_alone_in_its_process_is_one_error_line(capsys):
+    from afford_bringup.bench import train_alone
+
+    with pytest.raises(SystemExit) as exited:
+        train_alone.measure("nosuchnet", 1, quick=True, where="here")
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("afford: error: here: the measurement of the nosuchnet network failed: ") and err.count("\n") == 1
+    assert "nosuchnet" in err.split("failed: ")[1]  # the child's own last line: what it refused
 
 
 def test_bench_train_peer_has_autograds_linear_and_both_are_timed_in_turn():

@@ -20,10 +20,13 @@ Measured in one run, so the ratios mean something on a noisy machine:
 - `paper`: the paper network (`--net paper`: the flat observation, attention over the
   teammates, two 64-unit layers), eager and compiled, and compiled with the update on two
   torch threads (before);
+- `alone`: each network's iteration (compiled; eager with --quick) in fresh processes of its
+  own (bench/train_alone.py), as `afford train` runs it: this bench's process holds a dozen
+  trainers, which slow each other's rows; the bound's share below is of the fastest row;
 - `benchmarl` (with `--peer benchmarl`): BenchMARL's MAPPO on VMAS simple_spread, 5 agents,
   2 x 64 MLPs, the same iteration shape (bench/benchmarl_peer.py), and the ratio of our
   paper network's env steps per second to it, the two interleaved (an iteration of ours at
-  each of BenchMARL's batches; BenchMARL on one torch thread a core, torch's default);
+  each of BenchMARL's batches; BenchMARL on torch's default threads, one a core);
 - `learning` (with `--learning STEPS`): our network and the MLP peer trained with the
   study's recipe (two threads, evaluated on 100 sampled episodes every 1,920 env steps)
   up to STEPS env steps each, and ours again with 3-step rollouts (SHORT_ROLLOUT, the
@@ -45,6 +48,8 @@ import contextlib
 import os
 import sys
 import time
+
+ALONE_ROUNDS = 2
 
 
 def add_options(parser) -> None:
@@ -92,6 +97,19 @@ def _interleaved(trainers: dict, iterations: int) -> dict:
         steps = trainers[name].config.envs * trainers[name].config.rollout
         out[name] = {"env_steps_per_s": steps / (c + u), "rollout_s": c, "update_s": u, "env_steps_per_iteration": steps}
     return out
+
+
+def _alone(args) -> dict:
+    """Each network's iteration in a fresh process of its own (bench/train_alone.py), the
+    networks in turn, ALONE_ROUNDS processes each: the faster (a stalled core slows one)."""
+    from . import train_alone
+
+    rounds = 1 if args.quick else ALONE_ROUNDS
+    runs = {"paper": [], "entity": []}
+    for _ in range(rounds):
+        for net, seen in runs.items():
+            seen.append(train_alone.measure(net, args.iterations, variant=args.variant, quick=args.quick))
+    return {net: max(seen, key=lambda r: r["env_steps_per_s"]) for net, seen in runs.items()}
 
 
 def _whole_minibatch(args):
@@ -404,6 +422,10 @@ def run(args) -> dict:
     out["paper"] = _interleaved(paper, args.iterations)
     print("paper net   " + ", ".join(f"{r['env_steps_per_s']:.0f} env steps/s {k}" for k, r in out["paper"].items())
           + "  (--net paper: the flat observation, attention over teammates, two 64-unit layers)")  # fmt: skip
+    out["alone"] = _alone(args)
+    print("alone       " + ", ".join(f"{net} net {r['env_steps_per_s']:.0f} env steps/s" for net, r in out["alone"].items())
+          + f"  ({'eager' if args.quick else 'compiled'}, each network in fresh processes of its own, as `afford train`"
+          " runs it)")  # fmt: skip
     if args.peer == "benchmarl":
         from . import benchmarl_peer
 
@@ -486,9 +508,10 @@ def run(args) -> dict:
           f" best one-thread rate (operands in cache, either orientation, either library), split perfectly over"
           f" {floor['cores']} cores: {floor['env_steps_per_s']:.0f} env steps/s, {100 * floor['share_of_bound']:.0f}% of the"
           f" bound; in the one-thread update above they take {in_update * 1000:.0f} ms, alone {floor['one_thread_s'] * 1000:.0f} ms")  # fmt: skip
-    fastest = max((out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out)
+    fastest = max([(out[k]["env_steps_per_s"], k) for k in ("eager", "compiled") if k in out]
+                  + [(out["alone"]["entity"]["env_steps_per_s"], "alone in its process")])  # fmt: skip
     out["bound"]["entity_share"] = fastest[0] / out["bound"]["env_steps_per_s_at_matmul_peak"]
     floor["entity_share"] = fastest[0] / floor["env_steps_per_s"]
-    print(f"the entity network's {fastest[1]} iteration is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%),"
+    print(f"the entity network's iteration ({fastest[1]}) is {100 * out['bound']['entity_share']:.0f}% of that bound (goal 60%),"
           f" {100 * floor['entity_share']:.0f}% of the products-only floor")  # fmt: skip
     return out

@@ -9,35 +9,20 @@ too, and the machine's drift falls on both sides alike."""
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+from . import train_alone
+
 PACKAGES = ("policies", "sim_node", "afford_nodes", "ros2_ws/src/afford_bringup")
-# one measurement: the median of `iterations` after a warm-up (bench/train.py's _iterations)
-_MEASURE = """
-import argparse, json, sys
-import torch
-from afford_bringup.bench.train import _config, _iterations
-from policies.mappo_train import Trainer
-torch.set_num_threads(2)
-trainer = Trainer(_config(argparse.Namespace(variant="affordance", quick=False), net=sys.argv[1], compile=True))
-print(json.dumps(_iterations(trainer, int(sys.argv[2]))))
-"""
 
 
 def measure(root: Path, net: str, iterations: int) -> dict:
     # (as a fresh Python process starts: glibc's settings are what each side's code sets)
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
     env["PYTHONPATH"] = os.pathsep.join(str(root / p) for p in PACKAGES)
-    run = subprocess.run([sys.executable, "-c", _MEASURE, net, str(iterations)], env=env, capture_output=True, text=True)
-    if run.returncode:
-        last = (run.stderr.strip().splitlines() or ["no output"])[-1]
-        print(f"afford: error: {root}: the measurement failed: {last}", file=sys.stderr)
-        sys.exit(2)
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    return train_alone.measure(net, iterations, env=env, where=str(root))
 
 
 def main(argv=None) -> None:
