@@ -258,12 +258,17 @@ def test_an_update_in_pieces_takes_the_whole_minibatchs_step(minibatches):
     assert any(not torch.equal(a, b) for a, b in zip(whole[1], [p.detach() for p in start.actor.parameters()]))
 
 
-def test_the_compiled_update_takes_the_eager_step():
-    """--compile puts both networks and the losses in one compiled graph: its losses,
-    gradients and step are the eager update's, within float rounding, over a batch of two
-    pieces (the compiled function sees each piece's tensors, not its bounds)."""
-    config = TrainConfig(envs=4, rollout=3, epochs=1, eval_episodes=1, seed=5, compile=False)
-    eager, compiled = [_one_update(Trainer(replace(config, compile=c)), 30) for c in (False, True)]  # 60 rows: two pieces
+@pytest.mark.parametrize("net,envs", [("entity", 4), ("paper", 4), ("entity", 16)])
+def test_the_compiled_update_takes_the_eager_step(net, envs):
+    """--compile puts each piece's forward and backward (both networks, the losses, their
+    gradients) in one compiled graph: its losses, gradients and step are the eager update's,
+    within float rounding, over a batch of two pieces (the graph sees each piece's tensors,
+    not its bounds) and two epochs (the second on the parameters the first stepped), small
+    (autograd's own layers) and large (the layers' autograd.Functions traced into the graph:
+    600-row pieces)."""
+    config = TrainConfig(net=net, envs=envs, rollout=3 if envs == 4 else 15, epochs=2, eval_episodes=1, seed=5, compile=False)
+    rows = config.envs * config.rollout * config.robots // 2
+    eager, compiled = [_one_update(Trainer(replace(config, compile=c)), rows) for c in (False, True)]
     _assert_same_update(eager, compiled, loss_rel=1e-4, atol=1e-5)
 
 

@@ -14,7 +14,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 
 import torch
 from torch import nn
@@ -36,6 +38,25 @@ ONEDNN_FROM = 1 << 20
 EAGER_FROM = 1 << 23
 NARROW = 8  # output columns up to which a smaller product's weight is made dense first
 _onednn_compiled = False  # whether compiled graphs may call it (allow_onednn_in_compiled_graphs)
+_traced = threading.local()  # .on: this thread is tracing ops for a compiled graph (traced_for_compile)
+
+
+def compiling() -> bool:
+    """Whether the ops run now are being put in a compiled graph: torch.compile's tracing, or
+    traced_for_compile's."""
+    return torch.compiler.is_compiling() or getattr(_traced, "on", False)
+
+
+@contextlib.contextmanager
+def traced_for_compile():
+    """The networks take their compiled paths for the block (the layers' own autograd.Functions
+    from ONEDNN_FROM, oneDNN only where compiled graphs may call it): for ops traced here (by
+    make_fx) into a graph that is then compiled."""
+    _traced.on = True
+    try:
+        yield
+    finally:
+        _traced.on = False
 
 
 def allow_onednn_in_compiled_graphs() -> None:
@@ -78,7 +99,7 @@ def gemm(a: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None = None) -> 
     """a @ w^T (+ bias) for a [m, k], w [n, k], each dense or the transpose of a dense one
     (oneDNN's fast kernels take no other strides: a column slice is copied first)."""
     if (_ONEDNN is not None and a.dtype == torch.float32 and a.shape[0] * a.shape[1] * w.shape[0] >= ONEDNN_FROM
-            and (_onednn_compiled or not torch.compiler.is_compiling())):  # fmt: skip
+            and (_onednn_compiled or not compiling())):  # fmt: skip
         a, w = (t if _dense(t) else t.contiguous() for t in (a, w))
         return _ONEDNN(a, w, bias, "none", [], "")
     if w.shape[0] <= NARROW and not w.is_contiguous():
@@ -117,7 +138,7 @@ class _Linear(torch.autograd.Function):
 def _own_backward(multiply_adds: int) -> bool:
     """Whether a layer of this many multiply-adds takes the autograd.Functions here: from
     ONEDNN_FROM compiled, from EAGER_FROM eager (a Python autograd.Function's own cost)."""
-    return multiply_adds >= (ONEDNN_FROM if torch.compiler.is_compiling() else EAGER_FROM)
+    return multiply_adds >= (ONEDNN_FROM if compiling() else EAGER_FROM)
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:

@@ -14,12 +14,14 @@ generator (seeded by the run's seed); evaluation uses separate seeded scenarios
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import io
 import json
 import os
 import shutil
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -37,7 +39,7 @@ from sim_node.world_kinds import KINDS
 
 from . import mappo_checkpoint as ckpt
 from .mappo_config import TrainConfig
-from .mappo_net import allow_onednn_in_compiled_graphs, init_output
+from .mappo_net import allow_onednn_in_compiled_graphs, init_output, traced_for_compile
 from .mappo_policy import MappoPolicy
 from .observations import FlatObservation, Observation, critic_state, observe_as, paper_state
 
@@ -164,6 +166,21 @@ def _pool_of(workers: int, pid: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(workers, thread_name_prefix="afford-update", initializer=torch.set_num_threads, initargs=(1,))
 
 
+def _fields(observation) -> list[torch.Tensor]:
+    return [getattr(observation, f.name) for f in dataclasses.fields(observation)]
+
+
+class _Losses(nn.Module):
+    """A trainer's _losses_of as a module over its actor and critic (for functional_call)."""
+
+    def __init__(self, trainer: Trainer, minibatch: int):
+        super().__init__()
+        self.actor, self.critic, self.trainer_losses, self.minibatch = trainer.actor, trainer.critic, trainer._losses_of, minibatch
+
+    def forward(self, obs, state, *rest):
+        return self.trainer_losses(obs, state, *rest, self.minibatch)
+
+
 @functools.cache
 def _say_once(text: str) -> None:
     print(text, file=sys.stderr)
@@ -211,14 +228,15 @@ class Trainer:
         self.eval_scenarios = self._eval_scenarios((config.robots, config.targets))
         # a mix is also evaluated at each of its sizes (argmax steps and target rate, per size)
         self.size_eval = {s: self._eval_scenarios(s) for s in config.team_sizes} if config.sizes else {}
-        # The update's losses, compiled: both networks and the losses in one graph (fewer
-        # calls, the losses' elementwise work fused; faster than the two networks compiled
-        # apart). The evaluation, whose batch shapes vary, stays eager.
-        # (afford bench train sets a peer's to a whole minibatch)
+        # The update compiled: a piece's forward and backward, both networks and the losses,
+        # in one graph (piece_gradient). The evaluation, whose batch shapes vary, stays eager.
+        # (afford bench train sets a peer's piece_rows to a whole minibatch)
         self.piece_rows = UPDATE_PIECE_ROWS if config.net == "entity" else sys.maxsize
         self._seen_lengths: set[int] = set()  # piece lengths the losses ran at (compiled: have compiled)
         self._seen_value_rows: set[int] = set()  # and the rollouts' states the critic valued in halves
-        self._piece_losses = self._losses_of
+        self._gradient_graphs: dict[tuple, nn.Module] = {}  # compiled: piece_gradient's graph per input shapes
+        self._tracing = threading.Lock()
+        self._compile_options = dict(_COMPILE_OPTIONS)  # (the graphs compile at their first update)
         self._compiled_nets: dict[int, tuple[nn.Module, nn.Module]] = {}
         self._observe_view = self._observe_of
         self._step = self._step_of
@@ -229,7 +247,6 @@ class Trainer:
             # Function's traced backward, so editing it misses the cache (checked).
             torch._functorch.config.autograd_cache_allow_custom_autograd_functions = True
             allow_onednn_in_compiled_graphs()
-            self._piece_losses = torch.compile(self._losses_of, dynamic=False, options=_COMPILE_OPTIONS)
             self._observe_view = torch.compile(self._observe_of, dynamic=False, options=_COMPILE_OPTIONS)
             # (with Python's wrapper: the rollout runs on one thread, and the C++ one calls the
             # sample's multinomial through a generic fallback, with a warning at each compile)
@@ -359,8 +376,8 @@ class Trainer:
         def piece_gradient(rows, piece):
             # each piece's share of the minibatch's mean losses, and its gradient
             part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
-            loss, losses = self._losses(batch, adv, part, len(rows))
-            return torch.autograd.grad(loss, params, allow_unused=True), losses.tolist()
+            grads, losses = self.piece_gradient(batch, adv, part, len(rows))
+            return grads, losses.tolist()
 
         for _ in range(c.epochs):
             # one minibatch is the whole batch: its losses are means, so the order of its rows
@@ -391,13 +408,51 @@ class Trainer:
         self.updates += 1
         return {k: v / count for k, v in stats.items()}
 
-    def _losses(self, batch: Rollout, adv: torch.Tensor, rows, minibatch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The loss of `rows` as their share of a minibatch of `minibatch` rows, and that share
-        of the minibatch's (policy loss, value loss, entropy) (Eq. 5 and 6: means)."""
-        # indexed here, so the compiled losses see tensors of one shape, not each piece's bounds
+    def piece_gradient(self, batch: Rollout, adv: torch.Tensor, rows, minibatch: int) -> tuple[tuple, torch.Tensor]:
+        """The gradient of `rows`' share of a minibatch of `minibatch` rows' loss (one tensor a
+        parameter, None for one it does not use) and that share of the minibatch's (policy
+        loss, value loss, entropy). Compiled: the forward and backward in one graph, traced
+        (make_fx) and compiled once per input shapes; its call runs no autograd, so nothing
+        is saved for a backward and no tensor of it is Python's."""
         b = batch
-        return self._piece_losses(b.obs.index(rows), b.state.index(rows), b.actions[rows], b.logp[rows], adv[rows],
-                                  b.values[rows], b.returns[rows], minibatch)  # fmt: skip
+        inputs = (b.obs.index(rows), b.state.index(rows), b.actions[rows], b.logp[rows], adv[rows], b.values[rows], b.returns[rows])
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        if not self.compiled:
+            loss, losses = self._losses_of(*inputs, minibatch)
+            return torch.autograd.grad(loss, params, allow_unused=True), losses.detach()
+        obs, state, *rest = inputs
+        tensors = [*_fields(obs), *_fields(state), *rest]
+        key = (minibatch, *((t.shape, t.stride()) for t in tensors))
+        graph = self._gradient_graphs.get(key)
+        if graph is None:
+            with self._tracing:  # (a piece of new shapes on each thread: traced once)
+                if key not in self._gradient_graphs:
+                    self._gradient_graphs[key] = self._gradient_graph(type(obs), type(state), minibatch, params, tensors)
+            graph = self._gradient_graphs[key]
+        with torch.no_grad():  # (the graph holds the backward: no autograd around it)
+            *grads, losses = graph(*params, *tensors)
+        return tuple(grads), losses
+
+    def _gradient_graph(self, obs_type, state_type, minibatch: int, params: list, tensors: list) -> nn.Module:
+        """piece_gradient's forward and backward as one compiled graph of (parameters, the
+        piece's tensors) -> (gradients, losses)."""
+        from torch.fx.experimental.proxy_tensor import make_fx
+
+        losses_of = _Losses(self, minibatch)
+        names = [n for n, _ in losses_of.named_parameters()]
+        n_obs, n_state = len(dataclasses.fields(obs_type)), len(dataclasses.fields(state_type))
+
+        def gradient(*args):
+            ps, xs = [p.detach().requires_grad_() for p in args[: len(params)]], args[len(params) :]
+            obs, state = obs_type(*xs[:n_obs]), state_type(*xs[n_obs : n_obs + n_state])
+            with torch.enable_grad():
+                loss, losses = torch.func.functional_call(losses_of, dict(zip(names, ps)), (obs, state, *xs[n_obs + n_state :]))
+                grads = torch.autograd.grad(loss, ps, allow_unused=True)
+            return (*grads, losses.detach())
+
+        with traced_for_compile():
+            traced = make_fx(gradient)(*(p.detach() for p in params), *tensors)
+        return torch.compile(traced, dynamic=False, options=self._compile_options)
 
     def _losses_of(self, obs, state, actions, logp, a, old, ret, minibatch: int) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.config
