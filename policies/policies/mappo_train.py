@@ -373,10 +373,10 @@ class Trainer:
         count = 0
         params = list(self.actor.parameters()) + list(self.critic.parameters())
 
-        def piece_gradient(rows, piece):
+        def gradient_of(rows, piece):
             # each piece's share of the minibatch's mean losses, and its gradient
             part = piece if c.minibatches > 1 else slice(int(piece[0]), int(piece[-1]) + 1)  # a view
-            grads, losses = self.piece_gradient(batch, adv, part, len(rows))
+            grads, losses = self.piece_gradient(batch, adv, part, len(rows), params)
             return grads, losses.tolist()
 
         for _ in range(c.epochs):
@@ -387,7 +387,7 @@ class Trainer:
                 rows = order[k * size : (k + 1) * size]
                 spread = min(self.workers, len(rows) // THREAD_PIECE_ROWS)
                 pieces = rows.tensor_split(max(spread, -(-len(rows) // self.piece_rows), 1))
-                work = functools.partial(piece_gradient, rows)
+                work = functools.partial(gradient_of, rows)
                 lengths = {len(p) for p in pieces}
                 if spread > 1 and lengths <= self._seen_lengths:
                     results = list(_pool(self.workers).map(work, pieces))
@@ -408,15 +408,15 @@ class Trainer:
         self.updates += 1
         return {k: v / count for k, v in stats.items()}
 
-    def piece_gradient(self, batch: Rollout, adv: torch.Tensor, rows, minibatch: int) -> tuple[tuple, torch.Tensor]:
+    def piece_gradient(self, batch: Rollout, adv: torch.Tensor, rows, minibatch: int, params: list) -> tuple[tuple, torch.Tensor]:
         """The gradient of `rows`' share of a minibatch of `minibatch` rows' loss (one tensor a
-        parameter, None for one it does not use) and that share of the minibatch's (policy
-        loss, value loss, entropy). Compiled: the forward and backward in one graph, traced
-        (make_fx) and compiled once per input shapes; its call runs no autograd, so nothing
-        is saved for a backward and no tensor of it is Python's."""
+        parameter of `params`, the actor's then the critic's; None for one it does not use)
+        and that share of the minibatch's (policy loss, value loss, entropy). Compiled: the
+        forward and backward in one graph, traced (make_fx) and compiled once per input
+        shapes; its call runs no autograd, so nothing is saved for a backward and no tensor
+        of it is Python's."""
         b = batch
         inputs = (b.obs.index(rows), b.state.index(rows), b.actions[rows], b.logp[rows], adv[rows], b.values[rows], b.returns[rows])
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
         if not self.compiled:
             loss, losses = self._losses_of(*inputs, minibatch)
             return torch.autograd.grad(loss, params, allow_unused=True), losses.detach()
