@@ -291,7 +291,13 @@ def test_a_recorder_killed_early_keeps_what_it_had_a_second_before(tmp_path, ros
         recorder.wait(timeout=10)
         recorder = _start_recorder(killed, ros_env)  # killed within a second of its data
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and sum(t == "/count" for t, _ in _streamed(killed / "killed_0.mcap")) < 20:
+
+        def has_its_data(streamed) -> bool:
+            # (the latched message comes when its own subscription matches, which on a busy
+            # machine can be after the first 20 counts)
+            return sum(t == "/count" for t, _ in streamed) >= 20 and any(t == "/latched" for t, _ in streamed)
+
+        while time.monotonic() < deadline and not has_its_data(_streamed(killed / "killed_0.mcap")):
             time.sleep(0.1)
         seen = _streamed(killed / "killed_0.mcap")
         recorder.kill()
